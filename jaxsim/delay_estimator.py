@@ -1,0 +1,55 @@
+"""The sliding-mode delay estimator (8), (10), and the differentiator of Remark 3.
+
+    σ(t)  = w_m(t − τ) − w(t − τ̂(t))
+    τ̂'(t) = −G · w'(t − τ̂(t)) · sign(σ(t))
+
+Check of the sign: with σ = w(t − τ) − w(t − τ̂), σ' ≈ w'(t − τ̂)·τ̂' + (terms bounded by ρ2),
+so σσ' ≤ (2ρ2 − Gρ1²)|σ| < 0 for G > 2ρ2/ρ1² (Lemma 1).
+
+τ̂ is held while t < hold_until (σ compares against the pre-start history and carries no
+information) and while |w'(t − τ̂)| < dw_hold (Remark 4), and is kept in [0, τ_max].
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+# Levant's recommended constants of the first-order robust exact differentiator.
+LAMBDA0 = 1.1
+LAMBDA1 = 1.5
+
+
+class EstimatorState(NamedTuple):
+    tau_hat: jnp.ndarray  # τ̂
+    dw_f: jnp.ndarray  # w'(t − τ̂), low-passed when dw_filter > 0
+    d0: jnp.ndarray  # differentiator: estimate of z_θ
+    d1: jnp.ndarray  # differentiator: estimate of z_θ' = w(t − τ)
+
+
+def sliding_mode_rate(w_m_delayed, w_at_tau_hat, dw_at_tau_hat, G):
+    """τ̂' of (10)."""
+    sigma = w_m_delayed - w_at_tau_hat
+    return -G * dw_at_tau_hat * jnp.sign(sigma)
+
+
+def super_twisting(d0, d1, f, lipschitz, dt):
+    """One Euler step of Levant's first-order robust exact differentiator of the signal f:
+
+        d0' = −λ1 L^½ |d0 − f|^½ sign(d0 − f) + d1,     d1' = −λ0 L sign(d0 − f)
+
+    d1 converges in finite time to f' when |f''| ≤ L (without noise). Returns (d0, d1).
+    """
+    e = d0 - f
+    s = jnp.sign(e)
+    d0_next = d0 + dt * (-LAMBDA1 * jnp.sqrt(lipschitz * jnp.abs(e)) * s + d1)
+    d1_next = d1 + dt * (-LAMBDA0 * lipschitz * s)
+    return d0_next, d1_next
+
+
+def update_tau_hat(tau_hat, rate, dw, t, p):
+    """τ̂ + dt·τ̂', held per Remark 4 and before hold_until, projected onto [0, tau_max]."""
+    held = (t < p.hold_until) | (jnp.abs(dw) < p.dw_hold) | (p.tau_known != 0)
+    moved = jnp.clip(tau_hat + p.dt * rate, 0, p.tau_max)
+    return jnp.where(held, tau_hat, moved)

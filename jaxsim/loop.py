@@ -1,0 +1,185 @@
+"""The closed loop: plant, delayed noisy measurement, delay estimator, predictor observer and
+controller composed into one pure step, shaped for ``lax.scan``.
+
+The step is written once for a *block* of B trials: per-trial quantities are [B] arrays,
+delay lines are [slots, B] with one shared write head, and every parameter leaf is either a
+scalar (shared by the block, computed once per step) or a [B] array (swept). A single run is a
+block of one. This explicit batching is the one place where trials are vectorised; it replaces
+``vmap``, which would turn the ring-buffer writes into per-trial scatters (2.6–5× slower in
+the prototype of PERF-NOTES).
+
+Order of one step at t_k = k·dt (forward Euler throughout):
+  1. the plant pose q_k enters its delay line; z_k = q(t_k − τ) + n_k          (7)
+  2. the estimate q̂_k enters its delay line; the controller gives v', w_k       (19)
+  3. w_k enters its delay line; σ and w'(t_k − τ̂) update τ̂                      (8), (10)
+  4. q̂_{k+1} from (16) with q̂(t_k − τ̂_k);  q_{k+1} from (2);  v_{k+1} = v_k + dt·v'
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from . import delay_line, metrics, noise, paths
+from .controller import flatness_controller
+from .delay_estimator import EstimatorState, sliding_mode_rate, super_twisting, update_tau_hat
+from .observer import predictor_observer
+from .params import Params, Static
+from .plant import Pose, euler, unicycle
+
+
+# Blocks are padded to a multiple of LANES trials. XLA vectorises the trial axis, and its
+# scalar remainder loops contract multiply-adds differently from the vector body, so a trial
+# computed in a remainder lane differs in the last bit; with every block a multiple of 16 every
+# trial takes the vector path and the results do not depend on the block size (tested).
+LANES = 16
+
+
+def padded(n: int) -> int:
+    """The block size actually compiled for n trials: a multiple of LANES."""
+    return max(LANES, -(-int(n) // LANES) * LANES)
+
+
+class Lines(NamedTuple):
+    """Delay lines: the plant pose (for z), the observer's estimate, and w."""
+
+    q: Pose
+    qh: Pose
+    w: jnp.ndarray
+
+
+class State(NamedTuple):
+    k: jnp.ndarray  # step counter (scalar int32): the shared write head
+    q: Pose  # true pose
+    qh: Pose  # estimated pose
+    v: jnp.ndarray  # compensator state: the linear velocity
+    est: EstimatorState
+    lines: Lines
+    alive: jnp.ndarray  # not diverged (the state of a diverged trial stays frozen)
+    acc: metrics.Accumulator
+
+
+class Observation(NamedTuple):
+    """What one step saw and did, for recorded runs (``jaxsim simulate``)."""
+
+    ref: paths.Flat
+    z: Pose
+    w: jnp.ndarray
+
+
+def cast(p: Params, dtype) -> Params:
+    return Params(*(jnp.asarray(leaf, dtype) for leaf in p))
+
+
+def init(static: Static, p: Params, keys) -> State:
+    """Initial state (SPEC §3) of a block; ``keys`` are the trials' noise keys, shape [B]."""
+    dtype = jnp.dtype(static.dtype)
+    shape = jnp.shape(keys)
+    ref = paths.reference(static.trajectory, p, jnp.zeros((), dtype))
+    theta_r = paths.heading(ref)
+    full = lambda a: jnp.broadcast_to(jnp.asarray(a, dtype), shape)  # noqa: E731
+    q = Pose(full(ref.x + p.e0_x), full(ref.y + p.e0_y),
+             full(theta_r + jnp.deg2rad(p.e0_theta_deg)))
+    # z(0) = q(−τ) + n_0 = q(0) + n_0 (constant history); q̂(0) = z(0) + ê
+    n0 = _noise(keys, 0, p, dtype)
+    qh = Pose(q.x + n0.x + p.eh0_x, q.y + n0.y + p.eh0_y,
+              q.theta + n0.theta + jnp.deg2rad(p.eh0_theta_deg))
+    slots = static.slots
+    lines = Lines(Pose(*(delay_line.filled(slots, c) for c in q)),
+                  Pose(*(delay_line.filled(slots, c) for c in qh)),
+                  delay_line.filled(slots, full(0)))  # w = 0 before t = 0
+    tau_hat = full(jnp.where(p.tau_known != 0, p.tau, p.tau_hat0))
+    est = EstimatorState(tau_hat, full(0), full(q.theta + n0.theta), full(0))  # d0 = z_θ(0)
+    return State(jnp.zeros((), jnp.int32), q, qh, full(paths.speed(ref)), est, lines,
+                 jnp.ones(shape, bool), metrics.init(shape, dtype))
+
+
+def _noise(keys, k, p: Params, dtype) -> Pose:
+    t = dtype.type
+    return Pose(*(noise.clipped_normal(keys, k, c, p.noise_std, p.noise_bound, t)
+                  for c in range(noise.CHANNELS)))
+
+
+def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]:
+    """One closed-loop step of a block. Pure; never raises; diverged trials stay frozen."""
+    dtype = jnp.dtype(static.dtype)
+    k, dt = s.k, p.dt
+    t = k * dt
+    ref = paths.reference(static.trajectory, p, t)
+
+    # 1. delayed, noisy measurement (7)
+    lq = Pose(*(delay_line.write(line, k, c) for line, c in zip(s.lines.q, s.q)))
+    tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
+    n = _noise(keys, k, p, dtype)
+    z = Pose(*(delay_line.read(line, k, tau_whole, tau_frac) + nc for line, nc in zip(lq, n)))
+
+    # 2. controller on the estimated pose (19)
+    lqh = Pose(*(delay_line.write(line, k, c) for line, c in zip(s.lines.qh, s.qh)))
+    cos_h, sin_h = jnp.cos(s.qh.theta), jnp.sin(s.qh.theta)
+    dv, w = flatness_controller(ref, s.qh.x, s.qh.y, s.v, cos_h, sin_h, p.k1, p.k2, p.v_min)
+
+    # 3. delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
+    lw = delay_line.write(s.lines.w, k, w)
+    est = s.est
+    hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
+    w_a = delay_line.read_at(lw, k - hat_whole)
+    w_b = delay_line.read_at(lw, k - hat_whole - 1)
+    w_c = delay_line.read_at(lw, k - hat_whole - 2)
+    w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
+    dw = (w_hat - (w_b + hat_frac * (w_c - w_b))) / dt  # w'(t − τ̂), one-step difference
+    alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
+    dw_f = est.dw_f + alpha * (dw - est.dw_f)
+    if static.w_source == "oracle":
+        w_m = delay_line.read(lw, k, tau_whole, tau_frac)  # the true w(t − τ)
+        d0, d1 = est.d0, est.d1
+    else:  # Remark 3: differentiate the noisy delayed heading
+        d0, d1 = super_twisting(est.d0, est.d1, z.theta, p.diff_lipschitz, dt)
+        w_m = est.d1
+    rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
+    tau_hat = update_tau_hat(est.tau_hat, rate, dw_f, t, p)
+
+    # 4. predictor observer (16), plant (2), compensator
+    qh_delayed = Pose(*(delay_line.read(line, k, hat_whole, hat_frac) for line in lqh))
+    dqh = predictor_observer(s.v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
+    qh = euler(s.qh, dqh, dt)
+    q = euler(s.q, unicycle(s.q, s.v, w), dt)
+    v = s.v + dt * dv
+
+    # metrics on sample k; divergence on sample k's error or a non-finite next state
+    n_k, rms_from = metrics.horizon(p)
+    pos_error = jnp.hypot(s.q.x - ref.x, s.q.y - ref.y)
+    heading_error = metrics.wrap_angle(s.q.theta - paths.heading(ref))
+    live = s.alive & (k < n_k)
+    acc = metrics.update(s.acc, k, live, pos_error, heading_error,
+                         jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, p)
+    finite = jnp.isfinite(q.x + q.y + q.theta + qh.x + qh.y + qh.theta + v + tau_hat + d1)
+    too_far = pos_error > p.diverge_pos
+    dies = live & (too_far | ~finite)
+    acc = acc._replace(div_step=jnp.where(dies, jnp.where(too_far, k, k + 1), acc.div_step))
+    keep = live & ~dies  # frozen once diverged, and past the trial's own horizon
+
+    def hold(new, old):
+        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
+
+    new = State(
+        k=k + 1,
+        q=hold(q, s.q), qh=hold(qh, s.qh), v=hold(v, s.v),
+        est=hold(EstimatorState(tau_hat, dw_f, d0, d1), est),
+        lines=Lines(lq, lqh, lw), alive=s.alive & ~dies, acc=acc,
+    )
+    return new, Observation(ref, z, w)
+
+
+def run(static: Static, p: Params, keys) -> metrics.Outcome:
+    """Run a block for static.n_steps steps; returns the per-trial outcome (SPEC §9)."""
+    p = cast(p, static.dtype)
+    s0 = init(static, p, keys)
+
+    def body(s, _):
+        return step(static, p, keys, s)[0], None
+
+    s, _ = lax.scan(body, s0, None, length=static.n_steps)
+    return metrics.finalize(s.acc, s.est.tau_hat, p)

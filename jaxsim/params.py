@@ -1,0 +1,319 @@
+"""The parameter namespace (SPEC §10): names, units, defaults, allowed ranges, validation.
+
+One flat namespace serves study files, ``--set key=value`` and HDF5 attributes. Every numeric
+parameter is a *traced* leaf of :class:`Params`, so a sweep over any of them compiles once; the
+few that change the compiled program (path kind, measurement source, dtype) are *static* and
+live in :class:`Static`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+from .errors import JaxsimError
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One parameter: default, unit, meaning, and the allowed range or choices."""
+
+    default: Any
+    unit: str
+    doc: str
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False  # lo itself not allowed
+    choices: tuple[str, ...] = ()
+    integer: bool = False
+    allow_inf: bool = False  # +inf means "none" (e.g. no clipping)
+
+    @property
+    def is_choice(self) -> bool:
+        return bool(self.choices)
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lo = "(" if self.lo_open else "["
+        kind = "an integer" if self.integer else "a number"
+        hi = "]" if self.allow_inf or self.hi != math.inf else ")"
+        return f"{kind} in {lo}{_fmt(self.lo)}, {_fmt(self.hi)}{hi}"
+
+
+def _fmt(x: float) -> str:
+    return "inf" if x == math.inf else "-inf" if x == -math.inf else f"{x:g}"
+
+
+PAPER_NOISE_STD = math.sqrt(0.001)  # sigma^2 = 0.001 in the paper (Section 4)
+
+# The default G: chosen from `jaxsim reproduce` measurements on the default path with the
+# paper's noise (README, "Choosing G"); the paper does not publish its value.
+DEFAULT_G = 5e-3
+
+SPECS: dict[str, Spec] = {
+    # --- integration and horizon
+    "dt": Spec(1e-3, "s", "integration step (forward Euler)", lo=0.0, hi=0.1, lo_open=True),
+    "duration": Spec(20.0, "s", "simulated time", lo=0.0, hi=3600.0, lo_open=True),
+    # --- delay and its estimator (SPEC §3, §4)
+    "tau": Spec(0.1, "s", "true measurement delay τ", lo=0.0, hi=10.0),
+    "tau_max": Spec(0.15, "s", "known bound on the delay; τ̂ is kept in [0, tau_max]",
+                    lo=0.0, hi=10.0, lo_open=True),
+    "tau_hat0": Spec(0.04, "s", "initial delay estimate τ̂(0), in [0, tau_max]", lo=0.0, hi=10.0),
+    "tau_known": Spec(0.0, "-", "1: the observer is given the true τ (τ̂ ≡ τ, Lemma 2's "
+                      "assumption) and the estimator is off; 0: τ̂ is estimated", lo=0.0, hi=1.0),
+    "G": Spec(DEFAULT_G, "s²/rad", "sliding-mode delay-estimator gain (8), (10)", lo=0.0),
+    "hold_until": Spec(None, "s", "τ̂ is held at tau_hat0 while t < hold_until "
+                       "(default: tau_max)", lo=0.0),
+    "dw_hold": Spec(1e-3, "rad/s²", "τ̂ is held while |w'(t − τ̂)| < dw_hold (Remark 4)", lo=0.0),
+    "dw_filter": Spec(0.0, "s", "time constant of an optional low-pass on w'(t − τ̂); 0 = none",
+                      lo=0.0),
+    "w_source": Spec("oracle", "-", "where w_m(t − τ) comes from: the true delayed w, or a "
+                     "super-twisting differentiator of the noisy z_θ (Remark 3)",
+                     choices=("oracle", "differentiator")),
+    "diff_lipschitz": Spec(50.0, "rad/s²", "differentiator's bound on |θ''| = |w'| (Levant's L)",
+                           lo=0.0, lo_open=True),
+    # --- predictor observer (16)
+    "L1": Spec(10.0, "1/s", "observer gain on x", lo=0.0, hi=1e4),
+    "L2": Spec(10.0, "1/s", "observer gain on y", lo=0.0, hi=1e4),
+    "L3": Spec(10.0, "1/s", "observer gain on θ", lo=0.0, hi=1e4),
+    # --- controller (18), (19)
+    "k1": Spec(150.0, "1/s²", "controller position gain", lo=0.0, hi=1e6),
+    "k2": Spec(25.0, "1/s", "controller velocity gain", lo=0.0, hi=1e6),
+    "v_min": Spec(0.01, "m/s", "guard of the division by v in w (sign kept)", lo=0.0, lo_open=True),
+    # --- measurement noise (SPEC §3)
+    "noise_std": Spec(PAPER_NOISE_STD, "m, rad", "standard deviation σ of the measurement noise",
+                      lo=0.0, hi=10.0),
+    "noise_bound": Spec(0.02, "m, rad", "noise is clipped to [−noise_bound, noise_bound]; inf = "
+                        "no clipping", lo=0.0, allow_inf=True),
+    "seed": Spec(0, "-", "seed of the noise stream", lo=0, hi=2**32 - 1, integer=True),
+    # --- initial conditions (SPEC §3)
+    "e0_x": Spec(0.2, "m", "initial pose error x(0) − x_r(0)", lo=-100.0, hi=100.0),
+    "e0_y": Spec(0.0, "m", "initial pose error y(0) − y_r(0)", lo=-100.0, hi=100.0),
+    "e0_theta_deg": Spec(45.0, "deg", "initial heading error θ(0) − θ_r(0)", lo=-360.0, hi=360.0),
+    "eh0_x": Spec(0.0, "m", "initial estimation error x̂(0) − z_x(0)", lo=-100.0, hi=100.0),
+    "eh0_y": Spec(0.0, "m", "initial estimation error ŷ(0) − z_y(0)", lo=-100.0, hi=100.0),
+    "eh0_theta_deg": Spec(0.0, "deg", "initial estimation error θ̂(0) − z_θ(0)",
+                          lo=-360.0, hi=360.0),
+    # --- reference path (SPEC §2)
+    "trajectory": Spec("bezier", "-", "reference path", choices=("bezier", "eight", "circle")),
+    "eight_A": Spec(2.0, "m", "`eight`: x_r = A sin(ωt), y_r = (A/2) sin(2ωt)", lo=0.0, lo_open=True),
+    "eight_omega": Spec(0.25, "rad/s", "`eight`: ω", lo=0.0, lo_open=True),
+    "circle_R": Spec(1.0, "m", "`circle`: x_r = R sin(ωt), y_r = R(1 − cos(ωt))",
+                     lo=0.0, lo_open=True),
+    "circle_omega": Spec(0.3, "rad/s", "`circle`: ω", lo=0.0, lo_open=True),
+    # --- metric thresholds (SPEC §9)
+    "band_pos": Spec(0.05, "m", "position band of t_conv", lo=0.0, lo_open=True),
+    "band_theta": Spec(0.1, "rad", "heading band of t_conv", lo=0.0, lo_open=True),
+    "band_tau": Spec(0.005, "s", "band of t_tau on |τ̂ − τ|", lo=0.0, lo_open=True),
+    "diverge_pos": Spec(10.0, "m", "a position error above this is divergence", lo=0.0,
+                        lo_open=True),
+    "rms_window": Spec(2.0, "s", "rms_error is taken over the last rms_window seconds", lo=0.0,
+                       lo_open=True),
+    # --- numerics
+    "dtype": Spec("float32", "-", "floating-point type of the simulation",
+                  choices=("float32", "float64")),
+}
+
+ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
+STATIC_KEYS = ("trajectory", "w_source", "dtype")
+NON_TRACED = STATIC_KEYS + ("seed",)
+
+
+class Params(NamedTuple):
+    """Traced parameters of one trial or of a block of trials (leaves: scalars or [B] arrays).
+
+    A scalar leaf is shared by the whole block, a [B] leaf varies across it: the step
+    broadcasts either way, and shared leaves (e.g. an unswept path) are computed once per step.
+    """
+
+    dt: Any
+    duration: Any
+    tau: Any
+    tau_max: Any
+    tau_hat0: Any
+    tau_known: Any
+    G: Any
+    hold_until: Any
+    dw_hold: Any
+    dw_filter: Any
+    diff_lipschitz: Any
+    L1: Any
+    L2: Any
+    L3: Any
+    k1: Any
+    k2: Any
+    v_min: Any
+    noise_std: Any
+    noise_bound: Any
+    e0_x: Any
+    e0_y: Any
+    e0_theta_deg: Any
+    eh0_x: Any
+    eh0_y: Any
+    eh0_theta_deg: Any
+    eight_A: Any
+    eight_omega: Any
+    circle_R: Any
+    circle_omega: Any
+    band_pos: Any
+    band_theta: Any
+    band_tau: Any
+    diverge_pos: Any
+    rms_window: Any
+
+
+TRACED_KEYS = Params._fields
+assert set(TRACED_KEYS) | set(NON_TRACED) == set(SPECS), "Params and SPECS disagree"
+
+
+class Static(NamedTuple):
+    """What changes the compiled program: hashable, passed to jit as a static argument."""
+
+    trajectory: str
+    w_source: str
+    dtype: str
+    n_steps: int  # length of the time scan (the longest horizon in the block)
+    slots: int  # delay-line capacity, a power of two
+
+
+def known_keys() -> list[str]:
+    return sorted(set(SPECS) | set(ALIASES))
+
+
+def unknown_key_error(key: str, where: str) -> JaxsimError:
+    close = difflib.get_close_matches(key, known_keys(), n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    return JaxsimError(
+        f"{where}: unknown parameter {key!r}{hint} Known: {', '.join(known_keys())}"
+    )
+
+
+def parse_value(key: str, text: str, where: str = "--set") -> Any:
+    """Turn the text of ``--set key=value`` into the parameter's type (not yet range-checked)."""
+    spec = _spec(key, where)
+    if spec.is_choice:
+        return text.strip()
+    try:
+        return float(text)
+    except ValueError:
+        raise JaxsimError(
+            f"{where}: {key}={text!r} is not a number; {key} must be {spec.allowed()}"
+        ) from None
+
+
+def _spec(key: str, where: str) -> Spec:
+    name = ALIASES[key][0] if key in ALIASES else key
+    if name not in SPECS:
+        raise unknown_key_error(key, where)
+    return SPECS[name]
+
+
+def check_value(key: str, value: Any, where: str) -> Any:
+    """Validate one value against its spec; returns it normalised (float, int or str)."""
+    spec = _spec(key, where)
+    if spec.is_choice:
+        if not isinstance(value, str) or value not in spec.choices:
+            raise JaxsimError(f"{where}: {key}={value!r} is not allowed; {key} must be "
+                              f"{spec.allowed()}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise JaxsimError(f"{where}: {key}={value!r} is not a number; {key} must be "
+                          f"{spec.allowed()}")
+    x = float(value)
+    if math.isnan(x):
+        raise JaxsimError(f"{where}: {key}=nan is not allowed; {key} must be {spec.allowed()}")
+    below = x < spec.lo or (spec.lo_open and x == spec.lo)
+    if below or x > spec.hi:
+        raise JaxsimError(f"{where}: {key}={x:g} is out of range; {key} must be {spec.allowed()}")
+    if spec.integer:
+        if x != int(x):
+            raise JaxsimError(f"{where}: {key}={x:g} is not an integer; {key} must be "
+                              f"{spec.allowed()}")
+        return int(x)
+    if math.isinf(x) and not spec.allow_inf:
+        raise JaxsimError(f"{where}: {key}={x:g} is not finite; {key} must be {spec.allowed()}")
+    return x
+
+
+def expand_aliases(values: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """``L`` becomes L1, L2, L3; giving an alias and one of its members at once is refused."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if key in ALIASES:
+            for member in ALIASES[key]:
+                if member in values:
+                    raise JaxsimError(f"{where}: both {key!r} and {member!r} are given; "
+                                      f"{key} sets {', '.join(ALIASES[key])} at once")
+                out[member] = value
+        else:
+            out[key] = value
+    return out
+
+
+def resolve(values: Mapping[str, Any], where: str = "--set") -> dict[str, Any]:
+    """Defaults overlaid with ``values``, aliases expanded, every value checked.
+
+    Returns one value per name of SPECS (``hold_until`` derived from ``tau_max`` when unset).
+    """
+    given = {k: check_value(k, v, where) for k, v in expand_aliases(values, where).items()}
+    out = {k: s.default for k, s in SPECS.items()}
+    out.update(given)
+    if out["hold_until"] is None:
+        out["hold_until"] = out["tau_max"]
+    check_relations(out, where)
+    return out
+
+
+def check_relations(p: Mapping[str, Any], where: str) -> None:
+    """Conditions between parameters. Values may be scalars or arrays (a sweep's axes)."""
+    tau_hat0, tau_max = np.asarray(p["tau_hat0"]), np.asarray(p["tau_max"])
+    if np.any(tau_hat0 > tau_max):
+        raise JaxsimError(f"{where}: tau_hat0={np.max(tau_hat0):g} is above "
+                          f"tau_max={np.min(tau_max):g}; tau_hat0 must be in [0, tau_max]")
+    tau_known = np.asarray(p["tau_known"])
+    if np.any((tau_known != 0) & (tau_known != 1)):
+        raise JaxsimError(f"{where}: tau_known must be 0 or 1, not {tau_known}")
+    for key in ("duration", "tau", "tau_max"):
+        steps = np.asarray(p[key]) / np.asarray(p["dt"])
+        if np.any(steps > 5e7):
+            raise JaxsimError(f"{where}: {key}/dt = {np.max(steps):.3g} steps is more than "
+                              f"5e7; raise dt or shorten {key}")
+
+
+def n_steps(duration: Any, dt: Any) -> np.ndarray:
+    """Number of forward-Euler steps of a run (the samples t_0 .. t_{n-1} enter the metrics)."""
+    return np.maximum(np.rint(np.asarray(duration) / np.asarray(dt)).astype(np.int64), 1)
+
+
+def delay_slots(max_delay: float, min_dt: float) -> int:
+    """Delay-line capacity: the longest delay in steps plus the interpolation and w' taps,
+    rounded up to a power of two so that the ring index is a bit mask."""
+    need = int(math.ceil(max_delay / min_dt)) + 4
+    return 1 << (need - 1).bit_length()
+
+
+def static_for(p: Mapping[str, Any]) -> Static:
+    """The static configuration of a run or block from resolved (possibly array) parameters."""
+    dt = np.asarray(p["dt"], dtype=float)
+    longest = float(np.max(np.maximum(np.asarray(p["tau"]), np.asarray(p["tau_max"]))))
+    return Static(
+        trajectory=p["trajectory"], w_source=p["w_source"], dtype=p["dtype"],
+        n_steps=int(np.max(n_steps(p["duration"], dt))),
+        slots=delay_slots(longest, float(np.min(dt))),
+    )
+
+
+def markdown_table() -> str:
+    """The README's parameter table, generated from SPECS so the two cannot drift apart."""
+    rows = ["| name | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
+    for k, s in SPECS.items():
+        default = "tau_max" if k == "hold_until" else (
+            f"{s.default:.6g}" if isinstance(s.default, float) else str(s.default))
+        rows.append(f"| `{k}` | {s.unit} | {default} | {s.allowed()} | {s.doc} |")
+    rows.append("| `L` | 1/s | — | as L1 | sets L1, L2 and L3 at once |")
+    return "\n".join(rows)

@@ -1,0 +1,84 @@
+"""HDF5 files: the recorded run of ``simulate``/``reproduce`` and the maps of ``sweep``.
+
+Every file carries its provenance as root attributes: every resolved parameter under its
+SPEC §10 name, the jaxsim and jax versions, the creation time, and ``jaxsim_kind`` ("run" or
+"sweep"), by which jaxsim recognises its own files.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import h5py
+import numpy as np
+
+from .errors import JaxsimError
+
+
+def provenance(kind: str) -> dict[str, Any]:
+    import jax
+
+    from . import __version__
+
+    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": jax.__version__,
+            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+
+
+def write_attrs(obj, values: Mapping[str, Any]) -> None:
+    for k, v in values.items():
+        obj.attrs[k] = v if isinstance(v, (str, bool, int, float, np.ndarray)) else str(v)
+
+
+@contextmanager
+def atomic_create(path: Path) -> Iterator[h5py.File]:
+    """Write a new HDF5 file under a temporary name and move it into place only when
+    complete, so that no half-written file is ever left at ``path``."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".part")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        f = h5py.File(tmp, "w")
+    except OSError as e:
+        raise JaxsimError(f"{path}: cannot write here ({e.strerror or e})") from None
+    try:
+        with f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_run(path: Path, series: Mapping[str, np.ndarray], resolved: Mapping[str, Any],
+              outcome: Mapping[str, Any], every: int) -> None:
+    """The file of one recorded trial: 1-D root datasets over time, parameters as attributes."""
+    with atomic_create(path) as f:
+        for name, values in series.items():
+            f.create_dataset(name, data=np.asarray(values))
+        write_attrs(f, provenance("run"))
+        write_attrs(f, resolved)
+        f.attrs["every"] = every
+        write_attrs(f, {f"metric_{k}": v for k, v in outcome.items()})
+
+
+def open_jaxsim(path: Path, kind: str | None = None, mode: str = "r") -> h5py.File:
+    """Open a file that jaxsim wrote, or raise a one-line JaxsimError saying why not."""
+    path = Path(path)
+    if not path.exists():
+        raise JaxsimError(f"{path}: no such file")
+    if not h5py.is_hdf5(path):
+        raise JaxsimError(f"{path}: not an HDF5 file")
+    try:
+        f = h5py.File(path, mode)
+    except OSError as e:
+        raise JaxsimError(f"{path}: cannot open the HDF5 file ({e})") from None
+    found = f.attrs.get("jaxsim_kind")
+    if found is None or (kind is not None and found != kind):
+        f.close()
+        what = "a jaxsim result" if kind is None else f"a jaxsim {kind} file"
+        raise JaxsimError(f"{path}: not {what} (no jaxsim_kind={kind or 'run|sweep'} attribute)")
+    return f

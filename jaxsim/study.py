@@ -1,0 +1,198 @@
+"""Study files (TOML): a name, a seed, trials per cell, fixed ``[params]`` and a ``[grid]``.
+
+    name = "tau_L"
+    seed = 0
+    trials_per_cell = 16
+    [params]                 # SPEC §10 names, over the defaults
+    duration = 10.0
+    [grid]                   # the axes, in this order
+    tau = { start = 0.02, stop = 0.3, num = 29 }     # optionally log = true
+    L   = [2, 5, 8, 10, 12, 15, 20]
+
+Loading checks everything that can be checked without running: unknown keys (with the closest
+known one), types, empty or non-finite axes, a parameter both fixed and swept, the ranges of
+every axis value and the relations between parameters.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import params as P
+from .errors import JaxsimError
+
+TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid")
+RANGE_KEYS = ("start", "stop", "num", "log")
+MAX_AXIS = 100_000
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    seed: int
+    trials_per_cell: int
+    params: dict[str, Any]  # fixed values as given (aliases not yet expanded)
+    grid: dict[str, np.ndarray]  # axis name → values, in file order
+    description: str = ""
+    text: str = ""
+    source: str = "<study>"
+    resolved: dict[str, Any] = field(default_factory=dict)  # defaults + params, checked
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for v in self.grid.values())
+
+    @property
+    def n_cells(self) -> int:
+        return int(np.prod(self.shape, dtype=np.int64))
+
+    @property
+    def n_trials(self) -> int:
+        return self.n_cells * self.trials_per_cell
+
+
+def _close(key: str, options) -> str:
+    c = difflib.get_close_matches(key, list(options), n=1)
+    return f"; did you mean {c[0]!r}?" if c else ""
+
+
+def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Study:
+    """Read and check a study file; ``overrides`` (from ``--set``) replace ``[params]``."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise JaxsimError(f"{path}: no such study file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise JaxsimError(f"{path}: cannot read the study file ({e})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise JaxsimError(f"{path}: not valid TOML ({e})") from None
+    return from_dict(doc, text=text, source=str(path), overrides=overrides)
+
+
+def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
+              overrides: Mapping[str, Any] | None = None) -> Study:
+    for key in doc:
+        if key not in TOP_KEYS:
+            raise JaxsimError(f"{source}: unknown key {key!r}{_close(key, TOP_KEYS)} "
+                              f"Allowed: {', '.join(TOP_KEYS)}")
+    name = doc.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name or any(c in name for c in "/\\\0"):
+        raise JaxsimError(f"{source}: name={name!r} must be a non-empty string without slashes")
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        raise JaxsimError(f"{source}: description must be a string, not {description!r}")
+    seed = _integer(doc.get("seed", 0), "seed", source, 0, 2**32 - 1)
+    tpc = _integer(doc.get("trials_per_cell", 1), "trials_per_cell", source, 1, 10**7)
+    fixed = doc.get("params", {})
+    grid_doc = doc.get("grid", {})
+    for key, table in (("params", fixed), ("grid", grid_doc)):
+        if not isinstance(table, dict):
+            raise JaxsimError(f"{source}: [{key}] must be a table, not {table!r}")
+    fixed = dict(fixed)
+    if overrides:
+        fixed.update(overrides)
+    if "seed" in fixed:
+        seed = _integer(fixed.pop("seed"), "seed", source, 0, 2**32 - 1)
+    grid: dict[str, np.ndarray] = {}
+    for axis, spec in grid_doc.items():
+        if axis == "seed":
+            raise JaxsimError(f"{source}: seed cannot be an axis; trials_per_cell already "
+                              "draws independent noise realisations")
+        P._spec(axis, f"{source}: [grid]")  # unknown axis → error with suggestion
+        grid[axis] = _axis(axis, spec, source)
+    for axis in grid:
+        members = P.ALIASES.get(axis, (axis,))
+        for other in [axis, *members]:
+            if other in fixed:
+                raise JaxsimError(f"{source}: {other!r} is both in [params] and [grid]; "
+                                  f"give it in one place")
+        for other_axis in grid:
+            if other_axis != axis and other_axis in members:
+                raise JaxsimError(f"{source}: axes {axis!r} and {other_axis!r} overlap "
+                                  f"({axis} sets {', '.join(members)})")
+    n_cells = int(np.prod([len(v) for v in grid.values()], dtype=np.int64))
+    resolved = P.resolve(fixed, where=f"{source}: [params]")
+    # check relations over the whole grid (axis values broadcast against each other)
+    probe = dict(resolved)
+    for i, (axis, values) in enumerate(grid.items()):
+        if P.SPECS.get(P.ALIASES.get(axis, (axis,))[0]).is_choice:
+            continue
+        shaped = values.reshape((1,) * i + (-1,) + (1,) * (len(grid) - i - 1))
+        for member in P.ALIASES.get(axis, (axis,)):
+            probe[member] = shaped
+        if axis == "tau_max" and "hold_until" not in fixed:
+            probe["hold_until"] = shaped
+    P.check_relations(probe, f"{source}: [grid]")
+    if n_cells * tpc > 2**32:
+        raise JaxsimError(f"{source}: {n_cells} cells × {tpc} trials is more than 2^32 trials")
+    return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
+                 description=description, text=text, source=source, resolved=resolved)
+
+
+def _integer(value, key, source, lo, hi) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise JaxsimError(f"{source}: {key}={value!r} must be an integer in [{lo}, {hi}]")
+    return value
+
+
+def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
+    where = f"{source}: [grid] {axis}"
+    choice = P._spec(axis, where).is_choice
+    if isinstance(spec, dict):
+        for k in spec:
+            if k not in RANGE_KEYS:
+                raise JaxsimError(f"{where}: unknown key {k!r}{_close(k, RANGE_KEYS)} "
+                                  f"Allowed: start, stop, num, log")
+        missing = [k for k in ("start", "stop", "num") if k not in spec]
+        if missing:
+            raise JaxsimError(f"{where}: a range needs start, stop and num (missing "
+                              f"{', '.join(missing)})")
+        if choice:
+            raise JaxsimError(f"{where}: {axis} takes a list of choices, not a range")
+        num = _integer(spec["num"], f"{axis}.num", source, 1, MAX_AXIS)
+        start, stop = (_number(spec[k], f"{axis}.{k}", source) for k in ("start", "stop"))
+        log = spec.get("log", False)
+        if not isinstance(log, bool):
+            raise JaxsimError(f"{where}: log={log!r} must be true or false")
+        if log:
+            if start <= 0 or stop <= 0:
+                raise JaxsimError(f"{where}: a log range needs start > 0 and stop > 0")
+            values = np.geomspace(start, stop, num)
+        else:
+            values = np.linspace(start, stop, num)
+    elif isinstance(spec, list):
+        if not spec:
+            raise JaxsimError(f"{where}: the axis is empty; give at least one value")
+        if len(spec) > MAX_AXIS:
+            raise JaxsimError(f"{where}: {len(spec)} values is more than {MAX_AXIS}")
+        if choice:
+            values = np.array([P.check_value(axis, v, where) for v in spec], dtype=object)
+        else:
+            values = np.array([_number(v, axis, source) for v in spec], dtype=float)
+    else:
+        raise JaxsimError(f"{where}: must be a list of values or a table "
+                          f"{{start, stop, num}}, not {spec!r}")
+    if len(set(values.tolist())) != len(values):
+        raise JaxsimError(f"{where}: the axis repeats a value; each value must appear once")
+    if not choice:
+        for v in values:
+            P.check_value(axis, float(v), where)
+    return values
+
+
+def _number(value, key, source) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise JaxsimError(f"{source}: [grid] {key}={value!r} is not a number")
+    if not math.isfinite(value):
+        raise JaxsimError(f"{source}: [grid] {key}={value!r} is not finite")
+    return float(value)
