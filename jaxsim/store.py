@@ -82,3 +82,53 @@ def open_jaxsim(path: Path, kind: str | None = None, mode: str = "r") -> h5py.Fi
         what = "a jaxsim result" if kind is None else f"a jaxsim {kind} file"
         raise JaxsimError(f"{path}: not {what} (no jaxsim_kind={kind or 'run|sweep'} attribute)")
     return f
+
+
+# --- sweep files -------------------------------------------------------------------------
+# Flat at the root, readable as a labelled xarray Dataset (engine="h5netcdf"): one coordinate
+# dataset per axis (a dimension scale named as the parameter) and `trial`; per-trial
+# variables over (*axes, trial); maps and `done` over (*axes). All datasets are contiguous and
+# allocated when the file is created, so writing results later changes raw data only, never
+# the file's structure: a sweep killed at any moment leaves a readable file.
+
+PER_TRIAL_BOOL = ("stable", "diverged")
+MAPS = ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90", "t_tau_median")
+
+
+def _early(fill) -> h5py.h5p.PropDCID:
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+    dcpl.set_fill_time(h5py.h5d.FILL_TIME_ALLOC)
+    return dcpl
+
+
+def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, fields, dtype,
+                 attrs: Mapping[str, Any]) -> None:
+    """Lay out a sweep file with every dataset allocated; ``done`` all false."""
+    shape = tuple(len(v) for v in axes.values())
+    dims = tuple(axes) + ("trial",)
+    with atomic_create(path) as f:
+        scales = {}
+        for name, values in {**axes, "trial": np.arange(trials)}.items():
+            values = np.asarray(values)
+            if values.dtype.kind == "O":
+                values = values.astype(h5py.string_dtype())
+            scales[name] = f.create_dataset(name, data=values)
+            scales[name].make_scale(name)
+
+        def make(name, shp, dt, fill, dim_names):
+            d = f.create_dataset(name, shape=shp, dtype=dt, fillvalue=fill, dcpl=_early(fill))
+            for i, dn in enumerate(dim_names):
+                d.dims[i].attach_scale(scales[dn])
+            return d
+
+        for name in fields:
+            boolean = name in PER_TRIAL_BOOL
+            make(name, shape + (trials,), np.bool_ if boolean else dtype,
+                 False if boolean else np.nan, dims)
+        for name in MAPS:
+            make(name, shape, dtype, np.nan, dims[:-1])
+        make("done", shape, np.bool_, False, dims[:-1])
+        write_attrs(f, provenance("sweep"))
+        write_attrs(f, attrs)
+        f.attrs["complete"] = False
