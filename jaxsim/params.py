@@ -53,7 +53,7 @@ PAPER_NOISE_STD = math.sqrt(0.001)  # sigma^2 = 0.001 in the paper (Section 4)
 
 # The default G: chosen from `jaxsim reproduce` measurements on the default path with the
 # paper's noise (README, "Choosing G"); the paper does not publish its value.
-DEFAULT_G = 5e-3
+DEFAULT_G = 1e-2
 
 SPECS: dict[str, Spec] = {
     # --- integration and horizon

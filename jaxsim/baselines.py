@@ -1,0 +1,798 @@
+"""Hand-written reference implementations of the closed loop of :mod:`jaxsim.loop`, for
+benchmarks and cross-checks: what a careful NumPy user and a typical Numba user would write.
+
+Both compute exactly the model of :func:`jaxsim.loop.run` for ``w_source = "oracle"`` and scalar
+parameters (one value of every parameter for the whole ensemble; trials differ only by their
+noise stream): the same step order, forward Euler, ring-buffer delay lines read by linear
+interpolation with the constant pre-start histories, the same delay estimator (hold_until,
+dw_hold, projection onto [0, tau_max], dw_filter), the flatness controller with its v_min
+guard, and the metrics of :mod:`jaxsim.metrics` (divergence freezes a trial). The noise is the
+counter hash of :mod:`jaxsim.noise` (bit-identical uniforms; the inverse-CDF normal uses XLA's
+erf_inv polynomials, so normals agree to a few ulps). Results are not bit-identical to the
+JAX engine (other libm, other operation fusion), but with noise off they agree on ``stable``
+for every trial and on ``t_conv`` within one step (``tests/test_baselines.py``).
+
+- :func:`numpy_run`: a Python loop over time, NumPy-vectorised over trials, [slots, trials]
+  buffers with one shared write head.
+- :func:`numba_run`: a Numba kernel, ``prange`` over trials with the time loop inside each
+  trial (per-trial ring buffers), libm sin/cos. Compiled once per dtype and reused;
+  :func:`numba_compile` compiles ahead of timing and returns the compile time.
+
+``noise_std = 0`` switches the noise off (no samples are drawn).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import time
+from typing import Any, Mapping
+
+import numpy as np
+
+from .metrics import OUTCOME_FIELDS
+from .params import delay_slots, n_steps
+from .paths import BEZIER_CONTROL_POINTS, BEZIER_SEGMENT_TIME, BEZIER_SEGMENTS
+
+__all__ = ["HAVE_NUMBA", "OUTCOME_FIELDS", "numpy_run", "numba_run", "numba_compile",
+           "trial_keys", "uniform", "clipped_normal", "erf_inv"]
+
+HAVE_NUMBA = importlib.util.find_spec("numba") is not None
+
+TRAJECTORIES = ("bezier", "eight", "circle")
+_GOLDEN = 0x9E3779B9
+_M32 = 0xFFFFFFFF
+CHANNELS = 3
+
+# XLA's erf_inv (xla/client/lib/math.cc, ErfInv32 / ErfInv64: M. Giles, "Approximating the
+# erfinv function", GPU Computing Gems Jade, 2011), which lax.erf_inv lowers to.
+_ERFINV32_LT5 = (2.81022636e-08, 3.43273939e-07, -3.5233877e-06, -4.39150654e-06,
+                 0.00021858087, -0.00125372503, -0.00417768164, 0.246640727, 1.50140941)
+_ERFINV32_GE5 = (-0.000200214257, 0.000100950558, 0.00134934322, -0.00367342844,
+                 0.00573950773, -0.0076224613, 0.00943887047, 1.00167406, 2.83297682)
+_ERFINV64_LT6_25 = (
+    -3.6444120640178196996e-21, -1.685059138182016589e-19, 1.2858480715256400167e-18,
+    1.115787767802518096e-17, -1.333171662854620906e-16, 2.0972767875968561637e-17,
+    6.6376381343583238325e-15, -4.0545662729752068639e-14, -8.1519341976054721522e-14,
+    2.6335093153082322977e-12, -1.2975133253453532498e-11, -5.4154120542946279317e-11,
+    1.051212273321532285e-09, -4.1126339803469836976e-09, -2.9070369957882005086e-08,
+    4.2347877827932403518e-07, -1.3654692000834678645e-06, -1.3882523362786468719e-05,
+    0.0001867342080340571352, -0.00074070253416626697512, -0.0060336708714301490533,
+    0.24015818242558961693, 1.6536545626831027356)
+_ERFINV64_LT16 = (
+    2.2137376921775787049e-09, 9.0756561938885390979e-08, -2.7517406297064545428e-07,
+    1.8239629214389227755e-08, 1.5027403968909827627e-06, -4.013867526981545969e-06,
+    2.9234449089955446044e-06, 1.2475304481671778723e-05, -4.7318229009055733981e-05,
+    6.8284851459573175448e-05, 2.4031110387097893999e-05, -0.0003550375203628474796,
+    0.00095328937973738049703, -0.0016882755560235047313, 0.0024914420961078508066,
+    -0.0037512085075692412107, 0.005370914553590063617, 1.0052589676941592334,
+    3.0838856104922207635)
+_ERFINV64_GE16 = (
+    -2.7109920616438573243e-11, -2.5556418169965252055e-10, 1.5076572693500548083e-09,
+    -3.7894654401267369937e-09, 7.6157012080783393804e-09, -1.4960026627149240478e-08,
+    2.9147953450901080826e-08, -6.7711997758452339498e-08, 2.2900482228026654717e-07,
+    -9.9298272942317002539e-07, 4.5260625972231537039e-06, -1.9681778105531670567e-05,
+    7.5995277030017761139e-05, -0.00021503011930044477347, -0.00013871931833623122026,
+    1.0103004648645343977, 4.8499064014085844221)
+
+
+# --------------------------------------------------------------------------------------------
+# noise: the counter hash of jaxsim.noise, in NumPy
+
+
+def _lowbias32_int(x: int) -> int:
+    """lowbias32 on a Python int (for the per-step counters shared by all trials)."""
+    x &= _M32
+    x ^= x >> 16
+    x = (x * 0x7FEB352D) & _M32
+    x ^= x >> 15
+    x = (x * 0x846CA68B) & _M32
+    return x ^ (x >> 16)
+
+
+def _lowbias32(x: np.ndarray) -> np.ndarray:
+    """lowbias32 on a uint32 array (wrapping multiplications)."""
+    x = np.asarray(x, np.uint32)
+    x = x ^ (x >> np.uint32(16))
+    x = np.multiply(x, np.uint32(0x7FEB352D), dtype=np.uint32)
+    x = x ^ (x >> np.uint32(15))
+    x = np.multiply(x, np.uint32(0x846CA68B), dtype=np.uint32)
+    return x ^ (x >> np.uint32(16))
+
+
+def trial_keys(seed: int, trials) -> np.ndarray:
+    """jaxsim.noise.trial_key(seed, trials) in NumPy (uint32)."""
+    s = np.uint32(_lowbias32_int((int(seed) & _M32) ^ _GOLDEN))
+    return _lowbias32(s ^ _lowbias32(np.asarray(trials, np.uint32)))
+
+
+def _counters(step: int, channel: int) -> tuple[np.uint32, np.uint32]:
+    counter = (int(step) * CHANNELS + int(channel)) & _M32
+    return np.uint32(_lowbias32_int(counter)), np.uint32(_lowbias32_int(counter ^ _GOLDEN))
+
+
+def uniform(keys, step: int, channel: int, dtype) -> np.ndarray:
+    """jaxsim.noise.uniform: 24-bit uniform; bit-identical (including float32's rounding of
+    (h>>8) + 0.5, which can give exactly 1.0)."""
+    f = np.dtype(dtype).type
+    c1, c2 = _counters(step, channel)
+    h = _lowbias32(_lowbias32(np.asarray(keys, np.uint32) ^ c1) ^ c2)
+    return ((h >> np.uint32(8)).astype(f) + f(0.5)) * f(2.0**-24)
+
+
+def erf_inv(x: np.ndarray) -> np.ndarray:
+    """XLA's erf_inv (float32 or float64 by the dtype of x), vectorised."""
+    x = np.asarray(x)
+    f = x.dtype.type
+    with np.errstate(all="ignore"):
+        w = -np.log1p((-x) * x)
+        if x.dtype == np.float32:
+            lt = w < f(5.0)
+            a = np.asarray(_ERFINV32_LT5, f)
+            b = np.asarray(_ERFINV32_GE5, f)
+            ww = np.where(lt, w - f(2.5), np.sqrt(w) - f(3.0))
+            p = np.where(lt, a[0], b[0])
+            for i in range(1, 9):
+                p = np.where(lt, a[i], b[i]) + p * ww
+        else:
+            a = np.asarray(_ERFINV64_LT6_25, f)
+            b = np.asarray(_ERFINV64_LT16, f)
+            c = np.asarray(_ERFINV64_GE16, f)
+            lt6, lt16 = w < f(6.25), w < f(16.0)
+            ww = np.where(lt6, w - f(3.125), np.sqrt(w) - np.where(lt16, f(3.25), f(5.0)))
+
+            def coef(i):
+                k = a[i]
+                if i < 19:
+                    k = np.where(lt6, k, b[i])
+                if i < 17:
+                    k = np.where(lt16, k, c[i])
+                return k
+
+            p = coef(0)
+            for i in range(1, 17):
+                p = coef(i) + p * ww
+            for i in range(17, 19):
+                p = np.where(lt16, coef(i) + p * ww, p)
+            for i in range(19, 23):
+                p = np.where(lt6, coef(i) + p * ww, p)
+        r = p * x
+        return np.where(np.abs(x) == f(1.0), x * np.finfo(f).max, r)
+
+
+def clipped_normal(keys, step: int, channel: int, std, bound, dtype) -> np.ndarray:
+    """jaxsim.noise.clipped_normal in NumPy."""
+    f = np.dtype(dtype).type
+    u = uniform(keys, step, channel, f)
+    with np.errstate(all="ignore"):
+        z = f(np.sqrt(2.0)) * erf_inv(f(2.0) * u - f(1.0))
+        return np.clip(f(std) * z, -f(bound), f(bound))
+
+
+# --------------------------------------------------------------------------------------------
+# configuration shared by both baselines
+
+_FP = ("dt", "tau", "tau_max", "tau_hat0", "tau_known", "G", "hold_until", "dw_hold",
+       "dw_filter", "L1", "L2", "L3", "k1", "k2", "v_min", "noise_std", "noise_bound",
+       "e0_x", "e0_y", "e0_theta_deg", "eh0_x", "eh0_y", "eh0_theta_deg",
+       "eight_A", "eight_omega", "circle_R", "circle_omega",
+       "band_pos", "band_theta", "band_tau", "diverge_pos",
+       # derived, in the dtype:
+       "tau_frac", "alpha")
+_I = {k: i for i, k in enumerate(_FP)}
+_IP = ("n_scan", "n_k", "rms_from", "slots", "tau_whole", "traj", "noise_on")
+_J = {k: i for i, k in enumerate(_IP)}
+# indices as module constants (Numba freezes globals; it cannot type a dict)
+_F_G = _I["G"]
+_F_L1 = _I["L1"]
+_F_L2 = _I["L2"]
+_F_L3 = _I["L3"]
+_F_ALPHA = _I["alpha"]
+_F_BAND_POS = _I["band_pos"]
+_F_BAND_TAU = _I["band_tau"]
+_F_BAND_THETA = _I["band_theta"]
+_F_CIRCLE_R = _I["circle_R"]
+_F_CIRCLE_OMEGA = _I["circle_omega"]
+_F_DIVERGE_POS = _I["diverge_pos"]
+_F_DT = _I["dt"]
+_F_DW_HOLD = _I["dw_hold"]
+_F_E0_THETA_DEG = _I["e0_theta_deg"]
+_F_E0_X = _I["e0_x"]
+_F_E0_Y = _I["e0_y"]
+_F_EH0_THETA_DEG = _I["eh0_theta_deg"]
+_F_EH0_X = _I["eh0_x"]
+_F_EH0_Y = _I["eh0_y"]
+_F_EIGHT_A = _I["eight_A"]
+_F_EIGHT_OMEGA = _I["eight_omega"]
+_F_HOLD_UNTIL = _I["hold_until"]
+_F_K1 = _I["k1"]
+_F_K2 = _I["k2"]
+_F_NOISE_BOUND = _I["noise_bound"]
+_F_NOISE_STD = _I["noise_std"]
+_F_TAU = _I["tau"]
+_F_TAU_FRAC = _I["tau_frac"]
+_F_TAU_HAT0 = _I["tau_hat0"]
+_F_TAU_KNOWN = _I["tau_known"]
+_F_TAU_MAX = _I["tau_max"]
+_F_V_MIN = _I["v_min"]
+_P_N_K = _J["n_k"]
+_P_N_SCAN = _J["n_scan"]
+_P_NOISE_ON = _J["noise_on"]
+_P_RMS_FROM = _J["rms_from"]
+_P_SLOTS = _J["slots"]
+_P_TAU_WHOLE = _J["tau_whole"]
+_P_TRAJ = _J["traj"]
+
+
+def _prepare(resolved: Mapping[str, Any]) -> dict:
+    """Scalars of a run in its dtype, as jaxsim.loop.cast / metrics.horizon see them."""
+    for k, v in resolved.items():
+        if np.ndim(v) != 0:
+            raise ValueError(f"baselines take scalar parameters only; {k} has shape "
+                             f"{np.shape(v)}")
+    if resolved["w_source"] != "oracle":
+        raise NotImplementedError("baselines implement w_source='oracle' only")
+    traj = resolved["trajectory"]
+    if traj not in TRAJECTORIES:
+        raise ValueError(f"unknown trajectory {traj!r}")
+    dtype = np.dtype(resolved["dtype"])
+    if dtype not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be float32 or float64, not {dtype}")
+    f = dtype.type
+    p = {k: f(resolved[k]) for k in _FP[:-2]}
+    p["duration"], p["rms_window"] = f(resolved["duration"]), f(resolved["rms_window"])
+    # static part, as params.static_for (in float64)
+    dt64 = float(resolved["dt"])
+    n_scan = int(n_steps(resolved["duration"], dt64))
+    slots = delay_slots(max(float(resolved["tau"]), float(resolved["tau_max"])), dt64)
+    # metrics.horizon, in the dtype
+    n_k = max(int(np.rint(p["duration"] / p["dt"])), 1)
+    window = max(int(np.rint(p["rms_window"] / p["dt"])), 1)
+    rms_from = max(n_k - window, 0)
+    # the measurement delay τ/dt as whole steps + fraction (delay_line.split_delay)
+    d = p["tau"] / p["dt"]
+    fl = np.floor(d)
+    p["tau_frac"] = f(d - fl)
+    p["alpha"] = f(p["dt"] / (p["dw_filter"] + p["dt"])) if p["dw_filter"] > 0 else f(1.0)
+    ints = dict(n_scan=n_scan, n_k=n_k, rms_from=rms_from, slots=slots, tau_whole=int(fl),
+                traj=TRAJECTORIES.index(traj), noise_on=int(p["noise_std"] != 0))
+    return dict(f=f, dtype=dtype, p=p, ints=ints, trajectory=traj,
+                ctrl=np.asarray(BEZIER_CONTROL_POINTS, dtype))
+
+
+def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v, peak_w,
+                 tau_hat, dt, n_k, rms_from) -> dict[str, np.ndarray]:
+    """metrics.finalize."""
+    inf = f(np.inf)
+    diverged = div_step >= 0
+
+    def settle(last):
+        t = np.where(last < 0, f(0), (last + 1).astype(f) * dt)
+        return np.where(diverged | (last >= n_k - 1), inf, t).astype(f)
+
+    t_conv = settle(last_out)
+    rms = np.sqrt(sum_sq / f(n_k - rms_from))
+    return dict(
+        stable=~diverged & np.isfinite(t_conv),
+        diverged=diverged,
+        t_conv=t_conv,
+        t_tau=settle(last_tau_out),
+        t_div=np.where(diverged, div_step.astype(f) * dt, inf).astype(f),
+        rms_error=np.where(diverged, inf, rms).astype(f),
+        peak_error=peak_error.astype(f),
+        final_tau_hat=tau_hat.astype(f),
+        peak_v=peak_v.astype(f),
+        peak_w=peak_w.astype(f),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# (a) NumPy: Python time loop, vectorised over trials
+
+
+def _reference_np(cfg, t):
+    """paths.reference at the scalar time t (dtype scalars), same operation order."""
+    f, p = cfg["f"], cfg["p"]
+    kind = cfg["trajectory"]
+    if kind == "eight":
+        A, w = p["eight_A"], p["eight_omega"]
+        wt, w2t = w * t, (f(2) * w) * t
+        s, c, s2, c2 = np.sin(wt), np.cos(wt), np.sin(w2t), np.cos(w2t)
+        ww = w * w
+        return (A * s, (A * w) * c, ((-A) * ww) * s,
+                (A / f(2)) * s2, (A * w) * c2, ((f(-2) * A) * ww) * s2)
+    if kind == "circle":
+        R, w = p["circle_R"], p["circle_omega"]
+        s, c = np.sin(w * t), np.cos(w * t)
+        ww = w * w
+        return (R * s, (R * w) * c, ((-R) * ww) * s,
+                R * (f(1) - c), (R * w) * s, (R * ww) * c)
+    P = cfg["ctrl"]
+    s = t / f(BEZIER_SEGMENT_TIME)
+    fl = np.floor(s)
+    u = s - fl
+    i = int(fl) % BEZIER_SEGMENTS
+    pts = [P[(i + j) % BEZIER_SEGMENTS] for j in range(4)]
+    um = f(1) - u
+    u2 = u * u
+    u3 = u * u2
+    b = ((um * (um * um)) / f(6), ((f(3) * u3 - f(6) * u2) + f(4)) / f(6),
+         (((f(-3) * u3 + f(3) * u2) + f(3) * u) + f(1)) / f(6), u3 / f(6))
+    db = ((-(um * um)) / f(2), (f(3) * u2 - f(4) * u) / f(2),
+          ((f(-3) * u2 + f(2) * u) + f(1)) / f(2), u2 / f(2))
+    ddb = (um, f(3) * u - f(2), f(1) - f(3) * u, u)
+    T = BEZIER_SEGMENT_TIME
+
+    def comb(wts, axis, scale):
+        acc = wts[0] * pts[0][axis]
+        for wj, pj in zip(wts[1:], pts[1:]):
+            acc = acc + wj * pj[axis]
+        return acc * f(scale)
+
+    return (comb(b, 0, 1.0), comb(db, 0, 1 / T), comb(ddb, 0, 1 / T**2),
+            comb(b, 1, 1.0), comb(db, 1, 1 / T), comb(ddb, 1, 1 / T**2))
+
+
+def _hypot_np(a, b, f):
+    """jnp.hypot's formula: max · sqrt(1 + (min/max)²)."""
+    a, b = np.abs(a), np.abs(b)
+    hi, lo = np.maximum(a, b), np.minimum(a, b)
+    safe = np.where(hi == 0, f(1), hi)
+    r = np.where(hi == 0, hi, hi * np.sqrt(f(1) + np.square(lo / safe)))
+    return np.where(np.isposinf(a) | np.isposinf(b), f(np.inf), r)
+
+
+def _wrap_np(a, f):
+    """metrics.wrap_angle: remainder(a + π, 2π) − π (numpy's remainder = jnp.remainder)."""
+    return np.remainder(a + f(np.pi), f(2 * np.pi)) - f(np.pi)
+
+
+def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """The closed loop of jaxsim.loop.run for ``n_trials`` trials, NumPy-vectorised over
+    trials; returns arrays keyed by :data:`jaxsim.metrics.OUTCOME_FIELDS`."""
+    cfg = _prepare(resolved)
+    f, p, I = cfg["f"], cfg["p"], cfg["ints"]
+    n = int(n_trials)
+    slots, mask = I["slots"], I["slots"] - 1
+    tw, tf = I["tau_whole"], p["tau_frac"]
+    dt = p["dt"]
+    noise_on = bool(I["noise_on"])
+    keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
+    std, bound = p["noise_std"], p["noise_bound"]
+    deg = f(np.pi / 180)
+
+    def noise(k):
+        if not noise_on:
+            return (f(0),) * 3
+        return tuple(clipped_normal(keys, k, c, std, bound, f) for c in range(CHANNELS))
+
+    # init (loop.init)
+    rx, rdx, rddx, ry, rdy, rddy = _reference_np(cfg, f(0))
+    th_r = np.arctan2(rdy, rdx)
+    full = lambda a: np.full(n, a, f)  # noqa: E731
+    qx, qy, qt = full(rx + p["e0_x"]), full(ry + p["e0_y"]), full(th_r + p["e0_theta_deg"] * deg)
+    n0 = noise(0)
+    qhx = (qx + n0[0]) + p["eh0_x"]
+    qhy = (qy + n0[1]) + p["eh0_y"]
+    qht = (qt + n0[2]) + p["eh0_theta_deg"] * deg
+    qhx, qhy, qht = (np.broadcast_to(a, (n,)).astype(f) for a in (qhx, qhy, qht))
+    lines = np.empty((7, slots, n), f)  # q.x, q.y, q.θ, q̂.x, q̂.y, q̂.θ, w
+    for c, a in enumerate((qx, qy, qt, qhx, qhy, qht)):
+        lines[c] = a
+    lines[6] = 0  # w = 0 before t = 0
+    tau_hat = full(p["tau"] if p["tau_known"] != 0 else p["tau_hat0"])
+    dw_f = full(0)
+    v = full(np.sqrt(rdx * rdx + rdy * rdy))
+    alive = np.ones(n, bool)
+    last_out = np.full(n, -1, np.int64)
+    last_tau_out = np.full(n, -1, np.int64)
+    div_step = np.full(n, -1, np.int64)
+    peak_error, sum_sq, peak_v, peak_w = full(0), full(0), full(0), full(0)
+    ar = np.arange(n)
+    G, L1, L2, L3, k1, k2 = p["G"], p["L1"], p["L2"], p["L3"], p["k1"], p["k2"]
+    v_min, alpha, tau, tau_max = p["v_min"], p["alpha"], p["tau"], p["tau_max"]
+    zero = f(0)
+
+    with np.errstate(all="ignore"):
+        for k in range(I["n_scan"]):
+            t = f(k) * dt
+            rx, rdx, rddx, ry, rdy, rddy = _reference_np(cfg, t)
+            j = k & mask
+            # 1. measurement
+            lines[0, j], lines[1, j], lines[2, j] = qx, qy, qt
+            ia, ib = (k - tw) & mask, (k - tw - 1) & mask
+            nx, ny, nt = noise(k)
+            a, b = lines[0:3, ia], lines[0:3, ib]
+            zq = a + tf * (b - a)
+            zx, zy, zt = zq[0] + nx, zq[1] + ny, zq[2] + nt
+            # 2. controller
+            lines[3, j], lines[4, j], lines[5, j] = qhx, qhy, qht
+            ch, sh = np.cos(qht), np.sin(qht)
+            u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
+            u2 = (rddy + k1 * (ry - qhy)) + k2 * (rdy - v * sh)
+            dv = u1 * ch + u2 * sh
+            vg = np.where(np.abs(v) < v_min, np.where(v < 0, -v_min, v_min), v)
+            w = (u2 * ch - u1 * sh) / vg
+            # 3. delay estimator
+            lines[6, j] = w
+            hat = tau_hat / dt
+            hfl = np.floor(hat)
+            hw = hfl.astype(np.int64)
+            hf = hat - hfl
+            ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
+            w_a, w_b, w_c = lines[6, ja, ar], lines[6, jb, ar], lines[6, jc, ar]
+            w_hat = w_a + hf * (w_b - w_a)
+            dw = (w_hat - (w_b + hf * (w_c - w_b))) / dt
+            dw_f_new = dw_f + alpha * (dw - dw_f)
+            wa, wb = lines[6, ia], lines[6, ib]
+            w_m = wa + tf * (wb - wa)
+            rate = ((-G) * dw_f_new) * np.sign(w_m - w_hat)
+            held = (t < p["hold_until"]) | (np.abs(dw_f_new) < p["dw_hold"]) | (p["tau_known"] != 0)
+            tau_hat_new = np.where(held, tau_hat,
+                                   np.minimum(np.maximum(tau_hat + dt * rate, zero), tau_max))
+            # 4. observer, plant, compensator
+            a, b = lines[3:6, ja, ar], lines[3:6, jb, ar]
+            qd = a + hf * (b - a)
+            qhx_n = qhx + dt * (v * ch + L1 * (zx - qd[0]))
+            qhy_n = qhy + dt * (v * sh + L2 * (zy - qd[1]))
+            qht_n = qht + dt * (w + L3 * (zt - qd[2]))
+            qx_n = qx + dt * (v * np.cos(qt))
+            qy_n = qy + dt * (v * np.sin(qt))
+            qt_n = qt + dt * w
+            v_n = v + dt * dv
+            # metrics on sample k
+            pos = _hypot_np(qx - rx, qy - ry, f)
+            head = _wrap_np(qt - np.arctan2(rdy, rdx), f)
+            live = alive & (k < I["n_k"])
+            out = (pos > p["band_pos"]) | (np.abs(head) > p["band_theta"])
+            tau_out = np.abs(tau_hat - tau) > p["band_tau"]
+            last_out = np.where(live & out, k, last_out)
+            last_tau_out = np.where(live & tau_out, k, last_tau_out)
+            peak_error = np.where(live, np.maximum(peak_error, pos), peak_error)
+            if k >= I["rms_from"]:
+                sum_sq = np.where(live, sum_sq + pos * pos, sum_sq)
+            peak_v = np.where(live, np.maximum(peak_v, np.abs(v)), peak_v)
+            peak_w = np.where(live, np.maximum(peak_w, np.abs(w)), peak_w)
+            finite = np.isfinite(qx_n + qy_n + qt_n + qhx_n + qhy_n + qht_n + v_n + tau_hat_new
+                                 + zero)  # + d1 (= 0 for the oracle)
+            too_far = pos > p["diverge_pos"]
+            dies = live & (too_far | ~finite)
+            div_step = np.where(dies, np.where(too_far, k, k + 1), div_step)
+            keep = live & ~dies
+            qx, qy, qt = (np.where(keep, a, b) for a, b in ((qx_n, qx), (qy_n, qy), (qt_n, qt)))
+            qhx, qhy, qht = (np.where(keep, a, b)
+                             for a, b in ((qhx_n, qhx), (qhy_n, qhy), (qht_n, qht)))
+            v = np.where(keep, v_n, v)
+            tau_hat = np.where(keep, tau_hat_new, tau_hat)
+            dw_f = np.where(keep, dw_f_new, dw_f)
+            alive = alive & ~dies
+
+        return _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v,
+                            peak_w, tau_hat, dt, I["n_k"], I["rms_from"])
+
+
+# --------------------------------------------------------------------------------------------
+# (b) Numba: prange over trials, time loop inside each trial
+
+_NUMBA_KERNELS: dict[str, Any] = {}  # dtype name → compiled dispatcher (reused across calls)
+_NUMBA_COMPILE_S: dict[str, float] = {}
+
+
+def _numba():
+    try:
+        import numba
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError("numba_run needs Numba, which is not installed: pip install numba "
+                          "(or the 'bench' extra of jaxsim)") from e
+    return numba
+
+
+def _build_kernel(dtype: np.dtype):
+    """The Numba kernel for one dtype: every constant is a closure value of that dtype, so
+    the arithmetic stays in float32 (resp. float64) throughout."""
+    numba = _numba()
+    f = np.dtype(dtype).type
+    ZERO, ONE, TWO, THREE, FOUR, SIX = f(0), f(1), f(2), f(3), f(4), f(6)
+    HALF, QUARTER, M_TWO, M_THREE = f(0.5), f(0.25), f(-2), f(-3)
+    PI, TWO_PI, DEG = f(np.pi), f(2 * np.pi), f(np.pi / 180)
+    SQRT2, U_SCALE, INF, FMAX = f(np.sqrt(2.0)), f(2.0**-24), f(np.inf), np.finfo(f).max
+    SEG_T = f(BEZIER_SEGMENT_TIME)
+    NSEG = BEZIER_SEGMENTS
+    IS32 = np.dtype(dtype) == np.float32
+    E32A, E32B = np.asarray(_ERFINV32_LT5, f), np.asarray(_ERFINV32_GE5, f)
+    E64A, E64B = np.asarray(_ERFINV64_LT6_25, f), np.asarray(_ERFINV64_LT16, f)
+    E64C = np.asarray(_ERFINV64_GE16, f)
+    E5, E2_5, E6_25, E3_125, E16, E3_25, E5_0 = (f(5.0), f(2.5), f(6.25), f(3.125), f(16.0),
+                                                  f(3.25), f(5.0))
+    U32 = np.uint64(0xFFFFFFFF)
+    GOLD = np.uint64(_GOLDEN)
+    H1, H2 = np.uint64(0x7FEB352D), np.uint64(0x846CA68B)
+    S8, S15, S16, CH = np.uint64(8), np.uint64(15), np.uint64(16), np.uint64(CHANNELS)
+    njit = numba.njit
+
+    @njit
+    def lowbias32(x):
+        x = x ^ (x >> S16)
+        x = (x * H1) & U32
+        x = x ^ (x >> S15)
+        x = (x * H2) & U32
+        return x ^ (x >> S16)
+
+    @njit
+    def erf_inv(x):
+        w = -math.log1p((-x) * x)
+        if IS32:
+            if w < E5:
+                w = w - E2_5
+                p = E32A[0]
+                for i in range(1, 9):
+                    p = E32A[i] + p * w
+            else:
+                w = math.sqrt(w) - THREE
+                p = E32B[0]
+                for i in range(1, 9):
+                    p = E32B[i] + p * w
+        else:
+            if w < E6_25:
+                w = w - E3_125
+                p = E64A[0]
+                for i in range(1, 23):
+                    p = E64A[i] + p * w
+            elif w < E16:
+                w = math.sqrt(w) - E3_25
+                p = E64B[0]
+                for i in range(1, 19):
+                    p = E64B[i] + p * w
+            else:
+                w = math.sqrt(w) - E5_0
+                p = E64C[0]
+                for i in range(1, 17):
+                    p = E64C[i] + p * w
+        if abs(x) == ONE:
+            return x * FMAX
+        return p * x
+
+    @njit
+    def normal(key, step, channel, std, bound):
+        counter = (np.uint64(step) * CH + np.uint64(channel)) & U32
+        c1 = lowbias32(counter)
+        c2 = lowbias32(counter ^ GOLD)
+        h = lowbias32(lowbias32(key ^ c1) ^ c2)
+        u = (f(h >> S8) + HALF) * U_SCALE
+        z = SQRT2 * erf_inv(TWO * u - ONE)
+        return min(max(std * z, -bound), bound)
+
+    @njit
+    def sign(x):
+        if x > ZERO:
+            return ONE
+        if x < ZERO:
+            return -ONE
+        return x  # 0 or nan, as jnp.sign
+
+    @njit
+    def hypot(a, b):
+        a, b = abs(a), abs(b)
+        hi, lo = max(a, b), min(a, b)
+        if a == INF or b == INF:
+            return INF
+        if hi == ZERO:
+            return hi
+        r = lo / hi
+        return hi * math.sqrt(ONE + r * r)
+
+    @njit
+    def wrap(a):
+        x = a + PI
+        r = np.fmod(x, TWO_PI)
+        if r != ZERO and r < ZERO:
+            r = r + TWO_PI
+        return r - PI
+
+    @njit
+    def reference(traj, t, fp, P):
+        if traj == 1:  # eight
+            A, w = fp[_F_EIGHT_A], fp[_F_EIGHT_OMEGA]
+            wt, w2t = w * t, (TWO * w) * t
+            s, c, s2, c2 = math.sin(wt), math.cos(wt), math.sin(w2t), math.cos(w2t)
+            ww = w * w
+            return (A * s, (A * w) * c, ((-A) * ww) * s,
+                    (A / TWO) * s2, (A * w) * c2, ((M_TWO * A) * ww) * s2)
+        if traj == 2:  # circle
+            R, w = fp[_F_CIRCLE_R], fp[_F_CIRCLE_OMEGA]
+            s, c = math.sin(w * t), math.cos(w * t)
+            ww = w * w
+            return (R * s, (R * w) * c, ((-R) * ww) * s,
+                    R * (ONE - c), (R * w) * s, (R * ww) * c)
+        s = t / SEG_T
+        fl = np.floor(s)
+        u = s - fl
+        i = int(fl) % NSEG
+        i0, i1, i2, i3 = i, (i + 1) % NSEG, (i + 2) % NSEG, (i + 3) % NSEG
+        um = ONE - u
+        u2 = u * u
+        u3 = u * u2
+        b0, b1 = (um * (um * um)) / SIX, ((THREE * u3 - SIX * u2) + FOUR) / SIX
+        b2, b3 = (((M_THREE * u3 + THREE * u2) + THREE * u) + ONE) / SIX, u3 / SIX
+        d0, d1 = (-(um * um)) / TWO, (THREE * u2 - FOUR * u) / TWO
+        d2, d3 = ((M_THREE * u2 + TWO * u) + ONE) / TWO, u2 / TWO
+        e0, e1, e2, e3 = um, THREE * u - TWO, ONE - THREE * u, u
+        xs = (P[i0, 0], P[i1, 0], P[i2, 0], P[i3, 0])
+        ys = (P[i0, 1], P[i1, 1], P[i2, 1], P[i3, 1])
+        return ((((b0 * xs[0] + b1 * xs[1]) + b2 * xs[2]) + b3 * xs[3]),
+                (((d0 * xs[0] + d1 * xs[1]) + d2 * xs[2]) + d3 * xs[3]) * HALF,
+                (((e0 * xs[0] + e1 * xs[1]) + e2 * xs[2]) + e3 * xs[3]) * QUARTER,
+                (((b0 * ys[0] + b1 * ys[1]) + b2 * ys[2]) + b3 * ys[3]),
+                (((d0 * ys[0] + d1 * ys[1]) + d2 * ys[2]) + d3 * ys[3]) * HALF,
+                (((e0 * ys[0] + e1 * ys[1]) + e2 * ys[2]) + e3 * ys[3]) * QUARTER)
+
+    @njit(parallel=True, fastmath=False, cache=False)
+    def kernel(fp, ip, P, keys, tmpl, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
+               o_peak_v, o_peak_w, o_tau_hat):
+        n = keys.shape[0]
+        n_scan, n_k, rms_from = ip[_P_N_SCAN], ip[_P_N_K], ip[_P_RMS_FROM]
+        mask = ip[_P_SLOTS] - 1
+        tw, traj, noise_on = ip[_P_TAU_WHOLE], ip[_P_TRAJ], ip[_P_NOISE_ON] != 0
+        slots = ip[_P_SLOTS]
+        dt, tf = fp[_F_DT], fp[_F_TAU_FRAC]
+        tau, tau_max = fp[_F_TAU], fp[_F_TAU_MAX]
+        G, alpha = fp[_F_G], fp[_F_ALPHA]
+        hold_until, dw_hold = fp[_F_HOLD_UNTIL], fp[_F_DW_HOLD]
+        tau_known = fp[_F_TAU_KNOWN] != ZERO
+        L1, L2, L3 = fp[_F_L1], fp[_F_L2], fp[_F_L3]
+        k1, k2, v_min = fp[_F_K1], fp[_F_K2], fp[_F_V_MIN]
+        std, bound = fp[_F_NOISE_STD], fp[_F_NOISE_BOUND]
+        band_pos, band_theta = fp[_F_BAND_POS], fp[_F_BAND_THETA]
+        band_tau, diverge_pos = fp[_F_BAND_TAU], fp[_F_DIVERGE_POS]
+        for i in numba.prange(n):
+            key = np.uint64(keys[i])
+            buf = np.empty_like(tmpl)  # 7 ring buffers: q.x, q.y, q.θ, q̂.x, q̂.y, q̂.θ, w
+            rx, rdx, rddx, ry, rdy, rddy = reference(traj, ZERO, fp, P)
+            qx = rx + fp[_F_E0_X]
+            qy = ry + fp[_F_E0_Y]
+            qt = math.atan2(rdy, rdx) + fp[_F_E0_THETA_DEG] * DEG
+            n0x, n0y, n0t = ZERO, ZERO, ZERO
+            if noise_on:
+                n0x = normal(key, 0, 0, std, bound)
+                n0y = normal(key, 0, 1, std, bound)
+                n0t = normal(key, 0, 2, std, bound)
+            qhx = (qx + n0x) + fp[_F_EH0_X]
+            qhy = (qy + n0y) + fp[_F_EH0_Y]
+            qht = (qt + n0t) + fp[_F_EH0_THETA_DEG] * DEG
+            for s in range(slots):
+                buf[0, s], buf[1, s], buf[2, s] = qx, qy, qt
+                buf[3, s], buf[4, s], buf[5, s] = qhx, qhy, qht
+                buf[6, s] = ZERO
+            tau_hat = tau if tau_known else fp[_F_TAU_HAT0]
+            dw_f = ZERO
+            v = math.sqrt(rdx * rdx + rdy * rdy)
+            last_out, last_tau, div_step = -1, -1, -1
+            peak_e, sum_sq, peak_v, peak_w = ZERO, ZERO, ZERO, ZERO
+            for k in range(n_scan):
+                if k >= n_k:
+                    break
+                t = f(k) * dt
+                rx, rdx, rddx, ry, rdy, rddy = reference(traj, t, fp, P)
+                j = k & mask
+                # 1. measurement
+                buf[0, j], buf[1, j], buf[2, j] = qx, qy, qt
+                ia, ib = (k - tw) & mask, (k - tw - 1) & mask
+                zx = buf[0, ia] + tf * (buf[0, ib] - buf[0, ia])
+                zy = buf[1, ia] + tf * (buf[1, ib] - buf[1, ia])
+                zt = buf[2, ia] + tf * (buf[2, ib] - buf[2, ia])
+                if noise_on:
+                    zx = zx + normal(key, k, 0, std, bound)
+                    zy = zy + normal(key, k, 1, std, bound)
+                    zt = zt + normal(key, k, 2, std, bound)
+                # 2. controller
+                buf[3, j], buf[4, j], buf[5, j] = qhx, qhy, qht
+                ch, sh = math.cos(qht), math.sin(qht)
+                u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
+                u2 = (rddy + k1 * (ry - qhy)) + k2 * (rdy - v * sh)
+                dv = u1 * ch + u2 * sh
+                vg = v
+                if abs(v) < v_min:
+                    vg = -v_min if v < ZERO else v_min
+                w = (u2 * ch - u1 * sh) / vg
+                # 3. delay estimator
+                buf[6, j] = w
+                hat = tau_hat / dt
+                hfl = np.floor(hat)
+                hw = int(hfl)
+                hf = hat - hfl
+                ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
+                w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
+                w_hat = w_a + hf * (w_b - w_a)
+                dw = (w_hat - (w_b + hf * (w_c - w_b))) / dt
+                dw_f_new = dw_f + alpha * (dw - dw_f)
+                w_m = buf[6, ia] + tf * (buf[6, ib] - buf[6, ia])
+                rate = ((-G) * dw_f_new) * sign(w_m - w_hat)
+                tau_hat_new = tau_hat
+                if not (t < hold_until or abs(dw_f_new) < dw_hold or tau_known):
+                    tau_hat_new = min(max(tau_hat + dt * rate, ZERO), tau_max)
+                # 4. observer, plant, compensator
+                qdx = buf[3, ja] + hf * (buf[3, jb] - buf[3, ja])
+                qdy = buf[4, ja] + hf * (buf[4, jb] - buf[4, ja])
+                qdt = buf[5, ja] + hf * (buf[5, jb] - buf[5, ja])
+                qhx_n = qhx + dt * (v * ch + L1 * (zx - qdx))
+                qhy_n = qhy + dt * (v * sh + L2 * (zy - qdy))
+                qht_n = qht + dt * (w + L3 * (zt - qdt))
+                qx_n = qx + dt * (v * math.cos(qt))
+                qy_n = qy + dt * (v * math.sin(qt))
+                qt_n = qt + dt * w
+                v_n = v + dt * dv
+                # metrics on sample k
+                pos = hypot(qx - rx, qy - ry)
+                head = wrap(qt - math.atan2(rdy, rdx))
+                if pos > band_pos or abs(head) > band_theta:
+                    last_out = k
+                if abs(tau_hat - tau) > band_tau:
+                    last_tau = k
+                if not pos <= peak_e:  # jnp.maximum (nan propagates)
+                    peak_e = pos
+                if k >= rms_from:
+                    sum_sq = sum_sq + pos * pos
+                if not abs(v) <= peak_v:
+                    peak_v = abs(v)
+                if not abs(w) <= peak_w:
+                    peak_w = abs(w)
+                total = ((((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
+                         + tau_hat_new) + ZERO)
+                too_far = pos > diverge_pos
+                if too_far or not math.isfinite(total):
+                    div_step = k if too_far else k + 1
+                    break  # frozen: nothing of this trial changes any more
+                qx, qy, qt, qhx, qhy, qht = qx_n, qy_n, qt_n, qhx_n, qhy_n, qht_n
+                v, tau_hat, dw_f = v_n, tau_hat_new, dw_f_new
+            o_last_out[i], o_last_tau[i], o_div[i] = last_out, last_tau, div_step
+            o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
+            o_tau_hat[i] = tau_hat
+
+    return kernel
+
+
+def _kernel(dtype) -> Any:
+    name = np.dtype(dtype).name
+    if name not in _NUMBA_KERNELS:
+        _NUMBA_KERNELS[name] = _build_kernel(np.dtype(dtype))
+    return _NUMBA_KERNELS[name]
+
+
+def _numba_call(kernel, cfg, n: int, seed: int):
+    f, p, I = cfg["f"], cfg["p"], cfg["ints"]
+    fp = np.array([p[k] for k in _FP], cfg["dtype"])
+    ip = np.array([I[k] for k in _IP], np.int64)
+    keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
+    tmpl = np.empty((7, I["slots"]), cfg["dtype"])
+    ints = [np.empty(n, np.int64) for _ in range(3)]
+    flts = [np.empty(n, cfg["dtype"]) for _ in range(5)]
+    kernel(fp, ip, cfg["ctrl"], keys, tmpl, *ints, *flts)
+    return ints, flts
+
+
+def numba_compile(dtype="float32") -> float:
+    """Build and compile the Numba kernel for ``dtype`` (once per process); returns the
+    seconds this call spent (0.0 when it was already compiled)."""
+    name = np.dtype(dtype).name
+    if name in _NUMBA_COMPILE_S and name in _NUMBA_KERNELS:
+        return 0.0
+    from .params import resolve
+
+    t0 = time.perf_counter()
+    kernel = _kernel(dtype)
+    cfg = _prepare(resolve({"duration": 0.002, "dtype": name}))
+    _numba_call(kernel, cfg, 1, 0)
+    _NUMBA_COMPILE_S[name] = time.perf_counter() - t0
+    return _NUMBA_COMPILE_S[name]
+
+
+def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """The closed loop of jaxsim.loop.run for ``n_trials`` trials in a Numba kernel (prange
+    over trials); returns arrays keyed by :data:`jaxsim.metrics.OUTCOME_FIELDS`. The first
+    call per dtype compiles (see :func:`numba_compile`)."""
+    cfg = _prepare(resolved)
+    numba_compile(cfg["dtype"])
+    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat) = _numba_call(
+        _kernel(cfg["dtype"]), cfg, int(n_trials), seed)
+    return _finalize_np(cfg["f"], last_out, last_tau, div_step, peak_e, sum_sq, peak_v, peak_w,
+                        tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"])

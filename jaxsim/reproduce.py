@@ -1,0 +1,135 @@
+"""``jaxsim reproduce``: the paper's scenario (Section 4), its data, the figures that answer the
+paper's Figs. 3–10, and the measured outcomes beside the published ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import params, simulate, store, summary
+
+PUBLISHED = {
+    "t_tau": "about 0.25 s (Figs. 9–10)",
+    "rms_error": "tends to zero despite the noise (Figs. 4–5)",
+    "stable": "yes: the robot tracks the path (Fig. 3)",
+}
+
+
+def main(out_dir: Path, overrides: Mapping[str, Any]) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    resolved = params.resolve(overrides)
+    every = max(1, round(0.002 / resolved["dt"]))  # 2 ms: fine enough for the 1 s zoom
+    outcome, series = simulate.simulate(resolved, every)
+    out_dir = Path(out_dir)
+    store.write_run(out_dir / "paper.h5", series, resolved, outcome, every)
+    written = [out_dir / "paper.h5"]
+    for name, draw in FIGURES.items():
+        fig = draw(series, resolved)
+        path = out_dir / f"{name}.png"
+        fig.savefig(path, dpi=110)
+        written.append(path)
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+    print(report(outcome, resolved))
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def report(outcome: Mapping[str, Any], resolved: Mapping[str, Any]) -> str:
+    rows = [("τ̂ settles within ±%g ms of τ after" % (resolved["band_tau"] * 1e3),
+             f"{summary._fmt(outcome['t_tau'])} s", PUBLISHED["t_tau"]),
+            (f"RMS position error, last {resolved['rms_window']:g} s",
+             f"{outcome['rms_error'] * 1e3:.2f} mm", PUBLISHED["rms_error"]),
+            ("tracking error enters its band for good after",
+             f"{summary._fmt(outcome['t_conv'])} s", "—"),
+            ("final τ̂ (τ = %g s)" % resolved["tau"], f"{outcome['final_tau_hat']:.4f} s", "τ"),
+            ("stable", summary._fmt(outcome["stable"]), PUBLISHED["stable"])]
+    w = max(len(r[0]) for r in rows)
+    lines = [f"Paper scenario (Guechi et al. 2012, Section 4), G = {resolved['G']:g}, "
+             f"noise σ = {resolved['noise_std']:.4g}, {resolved['trajectory']} path",
+             f"{'':<{w}}  {'measured':>10}   paper"]
+    lines += [f"{a:<{w}}  {b:>10}   {c}" for a, b, c in rows]
+    return "\n".join(lines)
+
+
+def _errors(s):
+    from .metrics import wrap_angle
+
+    return (s["x"] - s["x_ref"], s["y"] - s["y_ref"],
+            np.asarray(wrap_angle(s["theta"] - s["theta_ref"])))
+
+
+def fig_paths(s, p):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    ax.plot(s["x_ref"], s["y_ref"], "k--", lw=1.2, label="reference $(x_r, y_r)$")
+    ax.plot(s["x"], s["y"], color="#0072B2", lw=1.2, label="robot $(x, y)$")
+    ax.plot(s["x_hat"], s["y_hat"], color="#E69F00", lw=0.8, alpha=0.8,
+            label=r"estimate $(\hat x, \hat y)$")
+    ax.plot(s["x"][0], s["y"][0], "o", color="#0072B2", label="start")
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal",
+           title="Paths (paper Fig. 3): reference, robot, estimate")
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def fig_tracking(s, p):
+    import matplotlib.pyplot as plt
+
+    ex, ey, eth = _errors(s)
+    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True, constrained_layout=True)
+    for ax, e, lab in zip(axs, (ex, ey, eth), ("$x - x_r$ [m]", "$y - y_r$ [m]",
+                                                r"$\theta - \theta_r$ [rad]")):
+        ax.plot(s["t"], e, color="#0072B2", lw=0.8)
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel(lab)
+    axs[0].set_title("Tracking errors (paper Figs. 4–5)")
+    axs[-1].set_xlabel("t [s]")
+    return fig
+
+
+def fig_velocities(s, p):
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(2, 2, figsize=(9, 5.5), sharex=True, constrained_layout=True)
+    for col, (a, ar, unit) in enumerate((("v", "v_ref", "m/s"), ("w", "w_ref", "rad/s"))):
+        axs[0, col].plot(s["t"], s[a], color="#0072B2", lw=0.8, label=a)
+        axs[0, col].plot(s["t"], s[ar], "k--", lw=1, label=f"{a}_r")
+        axs[0, col].set_ylabel(f"{a} [{unit}]")
+        axs[0, col].legend(fontsize=8)
+        axs[1, col].plot(s["t"], s[a] - s[ar], color="#D55E00", lw=0.8)
+        axs[1, col].set_ylabel(f"{a} − {a}_r [{unit}]")
+        axs[1, col].set_xlabel("t [s]")
+    lim = np.percentile(np.abs(s["w"] - s["w_ref"]), 99.5) * 1.5
+    axs[1, 1].set_ylim(-lim, lim)
+    axs[0, 1].set_ylim(min(s["w_ref"].min(), -lim) - 0.5, max(s["w_ref"].max(), lim) + 0.5)
+    fig.suptitle("Linear and angular velocities and their errors (paper Figs. 6–8)")
+    return fig
+
+
+def fig_tau(s, p):
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.5), constrained_layout=True)
+    for ax, t_end in zip(axs, (s["t"][-1], 1.0)):
+        m = s["t"] <= t_end
+        ax.plot(s["t"][m], s["tau_hat"][m], color="#0072B2", lw=1, label=r"$\hat\tau$")
+        ax.axhline(p["tau"], color="k", ls="--", lw=1, label=r"$\tau$")
+        ax.axhspan(p["tau"] - p["band_tau"], p["tau"] + p["band_tau"], color="0.85",
+                   label=f"±{p['band_tau'] * 1e3:g} ms band")
+        ax.set(xlabel="t [s]", ylabel="delay [s]", ylim=(0, p["tau_max"] * 1.05))
+    axs[0].set_title(r"Delay estimate $\hat\tau$ (paper Fig. 9)")
+    axs[1].set_title("First second (paper Fig. 10)")
+    axs[0].legend(fontsize=8, loc="lower right")
+    return fig
+
+
+FIGURES = {"paths": fig_paths, "tracking_errors": fig_tracking, "velocities": fig_velocities,
+           "tau_hat": fig_tau}

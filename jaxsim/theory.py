@@ -1,0 +1,403 @@
+"""Analytic results the simulator is checked against (SPEC §4, §7): pure numpy.
+
+Two stability questions of the paper reduce to closed forms.
+
+*The observer (Lemma 2).* With τ̂ = τ and no noise every estimation error of the predictor
+observer (16) obeys the scalar delay equation
+
+    e'(t) = −L e(t − τ),
+
+asymptotically stable iff 0 < Lτ < π/2. Its characteristic equation s = −L e^{−sτ} has the
+rightmost root s* = W0(−Lτ)/τ, W0 the principal branch of the Lambert W function (Hayes 1950;
+Asl & Ulsoy 2003; that W0 gives the *rightmost* root: Shinozaki & Mori 2006). The simulator
+integrates with forward Euler at step dt, and for a delay of N = τ/dt whole steps the error
+obeys the difference equation
+
+    e_{k+1} = e_k − L·dt·e_{k−N},        characteristic polynomial z^{N+1} − z^N + L·dt,
+
+stable iff 0 < L·dt < 2 sin(π/(4N + 2)) (Levin & May 1976), i.e.
+(Lτ)_crit = 2N sin(π/(4N + 2)) → π/2 as N → ∞ (1.4946 at N = 10, 1.5630 at N = 100).
+
+*The delay estimator (Lemma 1).* The sliding-mode estimator (8), (10) converges in finite time
+when ρ1 ≤ |w'| ≤ ρ2 and G > 2ρ2/ρ1².
+
+Fractional delays. The simulator reads its delay lines by linear interpolation between whole
+steps (:func:`jaxsim.delay_line.read`). With N = n + f (n whole, 0 ≤ f < 1) and τ̂ = τ, both
+z(t − τ) and x̂(t − τ̂) are read with the same weights, so the error obeys exactly
+
+    e_{k+1} = e_k − a·[(1 − f)·e_{k−n} + f·e_{k−n−1}],      a = L·dt,
+
+with characteristic polynomial z^{n+2} − z^{n+1} + a(1 − f)z + a f (for f = 0 it is
+z·(z^{n+1} − z^n + a): the extra root z = 0 is harmless). :func:`discrete_roots`,
+:func:`discrete_rate`, :func:`euler_boundary_LT` and :func:`euler_boundary_L` all use this
+polynomial, so they are exact for the simulated scheme at any N ≥ 0; for whole N the boundary
+is Levin & May's closed form.
+
+References
+----------
+.. [1] E.-H. Guechi, J. Lauber, M. Dambrine, M. Defoort, "Output feedback controller design of
+   a unicycle-type mobile robot with delayed measurements", IET Control Theory & Applications
+   6(5):726–733, 2012, doi:10.1049/iet-cta.2010.0591.
+.. [2] N. D. Hayes, "Roots of the transcendental equation associated with a certain
+   difference-differential equation", J. London Math. Soc. 25:226–232, 1950.
+.. [3] F. M. Asl, A. G. Ulsoy, "Analysis of a system of linear delay differential equations",
+   J. Dynamic Systems, Measurement and Control 125(2):215–223, 2003.
+.. [4] H. Shinozaki, T. Mori, "Robust stability analysis of linear time-delay systems by
+   Lambert W function: some extreme point results", Automatica 42(10):1791–1799, 2006.
+.. [5] S. A. Levin, R. M. May, "A note on difference-delay equations", Theoretical Population
+   Biology 9(2):178–187, 1976.
+.. [6] R. M. Corless, G. H. Gonnet, D. E. G. Hare, D. J. Jeffrey, D. E. Knuth, "On the Lambert
+   W function", Advances in Computational Mathematics 5:329–359, 1996.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+__all__ = [
+    "lambert_w0", "rightmost_root", "decay_rate", "continuous_boundary", "discrete_roots",
+    "discrete_rate", "euler_rate_first_order", "euler_boundary_LT", "euler_boundary_L",
+    "lemma1_bound", "PathRho", "path_rho",
+]
+
+_INV_E = math.exp(-1.0)
+_HALLEY_MAX_ITER = 64
+
+
+# --------------------------------------------------------------------------- Lambert W
+def _w0_initial(x: np.ndarray) -> np.ndarray:
+    """Starting values for Halley's iteration on the principal branch.
+
+    The regions are those of scipy.special.lambertw (Corless et al. 1996): the branch-point
+    series near −1/e, log(1 + x) around 0, and the asymptotic log x − log log x elsewhere
+    (complex logarithms, so that real x < −1/e starts off the real axis).
+    """
+    w = np.empty_like(x)
+    # near the branch point −1/e: the series in p = sqrt(2(e·x + 1)) (Corless et al. (4.22))
+    near = np.abs(x + _INV_E) < 0.3
+    p = np.sqrt(2.0 * (math.e * x[near] + 1.0))
+    w[near] = -1.0 + p * (1.0 + p * (-1.0 / 3.0 + p * (11.0 / 72.0 + p * (-43.0 / 540.0))))
+    re, im = x.real, np.abs(x.imag)
+    mid = ~near & (re > -1.0) & (re < 1.5) & (im < 1.0) & (re > -2.5 * im - 0.2)
+    w[mid] = np.log1p(x[mid])
+    far = ~near & ~mid
+    l1 = np.log(x[far])
+    w[far] = l1 - np.log(l1)
+    return w
+
+
+def lambert_w0(x: Any) -> np.ndarray:
+    """Principal branch W0 of the Lambert W function, w·e^w = x.
+
+    Parameters
+    ----------
+    x : array_like
+        Real (or complex) arguments. For real x ≥ −1/e the result is real (returned with a zero
+        imaginary part); for real x < −1/e it is the complex value on the upper side of the
+        branch cut (Im w ∈ (0, π)), as ``scipy.special.lambertw(x, 0)`` returns.
+
+    Returns
+    -------
+    numpy.ndarray of complex128, the shape of ``x``.
+
+    Notes
+    -----
+    Halley's iteration on f(w) = w e^w − x (Corless et al. 1996, (5.9)), vectorised over the
+    array, from a branch-point series near −1/e, log(1 + x) near 0 and the asymptotic series
+    elsewhere; it stops when a step is below 4·eps·(1 + |w|). Near the branch point W
+    has a square-root singularity: the result is then only as accurate as the argument allows,
+    about eps/sqrt(2|e·x + 1|) in absolute terms. For Lτ > 1/e the rightmost root of
+    s = −L e^{−sτ} is complex, hence the complex arithmetic throughout.
+    """
+    x = np.asarray(x)
+    z = x.astype(np.complex128) if not np.iscomplexobj(x) else x.astype(np.complex128)
+    flat = z.ravel()
+    w = _w0_initial(flat)
+    active = np.ones(flat.shape, bool)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for _ in range(_HALLEY_MAX_ITER):
+            if not active.any():
+                break
+            wa, xa = w[active], flat[active]
+            ew = np.exp(wa)
+            f = wa * ew - xa
+            wp1 = wa + 1.0
+            step = f / (ew * wp1 - (wa + 2.0) * f / (2.0 * wp1))
+            step = np.where(f == 0, 0.0, step)  # exact hit (e.g. x = 0, or x = −1/e at w = −1)
+            ok = np.isfinite(step)
+            new = np.where(ok, wa - step, wa)
+            done = ~ok | (np.abs(step) <= 4 * np.finfo(float).eps * (1.0 + np.abs(new)))
+            w[active] = new
+            idx = np.flatnonzero(active)
+            active[idx[done]] = False
+    # x exactly at the branch point: W0(−1/e) = −1
+    w = np.where(flat == -_INV_E, -1.0 + 0j, w)
+    return w.reshape(z.shape)
+
+
+# --------------------------------------------------------------------------- continuous time
+def rightmost_root(L: Any, tau: Any) -> np.ndarray:
+    """Rightmost characteristic root s* of e'(t) = −L e(t − τ): s* = W0(−Lτ)/τ.
+
+    Parameters
+    ----------
+    L : array_like
+        Observer gain, 1/s (L ≥ 0).
+    tau : array_like
+        Delay, s (τ ≥ 0). For τ = 0 the equation is e' = −L e and s* = −L.
+
+    Returns
+    -------
+    numpy.ndarray of complex128 (broadcast shape of L and tau), in 1/s.
+
+    Notes
+    -----
+    Hayes (1950); Asl & Ulsoy (2003) for the Lambert W form; Shinozaki & Mori (2006) for the
+    principal branch being the rightmost root. For Lτ > 1/e the root is one of a complex pair
+    (the error oscillates with angular frequency |Im s*|).
+    """
+    L, tau = np.broadcast_arrays(np.asarray(L, float), np.asarray(tau, float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = lambert_w0(-L * tau) / np.where(tau > 0, tau, 1.0)
+    return np.where(tau > 0, s, -L + 0j)
+
+
+def decay_rate(L: Any, tau: Any) -> np.ndarray:
+    """Re s* = Re W0(−Lτ)/τ (1/s): negative where e' = −L e(t − τ) decays, as e^{Re s*·t}."""
+    return np.real(rightmost_root(L, tau))
+
+
+def continuous_boundary() -> float:
+    """Critical Lτ of e' = −L e(t − τ): stable iff 0 < Lτ < π/2 (Hayes 1950; Lemma 2)."""
+    return math.pi / 2
+
+
+# --------------------------------------------------------------------------- discrete time
+def _split(N: float) -> tuple[int, float]:
+    """A delay of N steps as whole steps and a fraction, snapping to a whole step within
+    1e-9 (tau/dt of a whole number of steps is rarely an exact float)."""
+    n = math.floor(N)
+    f = N - n
+    if f > 1 - 1e-9:
+        return n + 1, 0.0
+    if f < 1e-9:
+        return n, 0.0
+    return n, f
+
+
+def _char_poly(a: float, N: float) -> np.ndarray:
+    """Coefficients (highest power first) of the Euler scheme's characteristic polynomial."""
+    n, f = _split(N)
+    if f == 0.0:  # z^{n+1} − z^n + a
+        c = np.zeros(n + 2)
+        c[0], c[1] = 1.0, -1.0
+        c[-1] += a
+        return c
+    c = np.zeros(n + 3)  # z^{n+2} − z^{n+1} + a(1 − f) z + a f
+    c[0], c[1] = 1.0, -1.0
+    c[-2] += a * (1.0 - f)
+    c[-1] += a * f
+    return c
+
+
+def _polish(c: np.ndarray, z: np.ndarray, iters: int = 3) -> np.ndarray:
+    """A few Newton steps on the roots of polynomial c (companion eigenvalues lose digits)."""
+    dc = np.polyder(c)
+    for _ in range(iters):
+        d = np.polyval(dc, z)
+        step = np.where(d != 0, np.polyval(c, z) / np.where(d != 0, d, 1), 0)
+        z = z - step
+    return z
+
+
+def discrete_roots(L: float, tau: float, dt: float) -> np.ndarray:
+    """Roots of the characteristic polynomial of the simulated (forward-Euler) error recursion.
+
+    Parameters
+    ----------
+    L, tau, dt : float
+        Gain (1/s), delay (s) and step (s); the delay is N = tau/dt steps, possibly fractional
+        (then the linear-interpolation recursion of the module docstring).
+
+    Returns
+    -------
+    numpy.ndarray of complex128, sorted by decreasing modulus.
+    """
+    c = _char_poly(float(L) * float(dt), float(tau) / float(dt))
+    z = _polish(c, np.roots(c).astype(complex))
+    return z[np.argsort(-np.abs(z), kind="stable")]
+
+
+def discrete_rate(L: Any, tau: Any, dt: Any) -> np.ndarray:
+    """Growth rate per second log|z_max|/dt of the dominant root of the Euler scheme.
+
+    The exact counterpart of :func:`decay_rate` for the simulated scheme: with τ̂ = τ and no
+    noise the simulated error obeys e_{k+1} = e_k − L·dt·e_{k−N} (N = τ/dt; fractional N as in
+    the module docstring), whose modes are z^k = e^{k·log z}; the dominant one sets the rate.
+
+    Parameters
+    ----------
+    L, tau, dt : array_like
+        Broadcast together; evaluated element by element with ``numpy.roots``.
+
+    Returns
+    -------
+    numpy.ndarray of float (1/s): negative for a decaying error, positive for a growing one.
+    """
+    L, tau, dt = np.broadcast_arrays(np.asarray(L, float), np.asarray(tau, float),
+                                     np.asarray(dt, float))
+    out = np.empty(L.shape)
+    for i in np.ndindex(L.shape):
+        z = discrete_roots(L[i], tau[i], dt[i])[0]
+        out[i] = math.log(abs(z)) / dt[i]
+    return out
+
+
+def euler_rate_first_order(L: Any, tau: Any, dt: Any) -> np.ndarray:
+    """First-order (in dt) prediction of :func:`discrete_rate`: Re[s* − s*² dt / (2(1 + τ s*))].
+
+    With z = e^{σ dt}, the Euler scheme (z − 1)/dt = −L z^{−N} reads
+    σ + σ² dt/2 + O(dt²) = −L e^{−στ}; expanding about the root s* of F(s) = s + L e^{−sτ}
+    (F'(s*) = 1 + τ s*) gives σ = s* − s*² dt / (2(1 + τ s*)) + O(dt²). Linear interpolation
+    of a fractional delay changes only the O(dt²) term. Invalid near Lτ = 1/e, where s* is a
+    double root (1 + τ s* = 0).
+    """
+    s = rightmost_root(L, tau)
+    tau = np.asarray(tau, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.real(s - s * s * np.asarray(dt, float) / (2.0 * (1.0 + tau * s)))
+
+
+def _boundary_a(N: float) -> float:
+    """Critical a = L·dt of the Euler scheme with a delay of N (≥ 0) steps."""
+    n, f = _split(N)
+    if f == 0.0:
+        return 2.0 * math.sin(math.pi / (4 * n + 2))  # Levin & May (1976)
+    # D-decomposition: a root crosses the unit circle, z = e^{iω}, where
+    # a = g(ω) = z^{n+1}(1 − z) / ((1 − f) z + f) is real and positive; for small a > 0 all
+    # roots are inside (one near 1 − a, the rest near 0), so the smallest such a is the boundary.
+    def g(om):
+        z = np.exp(1j * om)
+        return z ** (n + 1) * (1 - z) / ((1 - f) * z + f)
+
+    m = 64 * (n + 2)
+    om = np.linspace(0.0, math.pi, m + 1)[1:]
+    gi = g(om)
+    cand = []
+    s = np.sign(gi.imag)
+    for j in np.flatnonzero(s[:-1] * s[1:] < 0):
+        lo, hi = om[j], om[j + 1]
+        slo = s[j]
+        for _ in range(60):  # bisection on Im g
+            mid = 0.5 * (lo + hi)
+            if np.sign(g(mid).imag) == slo:
+                lo = mid
+            else:
+                hi = mid
+        val = g(0.5 * (lo + hi))
+        if val.real > 0:
+            cand.append(val.real)
+    end = g(math.pi)  # z = −1, a real root
+    if end.real > 0 and abs(end.imag) <= 1e-12 * abs(end):
+        cand.append(end.real)
+    return float(min(cand)) if cand else math.inf
+
+
+def euler_boundary_LT(N: Any) -> np.ndarray:
+    """Critical Lτ of the forward-Euler scheme with a delay of N = τ/dt steps.
+
+    For whole N: (Lτ)_crit = 2N sin(π/(4N + 2)) (Levin & May 1976): 1.4946 at N = 10,
+    1.5630 at N = 100, π/2 − π/(4N) + O(N⁻²) for large N. For fractional N the boundary of the
+    linear-interpolation recursion (module docstring), found where a root crosses the unit
+    circle. N = 0 (no delay) gives 0: the boundary is then L·dt = 2, see :func:`euler_boundary_L`.
+
+    Parameters
+    ----------
+    N : array_like of float ≥ 0
+
+    Returns
+    -------
+    numpy.ndarray of float: stable iff 0 < L·τ < the returned value (for N > 0).
+    """
+    N = np.asarray(N, float)
+    out = np.empty(N.shape)
+    for i in np.ndindex(N.shape):
+        out[i] = N[i] * _boundary_a(N[i])
+    return out
+
+
+def euler_boundary_L(tau: Any, dt: Any) -> np.ndarray:
+    """Critical gain L (1/s) of the forward-Euler scheme for a delay ``tau`` at step ``dt``.
+
+    N = tau/dt steps, fractional N treated exactly as the simulator does (linear interpolation,
+    module docstring); stable iff 0 < L < the returned value. For tau = 0 it is 2/dt.
+    """
+    tau, dt = np.broadcast_arrays(np.asarray(tau, float), np.asarray(dt, float))
+    out = np.empty(tau.shape)
+    for i in np.ndindex(tau.shape):
+        out[i] = _boundary_a(tau[i] / dt[i]) / dt[i]
+    return out
+
+
+# --------------------------------------------------------------------------- Lemma 1
+def lemma1_bound(rho1: Any, rho2: Any) -> np.ndarray:
+    """Lemma 1's gain bound 2ρ2/ρ1² (s²/rad): finite-time convergence of τ̂ for G above it.
+
+    With σ = w(t − τ) − w(t − τ̂) and τ̂' = −G w'(t − τ̂) sign σ,
+    σσ' ≤ (2ρ2 − Gρ1²)|σ| whenever ρ1 ≤ |w'| ≤ ρ2 (SPEC §4).
+    """
+    return 2.0 * np.asarray(rho2, float) / np.asarray(rho1, float) ** 2
+
+
+class PathRho(NamedTuple):
+    """The bounds of Lemma 1 measured on a reference path."""
+
+    rho1: float  # min |w_r'| over the samples where |w_r'| > threshold, rad/s²
+    rho2: float  # max |w_r'| over the path, rad/s²
+    active_fraction: float  # fraction of the samples where |w_r'| > threshold
+
+
+def path_rho(kind: str = "bezier", params_dict: Mapping[str, Any] | None = None,
+             duration: float | None = None, dt: float = 1e-3,
+             threshold: float = 1e-3) -> PathRho:
+    """ρ1, ρ2 of Lemma 1 on the reference path, and how often |w_r'| exceeds ``threshold``.
+
+    Parameters
+    ----------
+    kind : str
+        Path kind (:data:`jaxsim.paths.KINDS`).
+    params_dict : mapping, optional
+        Parameters over the defaults (path parameters such as ``eight_A``), SPEC §10 names.
+    duration : float, optional
+        Sampled horizon, s; default one period of the bezier path (20 s), else ``duration``.
+    dt : float
+        Sampling step, s; w_r' is the central finite difference (``numpy.gradient``) of w_r.
+    threshold : float
+        Remark 4's hold threshold (rad/s²): the estimator runs only where |w'| > threshold, so
+        ρ1 is taken over those samples.
+
+    Returns
+    -------
+    PathRho (rho1 = nan where |w_r'| never exceeds the threshold, e.g. on a circle).
+
+    Notes
+    -----
+    On the default bezier path (a C² cubic B-spline) w_r' jumps at the knots, every 2 s; the
+    finite difference smears each jump over one sample.
+    """
+    from . import params as _params
+    from . import paths as _paths
+
+    r = _params.resolve(dict(params_dict or {}, trajectory=kind))
+    if duration is None:
+        duration = _paths.BEZIER_PERIOD
+    p = _params.Params(*(np.float64(r[k]) for k in _params.TRACED_KEYS))
+    t = np.arange(0.0, float(duration), float(dt))
+    w = np.asarray(_paths.yaw_rate(_paths.reference(kind, p, t)), float)
+    dw = np.abs(np.gradient(w, float(dt)))
+    active = dw > threshold
+    rho1 = float(dw[active].min()) if active.any() else math.nan
+    return PathRho(rho1=rho1, rho2=float(dw.max()), active_fraction=float(active.mean()))

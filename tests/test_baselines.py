@@ -1,0 +1,185 @@
+"""The hand-written NumPy and Numba baselines (jaxsim.baselines) against the JAX engine.
+
+Bit-equality is not asked (other libm, other operation fusion; SPEC §9). Tolerances:
+- noise off: ``stable`` and ``diverged`` identical for every trial; t_conv and t_div within one
+  step dt (a band crossing may move by one sample through last-bit differences); +inf equal.
+  On runs that converge, final τ̂ within 1e-4 s (τ̂ chatters around τ with steps of
+  G·|w'|·dt ≈ 1e-5 s; rounding shifts the chattering phase; 1e-4 is 2 % of band_tau); rms_error
+  within 2 % and peak_v / peak_w within 0.1 % (the circle, w' ≈ 0, is the least
+  well-conditioned: there the estimator's sign decisions amplify last-bit differences).
+  The unstable observer case (L = 25, Lτ = 2.5 > π/2) is chaotic: only stable / diverged /
+  t_conv (= +inf) are compared.
+- noise on (paper noise, same stream): SPEC §9 says trials may differ, so ensemble statistics:
+  stable fraction equal; median t_conv within 5·dt (the spread q90 − q50 is ≈ 20 ms); median
+  final τ̂ within 0.5 ms (a tenth of band_tau; its spread across trials is ≈ 0.25 ms).
+The noise-off float32 cases depend on a noise stream that is multiplied by 0: see
+test_known_issue_float32_uniform_can_be_one; their (seed, trials, steps) are checked to avoid
+the samples where jaxsim.noise gives u = 1.0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+from jaxsim import baselines, loop, noise, params
+
+N = 16  # trials (one LANES block); noise off makes them identical but exercises the batching
+DURATION = 3.0
+DT = 1e-3
+
+CASES = {  # name → parameter overrides (all: duration 3 s, dt 1 ms)
+    "bezier_f32": dict(),
+    "eight_eh0_f32": dict(trajectory="eight", eh0_theta_deg=5.0),
+    "circle_filter_f32": dict(trajectory="circle", tau_hat0=0.12, dw_filter=0.01),
+    "bezier_known_tau_f32": dict(tau_known=1.0, e0_y=-0.1),
+    "diverge_k1_f32": dict(k1=1e6),  # forward Euler unstable: |1 + dt·λ| > 1
+    "unstable_L25_f32": dict(L=25.0),  # Lτ > π/2: observer unstable, never converges
+    "circle_f64": dict(trajectory="circle", dtype="float64"),
+    "bezier_f64": dict(dtype="float64", e0_theta_deg=-30.0),
+}
+CHAOTIC = {"unstable_L25_f32"}
+
+
+def resolved(name: str, **extra) -> dict:
+    return params.resolve(dict(duration=DURATION, dt=DT, noise_std=0.0, **CASES[name], **extra))
+
+
+_jit_run = jax.jit(loop.run, static_argnums=0)
+_cache: dict = {}
+
+
+def jax_run(r: dict, n: int, seed: int = 0) -> dict:
+    key = (tuple(sorted((k, str(v)) for k, v in r.items())), n, seed)
+    if key not in _cache:
+        static = params.static_for(r)
+        P = params.Params(*(r[k] for k in params.TRACED_KEYS))
+        keys = noise.trial_key(seed, jnp.arange(loop.padded(n), dtype=jnp.uint32))
+        out = _jit_run(static, P, keys)
+        _cache[key] = {k: np.asarray(getattr(out, k))[:n] for k in out._fields}
+    return _cache[key]
+
+
+def no_unit_uniform(seed: int, n: int, n_steps: int) -> bool:
+    """True if no float32 uniform of these trials/steps is exactly 1.0 (see the known issue)."""
+    keys = baselines.trial_keys(seed, np.arange(n, dtype=np.uint32))
+    for c in range(noise.CHANNELS):
+        for s0 in range(0, n_steps, 4096):
+            steps = np.arange(s0, min(s0 + 4096, n_steps), dtype=np.uint32)
+            cnt = steps * np.uint32(3) + np.uint32(c)
+            c1 = baselines._lowbias32(cnt)
+            c2 = baselines._lowbias32(cnt ^ np.uint32(0x9E3779B9))
+            h = baselines._lowbias32(baselines._lowbias32(keys[:, None] ^ c1) ^ c2)
+            if np.any((h >> np.uint32(8)) == np.uint32(2**24 - 1)):  # (2^24 − 0.5) → 2^24 in f32
+                return False
+    return True
+
+
+def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
+    np.testing.assert_array_equal(got["diverged"], ref["diverged"], err_msg=name)
+    np.testing.assert_array_equal(got["stable"], ref["stable"], err_msg=name)
+    for field in ("t_conv", "t_div"):
+        a, b = got[field].astype(float), ref[field].astype(float)
+        assert np.array_equal(np.isinf(a), np.isinf(b)), (name, field, a, b)
+        fin = np.isfinite(b)
+        assert np.all(np.abs(a[fin] - b[fin]) <= dt * (1 + 1e-6)), (name, field, a, b)
+    if name in CHAOTIC:
+        return
+    np.testing.assert_allclose(got["final_tau_hat"], ref["final_tau_hat"], rtol=0, atol=1e-4,
+                               err_msg=name)
+    ok = ref["stable"]
+    np.testing.assert_allclose(got["rms_error"][ok], ref["rms_error"][ok], rtol=0.02, err_msg=name)
+    for field in ("peak_v", "peak_w", "peak_error"):
+        np.testing.assert_allclose(got[field][ok], ref[field][ok], rtol=1e-3, err_msg=name)
+
+
+def test_cases_cover_stable_and_diverged():
+    outs = {name: jax_run(resolved(name), N) for name in ("bezier_f32", "diverge_k1_f32",
+                                                          "unstable_L25_f32")}
+    assert outs["bezier_f32"]["stable"].all()
+    assert outs["diverge_k1_f32"]["diverged"].all()
+    assert not outs["unstable_L25_f32"]["stable"].any()
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_numpy_matches_jax_noise_off(name):
+    r = resolved(name)
+    assert no_unit_uniform(0, N, int(DURATION / DT))
+    got = baselines.numpy_run(r, N, seed=0)
+    assert set(got) == set(baselines.OUTCOME_FIELDS)
+    assert got["t_conv"].dtype == np.dtype(r["dtype"])
+    check_noise_off(name, got, jax_run(r, N), DT)
+
+
+def test_numba_matches_jax_noise_off():
+    pytest.importorskip("numba")
+    for dtype in ("float32", "float64"):
+        assert baselines.numba_compile(dtype) >= 0.0
+        assert baselines.numba_compile(dtype) == 0.0  # compiled once, reused
+    for name in CASES:
+        r = resolved(name)
+        got = baselines.numba_run(r, N, seed=0)
+        assert got["t_conv"].dtype == np.dtype(r["dtype"])
+        check_noise_off(name, got, jax_run(r, N), DT)
+
+
+@pytest.mark.parametrize("engine", ["numpy", "numba"])
+def test_noise_on_ensemble(engine):
+    if engine == "numba":
+        pytest.importorskip("numba")
+    run = baselines.numpy_run if engine == "numpy" else baselines.numba_run
+    n = 64
+    r = params.resolve(dict(duration=DURATION, dt=DT))  # paper noise, float32
+    ref, got = jax_run(r, n, seed=3), run(r, n, seed=3)
+    assert got["stable"].mean() == ref["stable"].mean()
+    assert ref["stable"].mean() > 0.9  # a meaningful ensemble
+    assert abs(np.median(got["t_conv"]) - np.median(ref["t_conv"])) <= 5 * DT
+    assert abs(np.median(got["final_tau_hat"]) - np.median(ref["final_tau_hat"])) <= 5e-4
+    # the noise changes the outcome: not the noise-off number for every trial
+    assert np.std(ref["final_tau_hat"]) > 0 and np.std(got["final_tau_hat"]) > 0
+
+
+def test_noise_port_bit_identical():
+    idx = np.array([0, 1, 2, 449, 1000, 2**20, 2**32 - 1], dtype=np.uint32)
+    for seed in (0, 1, 12345, 2**32 - 1):
+        kj = np.asarray(noise.trial_key(seed, jnp.asarray(idx)))
+        kn = baselines.trial_keys(seed, idx)
+        np.testing.assert_array_equal(kn, kj)
+        for step in (0, 1, 4475, 10**6, 2**31 + 5):
+            for c in range(noise.CHANNELS):
+                for dt, rtol in ((np.float32, 1e-6), (np.float64, 1e-13)):
+                    uj = np.asarray(noise.uniform(jnp.asarray(kj), step, c, dt))
+                    un = baselines.uniform(kn, step, c, dt)
+                    assert un.dtype == dt
+                    np.testing.assert_array_equal(un.view(np.uint8), uj.view(np.uint8))
+                    # the normal: XLA's erf_inv polynomials, other log1p/FMA: a few ulps
+                    nj = np.asarray(noise.clipped_normal(jnp.asarray(kj), step, c, dt(0.03),
+                                                         dt(np.inf), dt))
+                    nn = baselines.clipped_normal(kn, step, c, 0.03, np.inf, dt)
+                    fin = np.isfinite(nj)
+                    np.testing.assert_array_equal(fin, np.isfinite(nn))
+                    np.testing.assert_allclose(nn[fin], nj[fin], rtol=rtol, atol=0)
+
+
+def test_noise_port_statistics():
+    keys = baselines.trial_keys(0, np.arange(4096, dtype=np.uint32))
+    z = np.concatenate([baselines.clipped_normal(keys, s, c, 1.0, np.inf, np.float64)
+                        for s in range(8) for c in range(3)])
+    assert abs(z.mean()) < 0.02 and abs(z.std() - 1) < 0.02
+    n = np.concatenate([baselines.clipped_normal(keys, s, 0, params.PAPER_NOISE_STD, 0.02,
+                                                 np.float32) for s in range(8)])
+    assert abs(np.mean(np.abs(n) == np.float32(0.02)) - 0.528) < 0.02  # PERF-NOTES: 52.8 %
+
+
+@pytest.mark.xfail(strict=True, reason="jaxsim.noise.uniform: in float32, (h>>8) + 0.5 rounds "
+                   "to 2^24 for h>>8 = 2^24-1, so u = 1.0 and erf_inv(1) overflows: with "
+                   "noise_std = 0 the measurement is 0·inf = nan (a spurious divergence), with "
+                   "noise_bound = inf it is inf")
+def test_known_issue_float32_uniform_can_be_one():
+    key = noise.trial_key(0, jnp.uint32(449))  # seed 0, trial 449, step 4475, channel θ
+    u = float(noise.uniform(key, 4475, 2, np.float32))
+    n = float(noise.clipped_normal(key, 4475, 2, np.float32(0), np.float32(0.02), np.float32))
+    assert u < 1.0 and n == 0.0
