@@ -110,10 +110,11 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                               "draws independent noise realisations")
         P._spec(axis, f"{source}: [grid]")  # unknown axis → error with suggestion
         grid[axis] = _axis(axis, spec, source)
+    fixed_names = set(fixed) | set(P.expand_aliases(fixed, f"{source}: [params]"))
     for axis in grid:
         members = P.ALIASES.get(axis, (axis,))
         for other in [axis, *members]:
-            if other in fixed:
+            if other in fixed_names:
                 raise JaxsimError(f"{source}: {other!r} is both in [params] and [grid]; "
                                   f"give it in one place")
         for other_axis in grid:

@@ -85,7 +85,8 @@ def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
         a, b = got[field].astype(float), ref[field].astype(float)
         assert np.array_equal(np.isinf(a), np.isinf(b)), (name, field, a, b)
         fin = np.isfinite(b)
-        assert np.all(np.abs(a[fin] - b[fin]) <= dt * (1 + 1e-6)), (name, field, a, b)
+        steps = np.abs(np.rint(a[fin] / dt) - np.rint(b[fin] / dt))  # k·dt is rounded in f32
+        assert np.all(steps <= 1), (name, field, a, b)
     if name in CHAOTIC:
         return
     np.testing.assert_allclose(got["final_tau_hat"], ref["final_tau_hat"], rtol=0, atol=1e-4,

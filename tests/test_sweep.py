@@ -1,0 +1,220 @@
+"""The sweep engine: one compile, block/device invariance, streaming, resume, layout."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxsim import cli, study, sweep
+from jaxsim.metrics import OUTCOME_FIELDS
+
+STUDY = """
+name = "tiny"
+description = "a small test study"
+seed = 7
+trials_per_cell = 5
+[params]
+duration = 1.0
+[grid]
+tau = [0.05, 0.1, 0.2]
+L = [5, 10]
+"""
+
+
+@pytest.fixture
+def study_file(tmp_path):
+    p = tmp_path / "tiny.toml"
+    p.write_text(STUDY)
+    return p
+
+
+def datasets(path):
+    with h5py.File(path, "r") as f:
+        return {k: f[k][()] for k in f}
+
+
+def assert_same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def run(*args):
+    return cli.main(["sweep", *map(str, args), "--quiet"])
+
+
+def test_one_compilation_per_sweep_whatever_the_values(study_file, tmp_path):
+    sweep._compiled.cache_clear()
+    before = sweep.TRACES["count"]
+    assert run(study_file, "-o", tmp_path / "a.h5", "--block", "16") == 0  # 30 trials: 2 blocks
+    assert sweep.TRACES["count"] == before + 1
+    other = tmp_path / "other.toml"
+    other.write_text(STUDY.replace("[0.05, 0.1, 0.2]", "[0.01, 0.07, 0.13]")
+                     .replace("[5, 10]", "[3, 4]"))
+    assert run(other, "-o", tmp_path / "b.h5", "--block", "16") == 0
+    assert sweep.TRACES["count"] == before + 1  # same shapes: no new trace
+
+
+def test_results_do_not_depend_on_block_size_or_devices(study_file, tmp_path):
+    import jax
+
+    ref = tmp_path / "ref.h5"
+    assert run(study_file, "-o", ref) == 0
+    variants = [("--block", "16", "--devices", "1"), ("--block", "48", "--devices", "1")]
+    if len(jax.local_devices()) > 1:
+        variants.append(("--block", "16", "--devices", "2"))
+    for i, extra in enumerate(variants):
+        out = tmp_path / f"v{i}.h5"
+        assert run(study_file, "-o", out, *extra) == 0
+        assert_same(datasets(ref), datasets(out))
+
+
+def test_layout_reads_as_a_labelled_xarray_dataset(study_file, tmp_path):
+    xr = pytest.importorskip("xarray")
+    out = tmp_path / "x.h5"
+    assert run(study_file, "-o", out) == 0
+    ds = xr.open_dataset(out, engine="h5netcdf")
+    assert dict(ds.sizes) == {"tau": 3, "L": 2, "trial": 5}
+    np.testing.assert_allclose(ds.tau.values, [0.05, 0.1, 0.2])
+    for k in OUTCOME_FIELDS:
+        assert ds[k].dims == ("tau", "L", "trial"), k
+    for k in ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90",
+              "t_tau_median", "done"):
+        assert ds[k].dims == ("tau", "L"), k
+    assert ds.done.values.all() and bool(ds.attrs["complete"])
+    assert ds.attrs["seed"] == 7 and ds.attrs["trials_per_cell"] == 5
+    assert ds.attrs["study_text"] == STUDY and "jax_version" in ds.attrs
+    assert ds.attrs["duration"] == 1.0 and ds.attrs["band_pos"] == 0.05
+    # the maps are the statistics of the per-trial variables
+    np.testing.assert_allclose(ds.stable_fraction, ds.stable.mean("trial"))
+    # tau = 0.2 s exceeds tau_max = 0.15 s: τ̂ cannot reach it and no trial converges
+    assert (ds.stable_fraction.sel(tau=0.2) == 0).all()
+    assert (ds.stable_fraction.sel(tau=0.05) == 1).all()
+    ds.close()
+
+
+def test_interrupted_sweep_resumes_to_the_uninterrupted_result(study_file, tmp_path):
+    ref = tmp_path / "ref.h5"
+    assert run(study_file, "-o", ref) == 0
+    out = tmp_path / "part.h5"
+    pl = sweep.plan(study.load(study_file), block=16)
+    stop = sweep.Interrupt()
+    stop.requested = True  # as if Ctrl-C came during the first block
+    assert not sweep.execute(pl, out, False, 16, 1, False, stop)
+    part = datasets(out)
+    assert 0 < part["done"].sum() < part["done"].size  # some cells finished, not all
+    with h5py.File(out) as f:
+        assert not f.attrs["complete"]
+    assert run(study_file, "-o", out, "--resume") == 0
+    assert_same(datasets(ref), datasets(out))
+
+
+def _sweep_cmd(study_file, out, *extra):
+    return [sys.executable, "-m", "jaxsim", "sweep", str(study_file), "-o", str(out), "--quiet",
+            "--block", "16", "--devices", "1", *extra]
+
+
+def test_kill_9_at_random_moments_then_resume(study_file, tmp_path):
+    long = tmp_path / "long.toml"  # 60 blocks of 16 trials: a kill lands mid-sweep
+    long.write_text(STUDY.replace("trials_per_cell = 5", "trials_per_cell = 160")
+                    .replace("duration = 1.0", "duration = 2.0"))
+    ref = tmp_path / "ref.h5"
+    assert run(long, "-o", ref, "--block", "64") == 0
+    out = tmp_path / "killed.h5"
+    rng = np.random.default_rng(0)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    for attempt in range(3):
+        extra = ("--resume",) if out.exists() else ()
+        proc = subprocess.Popen(_sweep_cmd(long, out, *extra), env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 60
+        while not out.exists() and time.time() < deadline:  # wait for the sweep to start
+            time.sleep(0.05)
+        time.sleep(rng.uniform(0.0, 1.5))  # then kill at a random moment of the writing
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    extra = ("--resume",) if out.exists() else ("--overwrite",)
+    done = subprocess.run(_sweep_cmd(long, out, *extra), env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert_same(datasets(ref), datasets(out))
+
+
+def test_sigint_stops_cleanly_and_says_how_to_resume(study_file, tmp_path):
+    long = tmp_path / "long.toml"
+    long.write_text(STUDY.replace("trials_per_cell = 5", "trials_per_cell = 400")
+                    .replace("duration = 1.0", "duration = 2.0"))
+    out = tmp_path / "int.h5"
+    proc = subprocess.Popen(_sweep_cmd(long, out), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not out.exists() and time.time() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, err
+    assert "--resume" in err and "Traceback" not in err
+    with h5py.File(out) as f:  # a valid file
+        assert not f.attrs["complete"] and f["done"][()].sum() < f["done"].size
+
+
+def test_existing_output_is_never_touched_without_resume_or_overwrite(study_file, tmp_path,
+                                                                      capsys):
+    out = tmp_path / "x.h5"
+    out.write_bytes(b"precious")
+    assert run(study_file, "-o", out) == 2
+    assert out.read_bytes() == b"precious"
+    err = capsys.readouterr().err
+    assert "--resume" in err and "--overwrite" in err and len(err.strip().splitlines()) == 1
+
+
+def test_resume_refuses_a_file_of_another_study(study_file, tmp_path, capsys):
+    out = tmp_path / "x.h5"
+    assert run(study_file, "-o", out) == 0
+    before = out.read_bytes()
+    other = tmp_path / "other.toml"
+    other.write_text(STUDY.replace("seed = 7", "seed = 8"))
+    assert run(other, "-o", out, "--resume") == 2
+    assert "another study" in capsys.readouterr().err
+    assert out.read_bytes() == before
+    assert run(study_file, "-o", out, "--resume", "--set", "G=0.02") == 2  # other parameters
+
+
+def test_overwrite_replaces(study_file, tmp_path):
+    out = tmp_path / "x.h5"
+    out.write_bytes(b"old")
+    assert run(study_file, "-o", out, "--overwrite") == 0
+    assert datasets(out)["done"].all()
+
+
+def test_max_trials_refuses_up_front(study_file, tmp_path, capsys):
+    out = tmp_path / "x.h5"
+    assert run(study_file, "-o", out, "--max-trials", "10") == 2
+    assert "30 trials is more than --max-trials 10" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_static_axis_compiles_once_per_value_and_labels_strings(tmp_path):
+    p = tmp_path / "ws.toml"
+    p.write_text('name = "ws"\ntrials_per_cell = 2\n[params]\nduration = 0.5\n'
+                 '[grid]\nw_source = ["oracle", "differentiator"]\nG = [0.01, 0.02]\n')
+    out = tmp_path / "ws.h5"
+    assert run(p, "-o", out) == 0
+    d = datasets(out)
+    assert [s.decode() for s in d["w_source"]] == ["oracle", "differentiator"]
+    assert d["stable"].shape == (2, 2, 2) and d["done"].all()
+
+
+def test_progress_summary_and_info(study_file, tmp_path, capsys):
+    out = tmp_path / "x.h5"
+    assert cli.main(["sweep", str(study_file), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "stable fraction overall" in text and "tau: stable fraction < 0.5 at tau = 0.2" in text
+    assert cli.main(["info", str(out)]) == 0
+    info = capsys.readouterr().out
+    assert "axis tau: 3 values" in info and "complete" in info and "seed 7" in info
