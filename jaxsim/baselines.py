@@ -117,7 +117,7 @@ def uniform(keys, step: int, channel: int, dtype) -> np.ndarray:
     f = np.dtype(dtype).type
     c1, c2 = _counters(step, channel)
     h = _lowbias32(_lowbias32(np.asarray(keys, np.uint32) ^ c1) ^ c2)
-    return ((h >> np.uint32(8)).astype(f) + f(0.5)) * f(2.0**-24)
+    return ((h >> np.uint32(9)).astype(f) + f(0.5)) * f(2.0**-23)
 
 
 def erf_inv(x: np.ndarray) -> np.ndarray:
@@ -243,7 +243,7 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
     p["duration"], p["rms_window"] = f(resolved["duration"]), f(resolved["rms_window"])
     # static part, as params.static_for (in float64)
     dt64 = float(resolved["dt"])
-    n_scan = int(n_steps(resolved["duration"], dt64))
+    n_scan = int(n_steps(resolved["duration"], dt64, dtype.name))
     slots = delay_slots(max(float(resolved["tau"]), float(resolved["tau_max"])), dt64)
     # metrics.horizon, in the dtype
     n_k = max(int(np.rint(p["duration"] / p["dt"])), 1)
@@ -343,8 +343,8 @@ def _hypot_np(a, b, f):
 
 
 def _wrap_np(a, f):
-    """metrics.wrap_angle: remainder(a + π, 2π) − π (numpy's remainder = jnp.remainder)."""
-    return np.remainder(a + f(np.pi), f(2 * np.pi)) - f(np.pi)
+    """metrics.wrap_angle: π − remainder(π − a, 2π) (numpy's remainder = jnp.remainder)."""
+    return f(np.pi) - np.remainder(f(np.pi) - a, f(2 * np.pi))
 
 
 def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -495,7 +495,7 @@ def _build_kernel(dtype: np.dtype):
     ZERO, ONE, TWO, THREE, FOUR, SIX = f(0), f(1), f(2), f(3), f(4), f(6)
     HALF, QUARTER, M_TWO, M_THREE = f(0.5), f(0.25), f(-2), f(-3)
     PI, TWO_PI, DEG = f(np.pi), f(2 * np.pi), f(np.pi / 180)
-    SQRT2, U_SCALE, INF, FMAX = f(np.sqrt(2.0)), f(2.0**-24), f(np.inf), np.finfo(f).max
+    SQRT2, U_SCALE, INF, FMAX = f(np.sqrt(2.0)), f(2.0**-23), f(np.inf), np.finfo(f).max
     SEG_T = f(BEZIER_SEGMENT_TIME)
     NSEG = BEZIER_SEGMENTS
     IS32 = np.dtype(dtype) == np.float32
@@ -507,7 +507,7 @@ def _build_kernel(dtype: np.dtype):
     U32 = np.uint64(0xFFFFFFFF)
     GOLD = np.uint64(_GOLDEN)
     H1, H2 = np.uint64(0x7FEB352D), np.uint64(0x846CA68B)
-    S8, S15, S16, CH = np.uint64(8), np.uint64(15), np.uint64(16), np.uint64(CHANNELS)
+    S9, S15, S16, CH = np.uint64(9), np.uint64(15), np.uint64(16), np.uint64(CHANNELS)
     njit = numba.njit
 
     @njit
@@ -558,7 +558,7 @@ def _build_kernel(dtype: np.dtype):
         c1 = lowbias32(counter)
         c2 = lowbias32(counter ^ GOLD)
         h = lowbias32(lowbias32(key ^ c1) ^ c2)
-        u = (f(h >> S8) + HALF) * U_SCALE
+        u = (f(h >> S9) + HALF) * U_SCALE
         z = SQRT2 * erf_inv(TWO * u - ONE)
         return min(max(std * z, -bound), bound)
 
@@ -582,12 +582,12 @@ def _build_kernel(dtype: np.dtype):
         return hi * math.sqrt(ONE + r * r)
 
     @njit
-    def wrap(a):
-        x = a + PI
+    def wrap(a):  # π − remainder(π − a, 2π), to (−π, π]
+        x = PI - a
         r = np.fmod(x, TWO_PI)
         if r != ZERO and r < ZERO:
             r = r + TWO_PI
-        return r - PI
+        return PI - r
 
     @njit
     def reference(traj, t, fp, P):

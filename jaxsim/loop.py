@@ -137,7 +137,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
         d0, d1 = est.d0, est.d1
     else:  # Remark 3: differentiate the noisy delayed heading
         d0, d1 = super_twisting(est.d0, est.d1, z.theta, p.diff_lipschitz, dt)
-        w_m = est.d1
+        w_m = d1  # the estimate of z_θ' = w(t − τ) that includes z_θ(t_k)
     rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
     tau_hat = update_tau_hat(est.tau_hat, rate, dw_f, t, p)
 

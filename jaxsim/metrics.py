@@ -40,8 +40,8 @@ class Outcome(NamedTuple):
 
 
 def wrap_angle(a):
-    """Wrap to [−π, π) without trigonometric functions."""
-    return jnp.remainder(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+    """Wrap to (−π, π] (SPEC §6) without trigonometric functions."""
+    return jnp.pi - jnp.remainder(jnp.pi - a, 2 * jnp.pi)
 
 
 def init(shape, dtype) -> Accumulator:

@@ -37,12 +37,16 @@ def trial_key(seed, trial_index):
 
 
 def uniform(key, step, channel, dtype):
-    """U(0, 1) open interval, 24 bits, for (key, step, channel); key may be [B], step scalar."""
+    """U(0, 1), open interval, for (key, step, channel); key may be [B], step scalar.
+
+    23 bits, so that the largest value 1 − 2⁻²⁴ is exact in float32 (with 24 bits it would
+    round up to 1.0, and erf_inv(1) = inf); the same draws in float32 and float64.
+    """
     counter = jnp.asarray(step, jnp.uint32) * jnp.uint32(CHANNELS) + jnp.uint32(channel)
     c1 = lowbias32(counter)  # shared by the block
     c2 = lowbias32(counter ^ _GOLDEN)
     h = lowbias32(lowbias32(key ^ c1) ^ c2)
-    return ((h >> 8).astype(dtype) + dtype(0.5)) * dtype(2.0**-24)
+    return ((h >> 9).astype(dtype) + dtype(0.5)) * dtype(2.0**-23)
 
 
 def clipped_normal(key, step, channel, std, bound, dtype):

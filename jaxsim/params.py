@@ -285,9 +285,12 @@ def check_relations(p: Mapping[str, Any], where: str) -> None:
                               f"5e7; raise dt or shorten {key}")
 
 
-def n_steps(duration: Any, dt: Any) -> np.ndarray:
-    """Number of forward-Euler steps of a run (the samples t_0 .. t_{n-1} enter the metrics)."""
-    return np.maximum(np.rint(np.asarray(duration) / np.asarray(dt)).astype(np.int64), 1)
+def n_steps(duration: Any, dt: Any, dtype: str = "float64") -> np.ndarray:
+    """Number of forward-Euler steps of a run (the samples t_0 .. t_{n-1} enter the metrics),
+    rounded in the simulation's dtype exactly as :func:`jaxsim.metrics.horizon` does."""
+    d = np.dtype(dtype)
+    ratio = np.asarray(duration, d) / np.asarray(dt, d)
+    return np.maximum(np.rint(ratio).astype(np.int64), 1)
 
 
 def delay_slots(max_delay: float, min_dt: float) -> int:
@@ -303,7 +306,7 @@ def static_for(p: Mapping[str, Any]) -> Static:
     longest = float(np.max(np.maximum(np.asarray(p["tau"]), np.asarray(p["tau_max"]))))
     return Static(
         trajectory=p["trajectory"], w_source=p["w_source"], dtype=p["dtype"],
-        n_steps=int(np.max(n_steps(p["duration"], dt))),
+        n_steps=int(np.max(n_steps(p["duration"], dt, p["dtype"]))),
         slots=delay_slots(longest, float(np.min(dt))),
     )
 

@@ -12,9 +12,6 @@ Bit-equality is not asked (other libm, other operation fusion; SPEC §9). Tolera
 - noise on (paper noise, same stream): SPEC §9 says trials may differ, so ensemble statistics:
   stable fraction equal; median t_conv within 5·dt (the spread q90 − q50 is ≈ 20 ms); median
   final τ̂ within 0.5 ms (a tenth of band_tau; its spread across trials is ≈ 0.25 ms).
-The noise-off float32 cases depend on a noise stream that is multiplied by 0: see
-test_known_issue_float32_uniform_can_be_one; their (seed, trials, steps) are checked to avoid
-the samples where jaxsim.noise gives u = 1.0.
 """
 
 from __future__ import annotations
@@ -175,11 +172,11 @@ def test_noise_port_statistics():
     assert abs(np.mean(np.abs(n) == np.float32(0.02)) - 0.528) < 0.02  # PERF-NOTES: 52.8 %
 
 
-@pytest.mark.xfail(strict=True, reason="jaxsim.noise.uniform: in float32, (h>>8) + 0.5 rounds "
-                   "to 2^24 for h>>8 = 2^24-1, so u = 1.0 and erf_inv(1) overflows: with "
-                   "noise_std = 0 the measurement is 0·inf = nan (a spurious divergence), with "
-                   "noise_bound = inf it is inf")
-def test_known_issue_float32_uniform_can_be_one():
+def test_float32_uniform_never_reaches_one():
+    """Regression: with 24 bits, (2^24 − 1) + 0.5 rounded to 2^24 in float32, u = 1.0 and
+    erf_inv(1) = inf: 0·inf = nan with noise off (a spurious divergence at seed 0, trial 449,
+    step 4475, channel θ). With 23 bits the largest u is 1 − 2^-24, exact in float32."""
+    assert np.float32((2**23 - 1) + 0.5) * np.float32(2.0**-23) < 1.0
     key = noise.trial_key(0, jnp.uint32(449))  # seed 0, trial 449, step 4475, channel θ
     u = float(noise.uniform(key, 4475, 2, np.float32))
     n = float(noise.clipped_normal(key, 4475, 2, np.float32(0), np.float32(0.02), np.float32))

@@ -120,3 +120,19 @@ def test_tau_hat_stays_in_its_projection_interval():
 def test_differentiator_source_recovers_the_delay_without_noise():
     out = run_block(16, duration=6.0, w_source="differentiator", noise_std=0.0, G=0.02)
     assert np.all(np.abs(out["final_tau_hat"] - 0.1) < 0.005)
+
+
+def test_horizon_is_counted_alike_by_the_scan_and_the_metrics():
+    """Regression: the scan length was rounded in float64 and the metrics' n in float32; for
+    duration = 0.1435 s they differed by one step and a trial outside its band at every sample
+    was reported stable."""
+    out = run_block(16, duration=0.1435, e0_x=1.0)
+    assert not out["stable"].any() and np.all(np.isinf(out["t_conv"]))
+
+
+def test_heading_errors_wrap_to_minus_pi_pi_closed_above():
+    from jaxsim.metrics import wrap_angle
+
+    a = np.array([np.pi, -np.pi, 3 * np.pi, 0.5, -0.5, 2 * np.pi])
+    np.testing.assert_allclose(np.asarray(wrap_angle(a)), [np.pi, np.pi, np.pi, 0.5, -0.5, 0],
+                               atol=1e-12)

@@ -1,0 +1,339 @@
+"""``jaxsim plot``: stability and convergence-time maps of a sweep file.
+
+:func:`load` reads what to draw (a metric over the axes left after ``--select``) into a
+:class:`MapData`; :func:`figure` draws it and returns the matplotlib Figure (tests inspect it);
+:func:`main` writes the PNG. Colour maps are viridis/cividis (colour-blind safe); cells where no
+trial converged are hatched and labelled "never", unfinished cells are marked "unfinished".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import params as P
+from . import store, theory
+from .errors import JaxsimError
+from .metrics import OUTCOME_FIELDS
+
+MAPS = store.MAPS
+SOURCE = {"t_conv_median": "t_conv", "t_conv_p90": "t_conv", "t_tau_median": "t_tau"}
+LOG_METRICS = {"t_conv_median", "t_conv_p90", "t_tau_median", "t_conv", "t_tau", "t_div"}
+LABELS = {"stable_fraction": "stable fraction", "diverged_fraction": "diverged fraction",
+          "t_conv_median": "median convergence time t_conv [s]",
+          "t_conv_p90": "90th percentile of t_conv [s]",
+          "t_tau_median": "median delay-estimate settling time t_tau [s]"}
+DELAYS = ("tau", "tau_max")
+GAINS = ("L", "L1", "L2", "L3")
+MAX_PANELS = 12
+
+
+@dataclass
+class MapData:
+    study: str
+    metric: str
+    axes: dict[str, np.ndarray]  # the axes left to draw, in file order
+    value: np.ndarray  # (*axes): the metric (median over trials for per-trial variables)
+    lo: np.ndarray | None  # 10 % and 90 % over trials (per-trial sources), else None
+    hi: np.ndarray | None
+    done: np.ndarray  # (*axes) bool
+    fixed: dict[str, Any] = field(default_factory=dict)  # parameters ≠ default, and selections
+    dt: float | None = None
+
+
+def label(name: str) -> str:
+    if name in LABELS:
+        return LABELS[name]
+    key = P.ALIASES.get(name, (name,))[0]
+    spec = P.SPECS.get(key)
+    if spec is None:
+        return name
+    unit = f" [{spec.unit}]" if spec.unit not in ("-", "") else ""
+    return f"{name}{unit}"
+
+
+def _decode(values: np.ndarray) -> np.ndarray:
+    if values.dtype.kind in "OS":
+        return np.array([v.decode() if isinstance(v, bytes) else str(v) for v in values],
+                        dtype=object)
+    return values
+
+
+def load(path: Path, metric: str = "stable_fraction",
+         select: Mapping[str, str] | None = None) -> MapData:
+    select = dict(select or {})
+    with store.open_jaxsim(path, "sweep") as f:
+        axes = {a: _decode(f[a][()]) for a in str(f.attrs["axes"]).split(",") if a}
+        available = list(MAPS) + [k for k in OUTCOME_FIELDS]
+        if metric not in available:
+            raise JaxsimError(f"{path}: no metric {metric!r}; available: {', '.join(available)}")
+        index: list[Any] = [slice(None)] * len(axes)
+        fixed = {k: f.attrs[k] for k in P.SPECS if k in f.attrs and k != "seed"
+                 and _differs(k, f.attrs[k])}
+        for name, text in select.items():
+            if name not in axes:
+                raise JaxsimError(f"{path}: --select {name}: no such axis; axes: "
+                                  f"{', '.join(axes) or '(none)'}")
+            i = list(axes).index(name)
+            index[i] = _position(path, name, text, axes[name])
+            fixed[name] = axes[name][index[i]]
+        key = tuple(index)
+        done = f["done"][()][key].astype(bool)
+        source = metric if metric in OUTCOME_FIELDS else SOURCE.get(metric)
+        lo = hi = None
+        if metric in MAPS:
+            value = f[metric][()][key].astype(float)
+        else:
+            trials = f[metric][()][key].astype(float)
+            value = _nanquantile(trials, 0.5)
+        if source is not None and source != "stable":
+            trials = f[source][()][key].astype(float)
+            lo, hi = _nanquantile(trials, 0.1), _nanquantile(trials, 0.9)
+        dt = float(f.attrs["dt"]) if "dt" in f.attrs else None
+        name = str(f.attrs.get("study_name", Path(path).stem))
+    left = {a: v for i, (a, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
+    value = np.where(done, value, np.nan)
+    return MapData(name, metric, left, value, lo, hi, done, fixed, dt)
+
+
+def _differs(key: str, value: Any) -> bool:
+    default = P.SPECS[key].default
+    if key == "hold_until" or default is None:
+        return False
+    if isinstance(default, str):
+        return str(value) != default
+    return not math.isclose(float(value), float(default), rel_tol=1e-9)
+
+
+def _position(path, name: str, text: str, values: np.ndarray) -> int:
+    if values.dtype.kind == "O":
+        matches = [i for i, v in enumerate(values) if v == text]
+        if matches:
+            return matches[0]
+        raise JaxsimError(f"{path}: --select {name}={text}: not on the axis; values: "
+                          f"{', '.join(map(str, values))}")
+    try:
+        x = float(text)
+    except ValueError:
+        raise JaxsimError(f"{path}: --select {name}={text!r} is not a number") from None
+    i = int(np.argmin(np.abs(values - x)))
+    if not math.isclose(values[i], x, rel_tol=1e-6, abs_tol=1e-12):
+        near = sorted(np.argsort(np.abs(values - x))[:3])
+        raise JaxsimError(f"{path}: --select {name}={text}: not on the axis; nearest: "
+                          f"{', '.join(f'{values[j]:g}' for j in near)}")
+    return i
+
+
+def _nanquantile(trials: np.ndarray, q: float) -> np.ndarray:
+    """Order statistic over trials (last axis), +inf kept as "never"; NaN = not yet run."""
+    if trials.shape[-1] == 0:
+        return np.full(trials.shape[:-1], np.nan)
+    with np.errstate(invalid="ignore"):
+        out = np.nanquantile(trials, q, axis=-1, method="inverted_cdf")
+    return out
+
+
+def _edges(values: np.ndarray) -> np.ndarray:
+    """Cell edges for pcolormesh: midpoints, geometric on log-spaced axes."""
+    v = np.asarray(values, float)
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5]) if v[0] == 0 else v[0] * np.array([0.8, 1.2])
+    logish = np.all(v > 0) and len(v) > 2 and np.allclose(np.diff(np.log(v)),
+                                                            np.diff(np.log(v))[0], rtol=1e-6)
+    w = np.log(v) if logish else v
+    mid = (w[1:] + w[:-1]) / 2
+    e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    return np.exp(e) if logish else e
+
+
+def _is_log_axis(values) -> bool:
+    v = np.asarray(values)
+    if v.dtype.kind == "O" or len(v) < 3 or np.any(v <= 0):
+        return False
+    d = np.diff(np.log(v.astype(float)))
+    return bool(np.allclose(d, d[0], rtol=1e-6))
+
+
+def figure(d: MapData):
+    import matplotlib.pyplot as plt
+
+    names = list(d.axes)
+    if len(names) == 0:
+        raise JaxsimError(f"{d.study}: nothing left to draw: every axis is selected")
+    if len(names) > 3:
+        raise JaxsimError(f"{d.study}: {len(names)} axes; fix all but three with "
+                          f"--select AXIS=VALUE (axes: {', '.join(names)})")
+    if len(names) == 1:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
+        _line(ax, d)
+    else:
+        panels = [()] if len(names) == 2 else [(i,) for i in range(len(d.axes[names[2]]))]
+        if len(panels) > MAX_PANELS:
+            raise JaxsimError(f"{d.study}: {len(panels)} panels over {names[2]}; fix it with "
+                              f"--select {names[2]}=VALUE")
+        cols = min(len(panels), 3)
+        rows = -(-len(panels) // cols)
+        fig, axs = plt.subplots(rows, cols, figsize=(5.2 * cols + 1.2, 4.2 * rows),
+                                squeeze=False, constrained_layout=True)
+        for k, sub in enumerate(panels):
+            ax = axs.flat[k]
+            mesh = _heat(ax, d, sub)
+            if sub:
+                ax.set_title(f"{names[2]} = {_fmt(d.axes[names[2]][sub[0]])}", fontsize=10)
+        for ax in list(axs.flat)[len(panels):]:
+            ax.set_visible(False)
+        cb = fig.colorbar(mesh, ax=axs, shrink=0.9)
+        cb.set_label(label(d.metric))
+    fig.suptitle(_title(d), fontsize=10)
+    return fig
+
+
+def _title(d: MapData) -> str:
+    fixed = ", ".join(f"{k} = {_fmt(v)}" for k, v in d.fixed.items())
+    return f"study {d.study!r}: {LABELS.get(d.metric, d.metric)}" + (f"\n{fixed}" if fixed
+                                                                        else "")
+
+
+def _fmt(v) -> str:
+    return f"{v:g}" if isinstance(v, (float, int, np.floating, np.integer)) else str(v)
+
+
+def _heat(ax, d: MapData, sub: tuple):
+    import matplotlib.colors as mcolors
+    from matplotlib.patches import Patch
+
+    names = list(d.axes)
+    y_name, x_name = names[0], names[1]
+    z = d.value[(slice(None), slice(None)) + sub]
+    done = d.done[(slice(None), slice(None)) + sub]
+    xv, yv = d.axes[x_name], d.axes[y_name]
+    xs = np.arange(len(xv)) if xv.dtype.kind == "O" else xv.astype(float)
+    ys = np.arange(len(yv)) if yv.dtype.kind == "O" else yv.astype(float)
+    xe, ye = _edges(xs), _edges(ys)
+    log = d.metric in LOG_METRICS
+    finite = z[np.isfinite(z)]
+    if log:
+        pos = finite[finite > 0]
+        vmin, vmax = (pos.min(), pos.max()) if pos.size else (1e-2, 1.0)
+        if vmin == vmax:
+            vmin, vmax = vmin / 2, vmax * 2
+        norm = mcolors.LogNorm(vmin=vmin, vmax=vmax)
+        cmap = "cividis_r"
+    else:
+        norm = mcolors.Normalize(vmin=0, vmax=1) if "fraction" in d.metric else None
+        cmap = "viridis"
+    # on a log scale a time of 0 (settled from the start) is drawn at the bottom of the scale
+    masked = np.ma.masked_invalid(np.where(z > 0, z, vmin) if log else z)
+    mesh = ax.pcolormesh(xe, ye, masked, cmap=cmap, norm=norm, shading="flat")
+    extra = []
+    never = np.isinf(z) & done
+    if never.any():
+        ax.pcolor(xe, ye, np.ma.masked_where(~never, np.ones_like(z)), hatch="xx",
+                  cmap=mcolors.ListedColormap(["0.75"]), edgecolor="0.4", lw=0, shading="flat")
+        extra.append(Patch(facecolor="0.75", hatch="xx", edgecolor="0.4", label="never"))
+    if (~done).any():
+        ax.pcolor(xe, ye, np.ma.masked_where(done, np.ones_like(z)), hatch="..",
+                  cmap=mcolors.ListedColormap(["white"]), edgecolor="0.3", lw=0, shading="flat")
+        extra.append(Patch(facecolor="white", hatch="..", edgecolor="0.3", label="unfinished"))
+    for axis, vals, setter, scale in ((ax.xaxis, xv, ax.set_xticks, "x"),
+                                      (ax.yaxis, yv, ax.set_yticks, "y")):
+        if vals.dtype.kind == "O":
+            setter(np.arange(len(vals)), [str(v) for v in vals])
+        elif _is_log_axis(vals):
+            (ax.set_xscale if scale == "x" else ax.set_yscale)("log")
+    ax.set_xlabel(label(x_name))
+    ax.set_ylabel(label(y_name))
+    _boundaries(ax, d, x_name, y_name, xe, ye)
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
+    handles, _ = ax.get_legend_handles_labels()
+    if handles or extra:
+        ax.legend(handles=handles + extra, fontsize=7, loc="best", framealpha=0.85)
+    return mesh
+
+
+def _boundaries(ax, d: MapData, x_name: str, y_name: str, xe, ye) -> None:
+    """Lemma 2's L·τ = π/2 and the exact boundary of the forward-Euler scheme at the study's
+    dt, when one axis is a delay and the other an observer gain."""
+    pair = {x_name, y_name}
+    delay = next((a for a in DELAYS if a in pair), None)
+    gain = next((a for a in GAINS if a in pair), None)
+    if delay is None or gain is None:
+        return
+    tau_lo, tau_hi = (xe[0], xe[-1]) if x_name == delay else (ye[0], ye[-1])
+    tau = np.linspace(max(tau_lo, 1e-4), tau_hi, 400)
+    curves = [(np.pi / 2 / tau, "k-", r"$L\tau = \pi/2$ (Lemma 2)")]
+    if d.dt:
+        curves.append((theory.euler_boundary_L(tau, d.dt), "w--",
+                       f"exact boundary of forward Euler, dt = {d.dt:g} s"))
+    for L, style, text in curves:
+        if x_name == delay:
+            ax.plot(tau, L, style, lw=1.6, label=text)
+        else:
+            ax.plot(L, tau, style, lw=1.6, label=text)
+
+
+def _line(ax, d: MapData) -> None:
+    (name,) = d.axes
+    v = d.axes[name]
+    x = np.arange(len(v)) if v.dtype.kind == "O" else v.astype(float)
+    y = d.value
+    log = d.metric in LOG_METRICS
+    finite = np.isfinite(y)
+    ax.plot(x[finite], y[finite], "o-", color="#0072B2", label="median over trials"
+            if d.metric not in MAPS or d.lo is not None else d.metric)
+    if d.lo is not None:  # the band is drawn where both ends are finite
+        ok = np.isfinite(d.lo) & np.isfinite(d.hi)
+        ax.fill_between(x, np.where(ok, d.lo, np.nan), np.where(ok, d.hi, np.nan),
+                        color="#56B4E9", alpha=0.35, label="10–90 % of trials")
+    never = np.isinf(y) & d.done
+    if never.any():
+        top = np.nanmax(y[finite]) if finite.any() else 1.0
+        ax.plot(x[never], np.full(never.sum(), top), "x", color="#D55E00", ms=9,
+                label="never (no convergence)")
+    if (~d.done).any():
+        for xi in x[~d.done]:
+            ax.axvspan(xi - 0.5 * _step(x), xi + 0.5 * _step(x), color="0.9", hatch="..",
+                       label="unfinished" if xi == x[~d.done][0] else None)
+    if log:
+        ax.set_yscale("log")
+    if v.dtype.kind == "O":
+        ax.set_xticks(x, [str(s) for s in v])
+    elif _is_log_axis(v):
+        ax.set_xscale("log")
+    ax.set_xlabel(label(name))
+    ax.set_ylabel(label(d.metric))
+    ax.legend(fontsize=8)
+
+
+def _step(x) -> float:
+    return float(np.min(np.diff(x))) if len(x) > 1 else 1.0
+
+
+def default_output(path: Path, metric: str) -> Path:
+    path = Path(path)
+    suffix = "" if metric == "stable_fraction" else f"_{metric}"
+    return path.with_name(f"{path.stem}{suffix}.png")
+
+
+def main(path: Path, output: Path | None, metric: str, select: Mapping[str, str]) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = load(path, metric, select)
+    fig = figure(d)
+    out = Path(output) if output else default_output(path, metric)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=110)
+    except OSError as e:
+        raise JaxsimError(f"{out}: cannot write the figure ({e.strerror or e})") from None
+    finally:
+        plt.close(fig)
+    return out
