@@ -53,3 +53,15 @@ def read(line: jnp.ndarray, k, whole, frac) -> jnp.ndarray:
     a = read_at(line, k - whole)
     b = read_at(line, k - whole - 1)
     return a + frac * (b - a)
+
+
+def tap(line: jnp.ndarray, k, whole, current) -> jnp.ndarray:
+    """Sample k − whole of a line that holds samples up to k − 1, ``current`` being sample k."""
+    return jnp.where(whole == 0, current, read_at(line, k - whole))
+
+
+def read_before_write(line: jnp.ndarray, k, whole, frac, current) -> jnp.ndarray:
+    """:func:`read` of a line that holds samples up to k − 1, ``current`` being sample k."""
+    a = tap(line, k, whole, current)
+    b = read_at(line, k - whole - 1)
+    return a + frac * (b - a)

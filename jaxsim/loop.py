@@ -56,9 +56,10 @@ class State(NamedTuple):
     q: Pose  # true pose
     qh: Pose  # estimated pose
     v: jnp.ndarray  # compensator state: the linear velocity
+    w_prev: jnp.ndarray  # w of the previous step, not yet in the w line
     est: EstimatorState
     lines: Lines
-    alive: jnp.ndarray  # not diverged (the state of a diverged trial stays frozen)
+    alive: jnp.ndarray  # not diverged (the metrics of a diverged trial stay frozen)
     acc: metrics.Accumulator
 
 
@@ -93,8 +94,8 @@ def init(static: Static, p: Params, keys) -> State:
                   delay_line.filled(slots, full(0)))  # w = 0 before t = 0
     tau_hat = full(jnp.where(p.tau_known != 0, p.tau, p.tau_hat0))
     est = EstimatorState(tau_hat, full(0), full(q.theta + n0.theta), full(0))  # d0 = z_θ(0)
-    return State(jnp.zeros((), jnp.int32), q, qh, full(paths.speed(ref)), est, lines,
-                 jnp.ones(shape, bool), metrics.init(shape, dtype))
+    return State(jnp.zeros((), jnp.int32), q, qh, full(paths.speed(ref)), full(0), est, lines,
+                 jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype))
 
 
 def _noise(keys, k, p: Params, dtype) -> Pose:
@@ -122,10 +123,14 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     dv, w = flatness_controller(ref, s.qh.x, s.qh.y, s.v, cos_h, sin_h, p.k1, p.k2, p.v_min)
 
     # 3. delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
-    lw = delay_line.write(s.lines.w, k, w)
+    # The w line lags one step: it receives w_{k-1} (carried) first, then is read, with the
+    # fresh w_k standing in for sample k. Writing the carried value before any read is what
+    # lets XLA update the line in place (writing w_k after its reads made it copy the whole
+    # line every step: measured).
+    lw = delay_line.write(s.lines.w, k - 1, s.w_prev)
     est = s.est
     hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
-    w_a = delay_line.read_at(lw, k - hat_whole)
+    w_a = delay_line.tap(lw, k, hat_whole, w)
     w_b = delay_line.read_at(lw, k - hat_whole - 1)
     w_c = delay_line.read_at(lw, k - hat_whole - 2)
     w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
@@ -133,7 +138,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
     dw_f = est.dw_f + alpha * (dw - est.dw_f)
     if static.w_source == "oracle":
-        w_m = delay_line.read(lw, k, tau_whole, tau_frac)  # the true w(t − τ)
+        w_m = delay_line.read_before_write(lw, k, tau_whole, tau_frac, w)  # the true w(t − τ)
         d0, d1 = est.d0, est.d1
     else:  # Remark 3: differentiate the noisy delayed heading
         d0, d1 = super_twisting(est.d0, est.d1, z.theta, p.diff_lipschitz, dt)
@@ -148,26 +153,26 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     q = euler(s.q, unicycle(s.q, s.v, w), dt)
     v = s.v + dt * dv
 
-    # metrics on sample k; divergence on sample k's error or a non-finite next state
+    # Metrics and divergence look at sample k only, i.e. at the carried state: nothing here
+    # may depend on the *new* state, or XLA's CPU fusion recomputes the whole step inside
+    # every state update that depends on it (measured 7–10× slower). A trial whose state
+    # stops being finite is therefore caught one step later, at sample k + 1; from then on its
+    # metrics are frozen, and whatever its own state does stays in its own lanes.
     n_k, rms_from = metrics.horizon(p)
     pos_error = jnp.hypot(s.q.x - ref.x, s.q.y - ref.y)
     heading_error = metrics.wrap_angle(s.q.theta - paths.heading(ref))
-    live = s.alive & (k < n_k)
+    finite = jnp.isfinite(s.q.x + s.q.y + s.q.theta + s.qh.x + s.qh.y + s.qh.theta + s.v
+                          + est.tau_hat + est.d1)
+    in_run = s.alive & (k < n_k)
+    too_far = pos_error > p.diverge_pos
+    dies = in_run & (too_far | ~finite)
+    live = in_run & finite
     acc = metrics.update(s.acc, k, live, pos_error, heading_error,
                          jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, p)
-    finite = jnp.isfinite(q.x + q.y + q.theta + qh.x + qh.y + qh.theta + v + tau_hat + d1)
-    too_far = pos_error > p.diverge_pos
-    dies = live & (too_far | ~finite)
-    acc = acc._replace(div_step=jnp.where(dies, jnp.where(too_far, k, k + 1), acc.div_step))
-    keep = live & ~dies  # frozen once diverged, and past the trial's own horizon
-
-    def hold(new, old):
-        return jax.tree.map(lambda a, b: jnp.where(keep, a, b), new, old)
-
+    acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
+                       final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
-        k=k + 1,
-        q=hold(q, s.q), qh=hold(qh, s.qh), v=hold(v, s.v),
-        est=hold(EstimatorState(tau_hat, dw_f, d0, d1), est),
+        k=k + 1, q=q, qh=qh, v=v, w_prev=w, est=EstimatorState(tau_hat, dw_f, d0, d1),
         lines=Lines(lq, lqh, lw), alive=s.alive & ~dies, acc=acc,
     )
     return new, Observation(ref, z, w)
@@ -182,4 +187,4 @@ def run(static: Static, p: Params, keys) -> metrics.Outcome:
         return step(static, p, keys, s)[0], None
 
     s, _ = lax.scan(body, s0, None, length=static.n_steps)
-    return metrics.finalize(s.acc, s.est.tau_hat, p)
+    return metrics.finalize(s.acc, p)

@@ -1,8 +1,8 @@
 """Per-trial outcome metrics (SPEC §9), accumulated in the scan carry: no trajectory is kept.
 
 The samples t_k = k·dt, k = 0 … n − 1 of a run enter the metrics. A trial *diverges* when its
-position error exceeds ``diverge_pos`` or its state stops being finite; from then on its state
-is frozen and its metrics stop changing, so one bad trial never spoils its block.
+position error exceeds ``diverge_pos`` or its state stops being finite; from then on its
+metrics stop changing, so one bad trial never spoils its block (trials share no arithmetic).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ class Accumulator(NamedTuple):
     sum_sq: jnp.ndarray  # Σ e² over the rms window
     peak_v: jnp.ndarray
     peak_w: jnp.ndarray
+    final_tau_hat: jnp.ndarray  # τ̂ after the last step in which the trial was alive
 
 
 class Outcome(NamedTuple):
@@ -44,10 +45,11 @@ def wrap_angle(a):
     return jnp.pi - jnp.remainder(jnp.pi - a, 2 * jnp.pi)
 
 
-def init(shape, dtype) -> Accumulator:
+def init(shape, tau_hat0, dtype) -> Accumulator:
     minus_one = jnp.full(shape, -1, jnp.int32)
     zero = jnp.zeros(shape, dtype)
-    return Accumulator(minus_one, minus_one, minus_one, zero, zero, zero, zero)
+    return Accumulator(minus_one, minus_one, minus_one, zero, zero, zero, zero,
+                       jnp.broadcast_to(jnp.asarray(tau_hat0, dtype), shape))
 
 
 def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
@@ -64,6 +66,7 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         sum_sq=jnp.where(live, acc.sum_sq + sq, acc.sum_sq),
         peak_v=jnp.where(live, jnp.maximum(acc.peak_v, jnp.abs(v)), acc.peak_v),
         peak_w=jnp.where(live, jnp.maximum(acc.peak_w, jnp.abs(w)), acc.peak_w),
+        final_tau_hat=acc.final_tau_hat,
     )
 
 
@@ -74,7 +77,8 @@ def horizon(p):
     return n, jnp.maximum(n - window, 0)
 
 
-def finalize(acc: Accumulator, tau_hat, p) -> Outcome:
+def finalize(acc: Accumulator, p) -> Outcome:
+    tau_hat = acc.final_tau_hat
     n, rms_from = horizon(p)
     dt = p.dt
     inf = jnp.asarray(jnp.inf, tau_hat.dtype)

@@ -43,7 +43,7 @@ def _recorded(static: Static, every: int, p: Params, keys):
         return s1, jax.tree.map(lambda a: a[..., 0] if jnp.ndim(a) else a, snap)
 
     s, rec = lax.scan(outer, s0, None, length=n_samples)
-    return metrics.finalize(s.acc, s.est.tau_hat, p), rec
+    return metrics.finalize(s.acc, p), rec
 
 
 def simulate(resolved: Mapping[str, Any], every: int = 10) -> tuple[dict, dict]:

@@ -127,9 +127,9 @@ def _compiled(static: P.Static, n_devices: int, shared: tuple[bool, ...]):
     return jax.jit(sharded)
 
 
-def run_block(pl: Plan, combo: tuple, trials: np.ndarray, per_device: int, n_devices: int):
-    """Dispatch one block (global trial indices, padded to per_device × n_devices by repeating
-    the last trial); returns the not-yet-materialised outcome."""
+def block_inputs(pl: Plan, combo: tuple, trials: np.ndarray, per_device: int, n_devices: int):
+    """(jitted function, params, keys) of one block: global trial indices padded to
+    per_device × n_devices by repeating the last trial."""
     import jax.numpy as jnp
 
     from . import noise
@@ -139,7 +139,13 @@ def run_block(pl: Plan, combo: tuple, trials: np.ndarray, per_device: int, n_dev
     p = block_params(pl, padded // pl.study.trials_per_cell)
     shared = tuple(np.ndim(leaf) == 0 for leaf in p)
     keys = noise.trial_key(pl.study.seed, jnp.asarray(padded, jnp.uint32))
-    return _compiled(pl.statics[combo], n_devices, shared)(p, keys)
+    return _compiled(pl.statics[combo], n_devices, shared), p, keys
+
+
+def run_block(pl: Plan, combo: tuple, trials: np.ndarray, per_device: int, n_devices: int):
+    """Dispatch one block; returns the not-yet-materialised outcome (async dispatch)."""
+    fn, p, keys = block_inputs(pl, combo, trials, per_device, n_devices)
+    return fn(p, keys)
 
 
 # --- the work list and its blocks -------------------------------------------------------

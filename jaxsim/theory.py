@@ -2,10 +2,12 @@
 
 Two stability questions of the paper reduce to closed forms.
 
-*The observer (Lemma 2).* With τ̂ = τ and no noise every estimation error of the predictor
+*The observer (Lemma 2).* With τ̂ = τ and no noise the heading error of the predictor
 observer (16) obeys the scalar delay equation
 
     e'(t) = −L e(t − τ),
+
+and so do the x and y errors where θ̃ = 0 (otherwise they are driven by v(cos θ − cos θ̂));
 
 asymptotically stable iff 0 < Lτ < π/2. Its characteristic equation s = −L e^{−sτ} has the
 rightmost root s* = W0(−Lτ)/τ, W0 the principal branch of the Lambert W function (Hayes 1950;
@@ -19,7 +21,8 @@ stable iff 0 < L·dt < 2 sin(π/(4N + 2)) (Levin & May 1976), i.e.
 (Lτ)_crit = 2N sin(π/(4N + 2)) → π/2 as N → ∞ (1.4946 at N = 10, 1.5630 at N = 100).
 
 *The delay estimator (Lemma 1).* The sliding-mode estimator (8), (10) converges in finite time
-when ρ1 ≤ |w'| ≤ ρ2 and G > 2ρ2/ρ1².
+when ρ1 ≤ |w'| ≤ ρ2 and G > 2ρ2/ρ1² (:func:`lemma1_bound`, :func:`path_rho`); see
+:func:`lemma1_bound` for the two limits that the Euler-discretised closed loop adds.
 
 Fractional delays. The simulator reads its delay lines by linear interpolation between whole
 steps (:func:`jaxsim.delay_line.read`). With N = n + f (n whole, 0 ≤ f < 1) and τ̂ = τ, both
@@ -68,17 +71,21 @@ _HALLEY_MAX_ITER = 64
 
 
 # --------------------------------------------------------------------------- Lambert W
-def _w0_initial(x: np.ndarray) -> np.ndarray:
+def _w0_initial(x: np.ndarray, real_branch: np.ndarray) -> np.ndarray:
     """Starting values for Halley's iteration on the principal branch.
 
     The regions are those of scipy.special.lambertw (Corless et al. 1996): the branch-point
     series near −1/e, log(1 + x) around 0, and the asymptotic log x − log log x elsewhere
-    (complex logarithms, so that real x < −1/e starts off the real axis).
+    (complex logarithms, so that real x < −1/e starts off the real axis). ``real_branch``
+    marks real x ≥ −1/e: their start is real, so that the iteration stays real, even where
+    e·x + 1 rounds below 0 next to the branch point.
     """
     w = np.empty_like(x)
     # near the branch point −1/e: the series in p = sqrt(2(e·x + 1)) (Corless et al. (4.22))
     near = np.abs(x + _INV_E) < 0.3
-    p = np.sqrt(2.0 * (math.e * x[near] + 1.0))
+    q = 2.0 * (math.e * x[near] + 1.0)
+    q = np.where(real_branch[near], np.maximum(q.real, 0.0) + 0j, q)
+    p = np.sqrt(q)
     w[near] = -1.0 + p * (1.0 + p * (-1.0 / 3.0 + p * (11.0 / 72.0 + p * (-43.0 / 540.0))))
     re, im = x.real, np.abs(x.imag)
     mid = ~near & (re > -1.0) & (re < 1.5) & (im < 1.0) & (re > -2.5 * im - 0.2)
@@ -113,9 +120,10 @@ def lambert_w0(x: Any) -> np.ndarray:
     s = −L e^{−sτ} is complex, hence the complex arithmetic throughout.
     """
     x = np.asarray(x)
-    z = x.astype(np.complex128) if not np.iscomplexobj(x) else x.astype(np.complex128)
+    z = x.astype(np.complex128)
     flat = z.ravel()
-    w = _w0_initial(flat)
+    real_branch = np.zeros(flat.shape, bool) if np.iscomplexobj(x) else flat.real >= -_INV_E
+    w = _w0_initial(flat, real_branch)
     active = np.ones(flat.shape, bool)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for _ in range(_HALLEY_MAX_ITER):
@@ -135,6 +143,7 @@ def lambert_w0(x: Any) -> np.ndarray:
             active[idx[done]] = False
     # x exactly at the branch point: W0(−1/e) = −1
     w = np.where(flat == -_INV_E, -1.0 + 0j, w)
+    w = np.where(real_branch, w.real + 0j, w)  # already real; drops a −0.0 imaginary part
     return w.reshape(z.shape)
 
 
@@ -271,39 +280,47 @@ def euler_rate_first_order(L: Any, tau: Any, dt: Any) -> np.ndarray:
         return np.real(s - s * s * np.asarray(dt, float) / (2.0 * (1.0 + tau * s)))
 
 
-def _boundary_a(N: float) -> float:
-    """Critical a = L·dt of the Euler scheme with a delay of N (≥ 0) steps."""
-    n, f = _split(N)
-    if f == 0.0:
-        return 2.0 * math.sin(math.pi / (4 * n + 2))  # Levin & May (1976)
-    # D-decomposition: a root crosses the unit circle, z = e^{iω}, where
-    # a = g(ω) = z^{n+1}(1 − z) / ((1 − f) z + f) is real and positive; for small a > 0 all
-    # roots are inside (one near 1 − a, the rest near 0), so the smallest such a is the boundary.
-    def g(om):
-        z = np.exp(1j * om)
-        return z ** (n + 1) * (1 - z) / ((1 - f) * z + f)
+def _boundary_a(N: Any) -> np.ndarray:
+    """Critical a = L·dt of the Euler scheme with a delay of N (≥ 0) steps, vectorised.
 
-    m = 64 * (n + 2)
-    om = np.linspace(0.0, math.pi, m + 1)[1:]
-    gi = g(om)
-    cand = []
-    s = np.sign(gi.imag)
-    for j in np.flatnonzero(s[:-1] * s[1:] < 0):
-        lo, hi = om[j], om[j + 1]
-        slo = s[j]
-        for _ in range(60):  # bisection on Im g
+    Whole N: 2 sin(π/(4N + 2)) (Levin & May 1976). Fractional N = n + f: D-decomposition of
+    z^{n+2} − z^{n+1} + a((1 − f)z + f). A root is on the unit circle, z = e^{iω}, where
+    a = g(ω) = z^{n+1}(1 − z)/((1 − f)z + f) is real and positive. |g| = 2 sin(ω/2)/|(1 − f)z + f|
+    increases with ω on (0, π], and for small a > 0 every root is inside (one near 1 − a, the
+    others near 0), so the boundary is g at the smallest ω with arg g(ω) = 0:
+    Φ(ω) = (n + 3/2)ω − π/2 − φ(ω) = 0, φ(ω) = arg((1 − f)e^{iω} + f) ∈ [0, ω]. Hence
+    ω* ∈ [π/(2n + 3), π/(2n + 1)], where Φ' ≥ n + 1/2 > 0 for n ≥ 1 (bisection). For n = 0 the
+    polynomial is the quadratic z² + (a(1 − f) − 1)z + a f: a complex pair reaches |z| = 1 at
+    a = 1/f, a real root reaches z = −1 at a = 2/(1 − 2f) (f < 1/2); the boundary is the smaller
+    one that is valid.
+    """
+    shape = np.shape(N)
+    N = np.atleast_1d(np.asarray(N, float)).ravel()
+    n = np.floor(N)
+    f = N - n
+    up = f > 1 - 1e-9  # tau/dt of a whole number of steps is rarely an exact float
+    n, f = np.where(up, n + 1, n), np.where(up | (f < 1e-9), 0.0, f)
+    out = 2.0 * np.sin(np.pi / (4 * n + 2))  # whole N, including N = 0 (a < 2)
+    frac = (f > 0) & (n >= 1)
+    if frac.any():
+        nn, ff = n[frac], f[frac]
+        lo, hi = np.pi / (2 * nn + 3), np.pi / (2 * nn + 1)
+        for _ in range(60):  # bisection on Φ, to below 1e-16 rad
             mid = 0.5 * (lo + hi)
-            if np.sign(g(mid).imag) == slo:
-                lo = mid
-            else:
-                hi = mid
-        val = g(0.5 * (lo + hi))
-        if val.real > 0:
-            cand.append(val.real)
-    end = g(math.pi)  # z = −1, a real root
-    if end.real > 0 and abs(end.imag) <= 1e-12 * abs(end):
-        cand.append(end.real)
-    return float(min(cand)) if cand else math.inf
+            phi = np.arctan2((1 - ff) * np.sin(mid), (1 - ff) * np.cos(mid) + ff)
+            neg = (nn + 1.5) * mid - np.pi / 2 - phi < 0
+            lo, hi = np.where(neg, mid, lo), np.where(neg, hi, mid)
+        om = 0.5 * (lo + hi)
+        out[frac] = 2 * np.sin(om / 2) / np.abs((1 - ff) * np.exp(1j * om) + ff)
+    zero = (f > 0) & (n == 0)
+    if zero.any():
+        ff = f[zero]
+        a_pair = 1.0 / ff
+        pair_ok = (a_pair * (1 - ff) - 1) ** 2 - 4 * a_pair * ff < 0
+        with np.errstate(divide="ignore"):
+            a_real = np.where(ff < 0.5, 2.0 / (1 - 2 * ff), np.inf)
+        out[zero] = np.minimum(np.where(pair_ok, a_pair, np.inf), a_real)
+    return out.reshape(shape)
 
 
 def euler_boundary_LT(N: Any) -> np.ndarray:
@@ -323,10 +340,7 @@ def euler_boundary_LT(N: Any) -> np.ndarray:
     numpy.ndarray of float: stable iff 0 < L·τ < the returned value (for N > 0).
     """
     N = np.asarray(N, float)
-    out = np.empty(N.shape)
-    for i in np.ndindex(N.shape):
-        out[i] = N[i] * _boundary_a(N[i])
-    return out
+    return N * _boundary_a(N)
 
 
 def euler_boundary_L(tau: Any, dt: Any) -> np.ndarray:
@@ -336,10 +350,7 @@ def euler_boundary_L(tau: Any, dt: Any) -> np.ndarray:
     module docstring); stable iff 0 < L < the returned value. For tau = 0 it is 2/dt.
     """
     tau, dt = np.broadcast_arrays(np.asarray(tau, float), np.asarray(dt, float))
-    out = np.empty(tau.shape)
-    for i in np.ndindex(tau.shape):
-        out[i] = _boundary_a(tau[i] / dt[i]) / dt[i]
-    return out
+    return _boundary_a(tau / dt) / dt
 
 
 # --------------------------------------------------------------------------- Lemma 1
@@ -348,6 +359,22 @@ def lemma1_bound(rho1: Any, rho2: Any) -> np.ndarray:
 
     With σ = w(t − τ) − w(t − τ̂) and τ̂' = −G w'(t − τ̂) sign σ,
     σσ' ≤ (2ρ2 − Gρ1²)|σ| whenever ρ1 ≤ |w'| ≤ ρ2 (SPEC §4).
+
+    Notes
+    -----
+    The bound is for continuous time. In the simulated (forward-Euler) closed loop two more
+    conditions limit G from above (measured in ``tests/test_theory.py``):
+
+    * one step of τ̂, G·|w'|·dt, should fit in the τ̂ band: τ̂ chatters by about a step;
+    * the echo gain g = G·dt·k2·L3·max|w| must stay below 1: a step δ of τ̂ moves the
+      observer's read θ̂(t − τ̂) by w·δ, hence θ̂ by dt·L3·w·δ and w by k2 times that
+      (∂w/∂θ̂ = −k2 in (19)); the jump comes back to the estimator as a spike of w' and a new
+      step g·δ. For g ≳ 1 the excursions of τ̂ grow to tens of ms.
+
+    With the paper's gains (k2 = 25, L3 = 10) at dt = 1 ms and |w| ≤ 1.22 rad/s the second one
+    caps G near 3.3 s²/rad. On the default path (ρ2 = 1.59 rad/s²) the bound 2ρ2/ρ1² is
+    below that only for a hold threshold ρ1 ≳ 0.98 rad/s², which leaves the estimator active
+    6 % of the time (the bound is 12.7 at 0.5 rad/s², active 33 %).
     """
     return 2.0 * np.asarray(rho2, float) / np.asarray(rho1, float) ** 2
 
@@ -372,7 +399,7 @@ def path_rho(kind: str = "bezier", params_dict: Mapping[str, Any] | None = None,
     params_dict : mapping, optional
         Parameters over the defaults (path parameters such as ``eight_A``), SPEC §10 names.
     duration : float, optional
-        Sampled horizon, s; default one period of the bezier path (20 s), else ``duration``.
+        Sampled horizon [0, duration), s; default 20 s (one period of the bezier path).
     dt : float
         Sampling step, s; w_r' is the central finite difference (``numpy.gradient``) of w_r.
     threshold : float
