@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--devices", type=_positive_int, default=None,
                    help="number of local devices to use (default: all)")
     w.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    w.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run the blocks on a Dask cluster: a scheduler address "
+                   "(tcp://host:8786), or local:N for N local worker processes")
     w.add_argument("--max-trials", type=_positive_int, default=None,
                    help="refuse studies with more trials than this (default 1e8)")
 

@@ -46,9 +46,9 @@ def padded(n: int) -> int:
 class Lines(NamedTuple):
     """Delay lines: the plant pose (for z), the observer's estimate, and w."""
 
-    q: Pose
-    qh: Pose
-    w: jnp.ndarray
+    q: jnp.ndarray  # [slots, 3, B]: x, y, θ in one line
+    qh: jnp.ndarray  # [slots, 3, B]: x̂, ŷ, θ̂ (one row write and two reads a step; separate
+    w: jnp.ndarray   # lines per channel made XLA copy a whole line every step: measured)
 
 
 class State(NamedTuple):
@@ -89,13 +89,18 @@ def init(static: Static, p: Params, keys) -> State:
     qh = Pose(q.x + n0.x + p.eh0_x, q.y + n0.y + p.eh0_y,
               q.theta + n0.theta + jnp.deg2rad(p.eh0_theta_deg))
     slots = static.slots
-    lines = Lines(Pose(*(delay_line.filled(slots, c) for c in q)),
-                  Pose(*(delay_line.filled(slots, c) for c in qh)),
+    lines = Lines(delay_line.filled(slots, jnp.stack(q)),
+                  delay_line.filled(slots, jnp.stack(qh)),
                   delay_line.filled(slots, full(0)))  # w = 0 before t = 0
     tau_hat = full(jnp.where(p.tau_known != 0, p.tau, p.tau_hat0))
     est = EstimatorState(tau_hat, full(0), full(q.theta + n0.theta), full(0))  # d0 = z_θ(0)
     return State(jnp.zeros((), jnp.int32), q, qh, full(paths.speed(ref)), full(0), est, lines,
                  jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype))
+
+
+def _per_channel(whole):
+    """A delay in whole steps, scalar or [B], shaped to index a [slots, 3, B] line."""
+    return whole if jnp.ndim(whole) == 0 else whole[None]
 
 
 def _noise(keys, k, p: Params, dtype) -> Pose:
@@ -112,13 +117,14 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     ref = paths.reference(static.trajectory, p, t)
 
     # 1. delayed, noisy measurement (7)
-    lq = Pose(*(delay_line.write(line, k, c) for line, c in zip(s.lines.q, s.q)))
+    lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
     tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
     n = _noise(keys, k, p, dtype)
-    z = Pose(*(delay_line.read(line, k, tau_whole, tau_frac) + nc for line, nc in zip(lq, n)))
+    zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
+    z = Pose(*(zq[c] + n[c] for c in range(3)))
 
     # 2. controller on the estimated pose (19)
-    lqh = Pose(*(delay_line.write(line, k, c) for line, c in zip(s.lines.qh, s.qh)))
+    lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
     cos_h, sin_h = jnp.cos(s.qh.theta), jnp.sin(s.qh.theta)
     dv, w = flatness_controller(ref, s.qh.x, s.qh.y, s.v, cos_h, sin_h, p.k1, p.k2, p.v_min)
 
@@ -147,7 +153,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     tau_hat = update_tau_hat(est.tau_hat, rate, dw_f, t, p)
 
     # 4. predictor observer (16), plant (2), compensator
-    qh_delayed = Pose(*(delay_line.read(line, k, hat_whole, hat_frac) for line in lqh))
+    qh_delayed = Pose(*delay_line.read(lqh, k, _per_channel(hat_whole), hat_frac))
     dqh = predictor_observer(s.v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
     qh = euler(s.qh, dqh, dt)
     q = euler(s.q, unicycle(s.q, s.v, w), dt)

@@ -11,6 +11,7 @@ the number of devices, or on which blocks a resumed run recomputes.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -256,8 +257,12 @@ def _duration(s: float) -> str:
 
 
 def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
-            progress: bool, interrupt: Interrupt | None = None) -> bool:
-    """Run the plan into ``out``; returns True when the file is complete."""
+            progress: bool, interrupt: Interrupt | None = None, executor=None) -> bool:
+    """Run the plan into ``out``; returns True when the file is complete.
+
+    ``executor``, if given, runs and writes the work list instead of the local devices:
+    ``executor(f, pl, todo, per_device, n_devices, bar, interrupt)`` returns False when
+    interrupted (:class:`jaxsim.cluster.DaskExecutor`)."""
     import jax
 
     s = pl.study
@@ -275,6 +280,12 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
         todo = work(pl, done)
         bar = Progress(int(sum(len(c) for _, c in todo)) * tpc, progress)
         size = per_device * n_devices
+        if executor is not None:  # another engine runs and writes the blocks
+            finished = executor(f, pl, todo, per_device, n_devices, bar, interrupt)
+            todo = []
+            if not finished:
+                bar.close()
+                return False
         for combo, cells in todo:
             pending = None
             for trials in itertools.chain(blocks(cells, tpc, size), [None]):
@@ -367,10 +378,18 @@ def main(args) -> int:
         raise JaxsimError(f"{out}: no such file to resume")
     if args.resume:
         store.open_jaxsim(out, "sweep").close()
-    n_devices = len(devices.local(args.devices))
+    engine = contextlib.nullcontext()
+    if getattr(args, "dask", None):
+        from . import cluster
+
+        engine = cluster.connect(args.dask)
+        n_devices = args.devices or 1  # per block, on a worker (checked there)
+    else:
+        n_devices = len(devices.local(args.devices))
     progress = not args.quiet and sys.stderr.isatty()
-    with Interrupt() as intr:
-        complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr)
+    with engine as executor, Interrupt() as intr:
+        complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,
+                           executor)
     if not complete:
         print(f"interrupted: {out} holds every finished cell; continue with\n"
               f"  jaxsim sweep {args.study} -o {out} --resume", file=sys.stderr)

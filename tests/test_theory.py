@@ -304,10 +304,11 @@ def test_each_observer_channel_decays_below_and_grows_above_the_discrete_boundar
     L·τ ∈ [0.3, b(τ) − MARGIN], trials 8–15 L·τ ∈ [b(τ) + MARGIN, b(τ) + 1], b the exact
     boundary of the simulated scheme at the trial's τ (fractional N included). Decay: the
     error's peak over the last second is below |e(0)|/e; growth: above e·|e(0)| (the state of
-    a diverged trial runs on; a non-finite error counts as infinite). See MARGIN for why a factor e is safe; measured:
-    at most 5e-5·|e(0)| below, at least 94·|e(0)| above (32 trials). Each channel is also
-    checked against the exact recursion to rounding: with the other two errors exactly zero,
-    x̃ and ỹ obey the same recursion as θ̃ (v(cos θ − cos θ̂) = 0)."""
+    a diverged trial runs on; a non-finite error counts as infinite). See MARGIN for why a
+    factor e is safe; measured: at most 5e-5·|e(0)| below, at least 94·|e(0)| above (32
+    trials). Each channel is also checked against the exact recursion to rounding: with the
+    other two errors exactly zero, x̃ and ỹ obey the same recursion as θ̃ (v(cos θ − cos θ̂)
+    = 0)."""
     tau = 0.01 + u_tau * (TAU_MAX - 0.01)
     b = theory.euler_boundary_LT(tau / DT)
     below = np.arange(B) < B // 2

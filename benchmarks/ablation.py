@@ -1,0 +1,104 @@
+"""Where the time of one closed-loop step goes: remove one part at a time and time the rest.
+
+    python benchmarks/ablation.py [--trials 256] [--duration 5]
+
+Each variant monkeypatches one piece of the step with a trivial stand-in of the same shape
+(the numbers it computes are meaningless; only the time is of interest), runs a block of
+trials pinned to one core, and prints ns per trial-step beside the full step. Variants are
+interleaved and the median of 3 repeats is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+VARIANTS = {
+    "full step": "",
+    "no noise generation": "noise",
+    "delay-line gathers as row reads": "gather",
+    "no sin/cos (cheap polynomial stand-in)": "trig",
+    "no metrics accumulation": "metrics",
+}
+
+
+def worker(variant: str, trials: int, duration: float) -> float:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxsim  # noqa: F401
+    from jaxsim import delay_line, loop, metrics, noise, params
+
+    if variant == "noise":
+        loop._noise = lambda keys, k, p, dtype: loop.Pose(*(jnp.zeros(keys.shape, dtype)
+                                                            for _ in range(3)))
+    if variant == "gather":
+        orig = delay_line.read_at
+
+        def row_read(line, i):
+            i = jnp.asarray(i)
+            return orig(line, i if i.ndim == 0 else i.reshape(-1)[0])
+        delay_line.read_at = row_read
+    if variant == "trig":
+        class Fast:
+            def __getattr__(self, name):
+                if name == "cos":
+                    return lambda x: 1 - x * x * 0.5
+                if name == "sin":
+                    return lambda x: x - x * x * x * (1 / 6)
+                return getattr(jnp, name)
+        import jaxsim.loop
+        import jaxsim.plant
+        jaxsim.loop.jnp = Fast()
+        jaxsim.plant.jnp = Fast()
+    if variant == "metrics":
+        metrics.update = lambda acc, *a, **k: acc
+
+    r = params.resolve({"duration": duration})
+    st = params.static_for(r)
+    p = params.Params(*(np.asarray(r[k], np.float32) for k in params.TRACED_KEYS))
+    keys = noise.trial_key(0, jnp.arange(trials, dtype=jnp.uint32))
+    f = jax.jit(loop.run, static_argnums=0)
+    jax.block_until_ready(f(st, p, keys))
+    ts = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(st, p, keys))
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) / (st.n_steps * trials) * 1e9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=256)
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    res: dict[str, list[float]] = {k: [] for k in VARIANTS}
+    for _ in range(a.repeats):
+        for name, v in VARIANTS.items():
+            out = subprocess.run(["taskset", "-c", "0", sys.executable, __file__, "--worker",
+                                  v or "-", str(a.trials), str(a.duration)],
+                                 capture_output=True, text=True, env=env, check=True)
+            res[name].append(float(out.stdout.strip().splitlines()[-1]))
+    import numpy as np
+
+    full = np.median(res["full step"])
+    print(f"{'variant (one core, float32, noise on, ' + str(a.trials) + ' trials)':<58}"
+          f"{'ns/trial-step':>14}{'saved':>8}")
+    for name, xs in res.items():
+        m = np.median(xs)
+        print(f"{name:<58}{m:>14.1f}{(1 - m / full) * 100:>7.0f}%")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+        v = sys.argv[2]
+        print(worker("" if v == "-" else v, int(sys.argv[3]), float(sys.argv[4])))
+    else:
+        main()

@@ -1,0 +1,251 @@
+"""Scale-out: a sweep's blocks as tasks on a Dask distributed cluster (``jaxsim sweep --dask``).
+
+The client plans the study as usual and keeps the HDF5 file to itself; each block becomes one
+task that carries only what the block needs: the hashable :class:`~jaxsim.params.Static`, the
+number of devices to shard it over, the block's batched :class:`~jaxsim.params.Params`
+(NumPy arrays) and its uint32 noise keys. A worker needs only the installed package: it
+compiles each static configuration once (:func:`jaxsim.sweep._compiled` is a per-process
+cache) and sends back the block's per-trial outcome.
+
+Results are those of the local engine, bit for bit: every block is a multiple of 16 lanes and a
+trial's noise depends only on (seed, global trial index), so neither the block size, nor the
+worker, nor the order of arrival matters. Blocks are written as they arrive, each exactly once,
+with :func:`jaxsim.sweep._write`; the one ordering it needs is kept: a block that completes a
+cell begun in earlier blocks is written only after them, so ``done`` never claims a cell with
+a trial missing, and a killed client resumes with ``--resume`` on a cluster of any size (or
+none). A worker lost mid-block costs nothing but time: the scheduler runs its tasks elsewhere.
+
+``distributed`` is an optional dependency (``pip install 'jaxsim[cluster]'``); workers started
+by ``LocalCluster`` are spawned, never forked (JAX does not survive a fork).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import threading
+import time
+import uuid
+from typing import Iterator
+
+import numpy as np
+
+from . import sweep
+from .errors import JaxsimError
+
+LOCAL = "local:"
+WINDOW_PER_THREAD = 2  # blocks in flight per worker thread: one running, one queued
+MIN_WINDOW = 4
+
+
+# --- the worker side --------------------------------------------------------------------
+
+def run_block(static, n_devices: int, p, keys: np.ndarray, n: int):
+    """A task: run one block on this worker's local devices; the outcome of its first ``n``
+    trials as NumPy arrays (the rest is padding)."""
+    shared = tuple(np.ndim(leaf) == 0 for leaf in p)
+    out = sweep._compiled(static, n_devices, shared)(p, keys)
+    return type(out)(*(np.asarray(x)[:n] for x in out))
+
+
+def dask_setup(worker=None) -> None:
+    """Worker preload (``LocalCluster(preload=["jaxsim.cluster"])``): a Ctrl-C typed at the
+    client's terminal reaches its local worker processes too; they ignore it and let the
+    client stop the sweep after the blocks in flight."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# --- the client side --------------------------------------------------------------------
+
+def task_inputs(pl: sweep.Plan, combo: tuple, trials: np.ndarray, size: int):
+    """(static, params, keys) of one block: what :func:`sweep.block_inputs` gives the local
+    engine, as plain NumPy arrays and without the compiled function."""
+    import jax.numpy as jnp
+
+    from . import noise
+
+    padded = np.concatenate([trials, np.full(size - len(trials), trials[-1])])
+    p = sweep.block_params(pl, padded // pl.study.trials_per_cell)
+    keys = np.asarray(noise.trial_key(pl.study.seed, jnp.asarray(padded, jnp.uint32)))
+    return pl.statics[combo], p, keys
+
+
+def numbered_blocks(pl: sweep.Plan, todo, size: int) -> Iterator[tuple]:
+    """(i, combo, trials, need) for every block of the work list, in the local engine's order.
+
+    ``need`` is the first block that must be written before block i: block i itself, unless
+    its first cell began in an earlier block and ends in this one (then :func:`sweep._write`
+    reads that cell's earlier trials back from the file to make its maps).
+    """
+    tpc = pl.study.trials_per_cell
+    i = 0
+    for combo, cells in todo:
+        tail_cell, tail_first = -1, -1  # the last cell seen, and the first block holding it
+        for trials in sweep.blocks(cells, tpc, size):
+            head, last = trials[0] // tpc, trials[-1] // tpc
+            ends_here = last != head or trials[-1] % tpc == tpc - 1
+            need = tail_first if head == tail_cell and ends_here else i
+            if last != tail_cell:
+                tail_cell, tail_first = last, i
+            yield i, combo, trials, need
+            i += 1
+
+
+class _Written:
+    """The set of written block indices: everything below ``low``, plus ``above``."""
+
+    def __init__(self):
+        self.low, self.above, self.count = 0, set(), 0
+
+    def add(self, i: int) -> None:
+        self.above.add(i)
+        self.count += 1
+        while self.low in self.above:
+            self.above.discard(self.low)
+            self.low += 1
+
+    def all_of(self, start: int, stop: int) -> bool:
+        return all(j < self.low or j in self.above for j in range(start, stop))
+
+
+class DaskExecutor:
+    """Runs a sweep's work list on a Dask cluster; a ``sweep.execute`` executor."""
+
+    def __init__(self, client, window: int | None = None):
+        self.client = client
+        self.window = window  # blocks in flight; default: WINDOW_PER_THREAD per worker thread
+        self._threads, self._asked = 0, -1e9
+        self.writes = 0  # blocks written (tests read it)
+
+    def threads(self) -> int:
+        """Worker threads of the cluster now (asked at most once a second: it may grow)."""
+        now = time.monotonic()
+        if now - self._asked > 1.0:
+            self._threads = int(sum(self.client.nthreads().values()))
+            self._asked = now
+        return self._threads
+
+    def _window(self) -> int:
+        return self.window or max(MIN_WINDOW, WINDOW_PER_THREAD * self.threads())
+
+    def __call__(self, f, pl: sweep.Plan, todo, per_device: int, n_devices: int, bar,
+                 interrupt=None) -> bool:
+        """Run ``todo`` into the open file ``f``; False when interrupted (the file then holds
+        every finished cell, as after an interrupted local sweep)."""
+        from distributed import as_completed
+
+        size = per_device * n_devices
+        tag = uuid.uuid4().hex[:8]
+        specs = numbered_blocks(pl, todo, size)
+        if self.threads() == 0:
+            print("note: the Dask scheduler has no workers yet; the blocks wait for them",
+                  file=sys.stderr)
+        ac = as_completed(loop=self.client.loop, with_results=True, raise_errors=False)
+        running: dict[int, object] = {}  # block → its future, until its result arrives
+        info: dict[int, tuple] = {}  # block → (trials, need), until written
+        arrived: dict[int, object] = {}  # block → result, until written
+        written = _Written()
+        submitted, exhausted = 0, False
+        try:
+            while True:
+                while not exhausted and submitted - written.count < self._window():
+                    nxt = next(specs, None)
+                    if nxt is None:
+                        exhausted = True
+                        break
+                    i, combo, trials, need = nxt
+                    static, p, keys = task_inputs(pl, combo, trials, size)
+                    fut = self.client.submit(run_block, static, n_devices, p, keys,
+                                             len(trials), key=f"jaxsim-block-{tag}-{i}")
+                    running[i] = fut
+                    info[i] = (trials, need)
+                    ac.add(fut)
+                    submitted += 1
+                if not running:
+                    break
+                fut, result = next(ac)
+                i = int(fut.key.rsplit("-", 1)[1])
+                if running.pop(i, None) is None:
+                    continue  # already seen: a block is written once
+                _check(fut, result, i)
+                arrived[i] = result
+                del fut, result
+                for j in sorted(arrived):  # dependencies point backwards: one pass
+                    trials, need = info[j]
+                    if written.all_of(need, j):
+                        sweep._write(f, pl, trials, arrived.pop(j))
+                        del info[j]
+                        written.add(j)
+                        self.writes += 1
+                        bar.update(len(trials))
+                if interrupt is not None and interrupt.requested:
+                    return False
+            return True
+        finally:
+            if running:
+                with contextlib.suppress(Exception):
+                    self.client.cancel(list(running.values()))
+
+
+def _check(fut, result, i: int) -> None:
+    """Raise what the block raised; a lost cluster or a block that keeps killing its workers
+    as one line."""
+    if fut.status == "error":
+        _, exc, tb = result
+        from distributed.scheduler import KilledWorker
+
+        if isinstance(exc, KilledWorker):
+            raise JaxsimError(f"block {i} was on every worker that died under it ({exc}); "
+                              f"the output holds every finished cell: continue with "
+                              f"--resume") from None
+        raise exc.with_traceback(tb)
+    if fut.status != "finished":
+        raise JaxsimError(f"block {i} was {fut.status} by the Dask cluster (scheduler lost "
+                          f"or restarted?); the output holds every finished cell: continue "
+                          f"with --resume")
+
+
+def _local_workers(address: str) -> int:
+    text = address[len(LOCAL):]
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise JaxsimError(f"--dask {address}: expected local:N with N ≥ 1 worker processes, "
+                          f"or a scheduler address such as tcp://host:8786")
+    return n
+
+
+@contextlib.contextmanager
+def connect(address: str) -> Iterator[DaskExecutor]:
+    """An executor on the Dask scheduler at ``address``, or on a new local cluster of N
+    single-threaded worker processes for ``local:N``; closed (and the local cluster stopped)
+    on exit."""
+    n_local = _local_workers(address) if address.startswith(LOCAL) else 0
+    try:
+        import dask
+        import distributed
+    except ImportError:
+        raise JaxsimError("--dask needs the optional package 'distributed': "
+                          "pip install 'jaxsim[cluster]'") from None
+    with contextlib.ExitStack() as stack:
+        if n_local:
+            dask.config.set({"distributed.worker.multiprocessing-method": "spawn"})
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=n_local, threads_per_worker=1, processes=True,
+                dashboard_address=None, preload=["jaxsim.cluster"]))
+            client = stack.enter_context(distributed.Client(cluster))
+        else:
+            timeout = dask.config.get("distributed.comm.timeouts.connect")
+            try:
+                client = distributed.Client(address, timeout=timeout)
+            except (OSError, ValueError, TypeError) as e:  # TimeoutError is an OSError
+                reason = (str(e).strip().splitlines() or [type(e).__name__])[0]
+                raise JaxsimError(f"--dask {address}: no Dask scheduler there ({reason}); "
+                                  f"start one with `dask scheduler`, or use --dask local:N"
+                                  ) from None
+            stack.enter_context(client)
+        yield DaskExecutor(client)
