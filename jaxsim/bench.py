@@ -87,7 +87,7 @@ def worker(impl: str, trials: int, duration: float, dtype: str, noise: str, bloc
 
 
 def measure(impl: str, trials: int, duration: float, dtype: str, noise: str,
-            block: int = 256, env: dict | None = None) -> dict:
+            block: int = 1024, env: dict | None = None) -> dict:
     """One measurement in a fresh worker process."""
     cmd = [sys.executable, "-m", "jaxsim.bench", impl, str(trials), str(duration), dtype, noise,
            str(block)]

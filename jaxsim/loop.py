@@ -29,6 +29,7 @@ from .delay_estimator import EstimatorState, sliding_mode_rate, super_twisting, 
 from .observer import predictor_observer
 from .params import Params, Static
 from .plant import Pose, euler, unicycle
+from .trig import sincos
 
 
 # Blocks are padded to a multiple of LANES trials. XLA vectorises the trial axis, and its
@@ -125,7 +126,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
 
     # 2. controller on the estimated pose (19)
     lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
-    cos_h, sin_h = jnp.cos(s.qh.theta), jnp.sin(s.qh.theta)
+    sin_h, cos_h = sincos(s.qh.theta)
     dv, w = flatness_controller(ref, s.qh.x, s.qh.y, s.v, cos_h, sin_h, p.k1, p.k2, p.v_min)
 
     # 3. delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history

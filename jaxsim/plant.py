@@ -6,6 +6,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from .trig import sincos
+
 
 class Pose(NamedTuple):
     """q = (x, y, θ); θ is unwrapped."""
@@ -17,7 +19,8 @@ class Pose(NamedTuple):
 
 def unicycle(q: Pose, v, w) -> Pose:
     """dq/dt of the unicycle (2)."""
-    return Pose(v * jnp.cos(q.theta), v * jnp.sin(q.theta), w)
+    sin, cos = sincos(q.theta)
+    return Pose(v * cos, v * sin, w)
 
 
 def euler(q: Pose, dq: Pose, dt) -> Pose:

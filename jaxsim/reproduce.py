@@ -50,6 +50,14 @@ def report(outcome: Mapping[str, Any], resolved: Mapping[str, Any]) -> str:
              f"{summary._fmt(outcome['t_conv'])} s", "—"),
             ("final τ̂ (τ = %g s)" % resolved["tau"], f"{outcome['final_tau_hat']:.4f} s", "τ"),
             ("stable", summary._fmt(outcome["stable"]), PUBLISHED["stable"])]
+    from . import theory
+
+    rho = theory.path_rho(resolved["trajectory"], resolved, threshold=resolved["dw_hold"])
+    bound = float(theory.lemma1_bound(rho.rho1, rho.rho2))
+    rows.append(("Lemma 1 on this path: ρ1, ρ2 of |w_r'| [rad/s²]",
+                 f"{rho.rho1:.3g}, {rho.rho2:.3g}", "not published"))
+    rows.append(("  its sufficient gain 2ρ2/ρ1² [s²/rad] vs G used", f"{bound:.3g}",
+                 f"G = {resolved['G']:g} (README: Choosing G)"))
     w = max(len(r[0]) for r in rows)
     lines = [f"Paper scenario (Guechi et al. 2012, Section 4), G = {resolved['G']:g}, "
              f"noise σ = {resolved['noise_std']:.4g}, {resolved['trajectory']} path",

@@ -32,7 +32,7 @@ from .errors import JaxsimError
 from .metrics import OUTCOME_FIELDS
 from .study import Study
 
-DEFAULT_BLOCK = 256  # trials per device per block (PERF-NOTES: cache-sized blocks of 256–512)
+DEFAULT_BLOCK = 1024  # trials per device per block: the fastest on this machine (README)
 DEFAULT_MAX_TRIALS = 100_000_000
 MAX_LINE_BYTES = 2 << 30  # delay-line memory of one block
 
@@ -369,7 +369,11 @@ def main(args) -> int:
     overrides = cli.parse_sets(args.set)
     s = study.load(args.study, overrides)
     out = args.output or Path("results") / f"{s.name}.h5"
-    per_device = _block_size(args.block or DEFAULT_BLOCK)
+    dask = getattr(args, "dask", None)  # --dask: blocks of --devices (default 1) per worker
+    n_devices = (args.devices or 1) if dask else len(devices.local(args.devices))
+    # small studies get smaller blocks, so that padding does not dominate (results do not
+    # depend on the block size)
+    per_device = _block_size(args.block or min(DEFAULT_BLOCK, -(-s.n_trials // n_devices)))
     pl = plan(s, args.max_trials or DEFAULT_MAX_TRIALS, per_device)
     if out.exists() and not (args.resume or args.overwrite):
         raise JaxsimError(f"{out}: exists; use --resume to continue it or --overwrite to "
@@ -379,13 +383,10 @@ def main(args) -> int:
     if args.resume:
         store.open_jaxsim(out, "sweep").close()
     engine = contextlib.nullcontext()
-    if getattr(args, "dask", None):
+    if dask:
         from . import cluster
 
-        engine = cluster.connect(args.dask)
-        n_devices = args.devices or 1  # per block, on a worker (checked there)
-    else:
-        n_devices = len(devices.local(args.devices))
+        engine = cluster.connect(dask)
     progress = not args.quiet and sys.stderr.isatty()
     with engine as executor, Interrupt() as intr:
         complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,

@@ -75,6 +75,13 @@ def no_unit_uniform(seed: int, n: int, n_steps: int) -> bool:
     return True
 
 
+# On the circle w_r' = 0: the delay is unidentifiable (Remark 4) and the estimator's hold
+# decision |w'| < dw_hold is taken on rounding residue, so last-bit differences between libm
+# and jaxsim's polynomial sin/cos move the settling by a few steps (measured: 2 in float64;
+# float32 and the other paths agree within 1 step).
+STEPS_TOL = {"circle_f64": 3}
+
+
 def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
     np.testing.assert_array_equal(got["diverged"], ref["diverged"], err_msg=name)
     np.testing.assert_array_equal(got["stable"], ref["stable"], err_msg=name)
@@ -83,7 +90,7 @@ def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
         assert np.array_equal(np.isinf(a), np.isinf(b)), (name, field, a, b)
         fin = np.isfinite(b)
         steps = np.abs(np.rint(a[fin] / dt) - np.rint(b[fin] / dt))  # k·dt is rounded in f32
-        assert np.all(steps <= 1), (name, field, a, b)
+        assert np.all(steps <= STEPS_TOL.get(name, 1)), (name, field, a, b)
     if name in CHAOTIC:
         return
     np.testing.assert_allclose(got["final_tau_hat"], ref["final_tau_hat"], rtol=0, atol=1e-4,

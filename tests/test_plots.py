@@ -50,7 +50,7 @@ def test_heat_map_has_labels_colour_bar_boundaries_and_title(result):
     # the boundary passes through L·τ = π/2: at τ = 0.1 the analytic line is at L = 15.7
     line = [l for l in ax.get_lines() if "Lemma 2" in l.get_label()][0]
     x, y = line.get_data()
-    assert np.interp(0.1, y[::-1], x[::-1]) == pytest.approx(np.pi / 2 / 0.1, rel=1e-3)
+    assert np.interp(0.1, y, x) == pytest.approx(np.pi / 2 / 0.1, rel=1e-3)
 
 
 def test_stability_map_tells_the_theory(result):

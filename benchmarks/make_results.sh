@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Regenerate everything under results/: the paper reproduction, every shipped study and its
+# figures. About 5 minutes on 2 cores.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+jaxsim reproduce -o results/paper
+for s in default tau_L L_channels G_tau_hat0 noise_tau w_source; do
+  jaxsim sweep "studies/$s.toml" --overwrite --quiet
+done
+jaxsim plot results/default.h5
+jaxsim plot results/tau_L.h5
+jaxsim plot results/tau_L.h5 --metric t_conv_median
+jaxsim plot results/L_channels.h5
+jaxsim plot results/G_tau_hat0.h5 --metric t_tau_median
+jaxsim plot results/G_tau_hat0.h5
+jaxsim plot results/noise_tau.h5
+jaxsim plot results/w_source.h5 --metric t_tau_median
+jaxsim plot results/w_source.h5
