@@ -169,7 +169,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     pos_error = jnp.hypot(s.q.x - ref.x, s.q.y - ref.y)
     heading_error = metrics.wrap_angle(s.q.theta - paths.heading(ref))
     finite = jnp.isfinite(s.q.x + s.q.y + s.q.theta + s.qh.x + s.qh.y + s.qh.theta + s.v
-                          + est.tau_hat + est.d1)
+                          + est.tau_hat + est.d1 + w)
     in_run = s.alive & (k < n_k)
     too_far = pos_error > p.diverge_pos
     dies = in_run & (too_far | ~finite)

@@ -199,8 +199,9 @@ def parse_value(key: str, text: str, where: str = "--set") -> Any:
     if spec.is_choice:
         return text.strip()
     try:
-        return float(text)
-    except ValueError:
+        x = float(text)
+        return int(x) if spec.integer and x.is_integer() else x
+    except (ValueError, OverflowError):
         raise JaxsimError(
             f"{where}: {key}={text!r} is not a number; {key} must be {spec.allowed()}"
         ) from None
@@ -224,7 +225,11 @@ def check_value(key: str, value: Any, where: str) -> Any:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise JaxsimError(f"{where}: {key}={value!r} is not a number; {key} must be "
                           f"{spec.allowed()}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise JaxsimError(f"{where}: {key}={value!r:.40} is out of range; {key} must be "
+                          f"{spec.allowed()}") from None
     if math.isnan(x):
         raise JaxsimError(f"{where}: {key}=nan is not allowed; {key} must be {spec.allowed()}")
     below = x < spec.lo or (spec.lo_open and x == spec.lo)
@@ -270,19 +275,21 @@ def resolve(values: Mapping[str, Any], where: str = "--set") -> dict[str, Any]:
 
 
 def check_relations(p: Mapping[str, Any], where: str) -> None:
-    """Conditions between parameters. Values may be scalars or arrays (a sweep's axes)."""
-    tau_hat0, tau_max = np.asarray(p["tau_hat0"]), np.asarray(p["tau_max"])
-    if np.any(tau_hat0 > tau_max):
-        raise JaxsimError(f"{where}: tau_hat0={np.max(tau_hat0):g} is above "
-                          f"tau_max={np.min(tau_max):g}; tau_hat0 must be in [0, tau_max]")
+    """Conditions between parameters. Values may be scalars or 1-D arrays (a sweep's axes,
+    combined as a full product grid): the extremes of each decide, so nothing is broadcast."""
+    hi = lambda k: float(np.max(np.asarray(p[k], float)))  # noqa: E731
+    lo = lambda k: float(np.min(np.asarray(p[k], float)))  # noqa: E731
+    if hi("tau_hat0") > lo("tau_max"):
+        raise JaxsimError(f"{where}: tau_hat0={hi('tau_hat0'):g} is above "
+                          f"tau_max={lo('tau_max'):g}; tau_hat0 must be in [0, tau_max]")
     tau_known = np.asarray(p["tau_known"])
     if np.any((tau_known != 0) & (tau_known != 1)):
         raise JaxsimError(f"{where}: tau_known must be 0 or 1, not {tau_known}")
     for key in ("duration", "tau", "tau_max"):
-        steps = np.asarray(p[key]) / np.asarray(p["dt"])
-        if np.any(steps > 5e7):
-            raise JaxsimError(f"{where}: {key}/dt = {np.max(steps):.3g} steps is more than "
-                              f"5e7; raise dt or shorten {key}")
+        steps = hi(key) / lo("dt")
+        if steps > 5e7:
+            raise JaxsimError(f"{where}: {key}/dt = {steps:.3g} steps is more than 5e7; "
+                              f"raise dt or shorten {key}")
 
 
 def n_steps(duration: Any, dt: Any, dtype: str = "float64") -> np.ndarray:
@@ -301,13 +308,16 @@ def delay_slots(max_delay: float, min_dt: float) -> int:
 
 
 def static_for(p: Mapping[str, Any]) -> Static:
-    """The static configuration of a run or block from resolved (possibly array) parameters."""
-    dt = np.asarray(p["dt"], dtype=float)
-    longest = float(np.max(np.maximum(np.asarray(p["tau"]), np.asarray(p["tau_max"]))))
+    """The static configuration of a run or block from resolved parameters; array values
+    are a sweep's axes (a full product grid), so the extremes of each decide."""
+    dt = float(np.min(np.asarray(p["dt"], float)))
+    duration = float(np.max(np.asarray(p["duration"], float)))
+    longest = max(float(np.max(np.asarray(p["tau"], float))),
+                  float(np.max(np.asarray(p["tau_max"], float))))
     return Static(
         trajectory=p["trajectory"], w_source=p["w_source"], dtype=p["dtype"],
-        n_steps=int(np.max(n_steps(p["duration"], dt, p["dtype"]))),
-        slots=delay_slots(longest, float(np.min(dt))),
+        n_steps=int(n_steps(duration, dt, p["dtype"])),
+        slots=delay_slots(longest, dt),
     )
 
 

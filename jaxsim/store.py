@@ -38,6 +38,8 @@ def atomic_create(path: Path) -> Iterator[h5py.File]:
     """Write a new HDF5 file under a temporary name and move it into place only when
     complete, so that no half-written file is ever left at ``path``."""
     path = Path(path)
+    if path.is_dir():
+        raise JaxsimError(f"{path}: is a directory; give a file name")
     tmp = path.with_name(path.name + ".part")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -47,7 +49,10 @@ def atomic_create(path: Path) -> Iterator[h5py.File]:
     try:
         with f:
             yield f
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as e:
+            raise JaxsimError(f"{path}: cannot write here ({e.strerror or e})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -81,7 +86,38 @@ def open_jaxsim(path: Path, kind: str | None = None, mode: str = "r") -> h5py.Fi
         f.close()
         what = "a jaxsim result" if kind is None else f"a jaxsim {kind} file"
         raise JaxsimError(f"{path}: not {what} (no jaxsim_kind={kind or 'run|sweep'} attribute)")
+    problem = _damage(f, found)
+    if problem:
+        f.close()
+        raise JaxsimError(f"{path}: damaged jaxsim {found} file: {problem}; rerun it with "
+                          f"--overwrite")
     return f
+
+
+def _damage(f: h5py.File, kind: str) -> str | None:
+    """What is missing or misshapen in a file that says jaxsim wrote it (None: intact)."""
+    if kind == "run":
+        missing = [k for k in ("t", "x", "y", "theta", "tau_hat") if k not in f]
+        return f"no dataset {missing[0]!r}" if missing else None
+    for a in ("axes", "trials_per_cell", "seed", "study_name"):
+        if a not in f.attrs:
+            return f"no attribute {a!r}"
+    axes = [a for a in str(f.attrs["axes"]).split(",") if a]
+    shape = []
+    for a in axes:
+        if a not in f or f[a].ndim != 1:
+            return f"no 1-D axis dataset {a!r}"
+        shape.append(f[a].shape[0])
+    trials = int(f.attrs["trials_per_cell"])
+    from .metrics import OUTCOME_FIELDS
+
+    for name, shp in ([("done", tuple(shape))] + [(m, tuple(shape)) for m in MAPS]
+                      + [(k, tuple(shape) + (trials,)) for k in OUTCOME_FIELDS]):
+        if name not in f:
+            return f"no dataset {name!r}"
+        if f[name].shape != shp:
+            return f"dataset {name!r} has shape {f[name].shape}, expected {shp}"
+    return None
 
 
 # --- sweep files -------------------------------------------------------------------------

@@ -51,7 +51,7 @@ class Study:
 
     @property
     def n_cells(self) -> int:
-        return int(np.prod(self.shape, dtype=np.int64))
+        return math.prod(self.shape)
 
     @property
     def n_trials(self) -> int:
@@ -102,7 +102,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     if overrides:
         fixed.update(overrides)
     if "seed" in fixed:
-        seed = _integer(fixed.pop("seed"), "seed", source, 0, 2**32 - 1)
+        seed = P.check_value("seed", fixed.pop("seed"), f"{source}: [params]")
     grid: dict[str, np.ndarray] = {}
     for axis, spec in grid_doc.items():
         if axis == "seed":
@@ -121,21 +121,16 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
             if other_axis != axis and other_axis in members:
                 raise JaxsimError(f"{source}: axes {axis!r} and {other_axis!r} overlap "
                                   f"({axis} sets {', '.join(members)})")
-    n_cells = int(np.prod([len(v) for v in grid.values()], dtype=np.int64))
-    resolved = P.resolve(fixed, where=f"{source}: [params]")
-    # check relations over the whole grid (axis values broadcast against each other)
-    probe = dict(resolved)
-    for i, (axis, values) in enumerate(grid.items()):
-        if P.SPECS.get(P.ALIASES.get(axis, (axis,))[0]).is_choice:
-            continue
-        shaped = values.reshape((1,) * i + (-1,) + (1,) * (len(grid) - i - 1))
-        for member in P.ALIASES.get(axis, (axis,)):
-            probe[member] = shaped
-        if axis == "tau_max" and "hold_until" not in fixed:
-            probe["hold_until"] = shaped
-    P.check_relations(probe, f"{source}: [grid]")
+    n_cells = math.prod(len(v) for v in grid.values())  # Python ints: no overflow
     if n_cells * tpc > 2**32:
         raise JaxsimError(f"{source}: {n_cells} cells × {tpc} trials is more than 2^32 trials")
+    resolved = P.resolve(fixed, where=f"{source}: [params]")
+    probe = dict(resolved)  # the relations over the whole grid, from each axis's extremes
+    for axis, values in grid.items():
+        if not P.SPECS[P.ALIASES.get(axis, (axis,))[0]].is_choice:
+            for member in P.ALIASES.get(axis, (axis,)):
+                probe[member] = values.astype(float)
+    P.check_relations(probe, f"{source}: [grid]")
     return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
                  description=description, text=text, source=source, resolved=resolved)
 
@@ -194,6 +189,10 @@ def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
 def _number(value, key, source) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise JaxsimError(f"{source}: [grid] {key}={value!r} is not a number")
-    if not math.isfinite(value):
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:
+        finite = False
+    if not finite:
         raise JaxsimError(f"{source}: [grid] {key}={value!r} is not finite")
     return float(value)

@@ -78,7 +78,8 @@ def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAUL
     for combo in itertools.product(*(axes[a] for a in static_axes)):
         statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))})
     slots = next(iter(statics.values())).slots
-    line_bytes = slots * block * 7 * np.dtype(base["dtype"]).itemsize
+    itemsize = max(np.dtype(st.dtype).itemsize for st in statics.values())
+    line_bytes = slots * block * 7 * itemsize
     if line_bytes > MAX_LINE_BYTES:
         raise JaxsimError(f"{study.source}: the longest delay needs delay lines of {slots} "
                           f"slots, {line_bytes / 2**30:.1f} GiB per block of {block} trials "
