@@ -202,6 +202,23 @@ def _fmt(v) -> str:
     return f"{v:g}" if isinstance(v, (float, int, np.floating, np.integer)) else str(v)
 
 
+def _norm(d: MapData):
+    """One colour scale for every panel of the figure (they share one colour bar)."""
+    import matplotlib.colors as mcolors
+
+    finite = d.value[np.isfinite(d.value)]
+    if d.metric in LOG_METRICS:
+        pos = finite[finite > 0]
+        vmin, vmax = (float(pos.min()), float(pos.max())) if pos.size else (1e-2, 1.0)
+        if vmin == vmax:
+            vmin, vmax = vmin / 2, vmax * 2
+        return mcolors.LogNorm(vmin=vmin, vmax=vmax), "cividis_r"
+    if "fraction" in d.metric:
+        return mcolors.Normalize(vmin=0, vmax=1), "viridis"
+    vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    return mcolors.Normalize(vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1), "viridis"
+
+
 def _heat(ax, d: MapData, sub: tuple):
     import matplotlib.colors as mcolors
     from matplotlib.patches import Patch
@@ -215,17 +232,8 @@ def _heat(ax, d: MapData, sub: tuple):
     ys = np.arange(len(yv)) if yv.dtype.kind == "O" else yv.astype(float)
     xe, ye = _edges(xs), _edges(ys)
     log = d.metric in LOG_METRICS
-    finite = z[np.isfinite(z)]
-    if log:
-        pos = finite[finite > 0]
-        vmin, vmax = (pos.min(), pos.max()) if pos.size else (1e-2, 1.0)
-        if vmin == vmax:
-            vmin, vmax = vmin / 2, vmax * 2
-        norm = mcolors.LogNorm(vmin=vmin, vmax=vmax)
-        cmap = "cividis_r"
-    else:
-        norm = mcolors.Normalize(vmin=0, vmax=1) if "fraction" in d.metric else None
-        cmap = "viridis"
+    norm, cmap = _norm(d)
+    vmin = norm.vmin
     # on a log scale a time of 0 (settled from the start) is drawn at the bottom of the scale
     masked = np.ma.masked_invalid(np.where(z > 0, z, vmin) if log else z)
     mesh = ax.pcolormesh(xe, ye, masked, cmap=cmap, norm=norm, shading="flat")
