@@ -21,6 +21,7 @@ import numpy as np
 IMPLS = {
     "jaxsim": "jaxsim engine, all local devices",
     "jaxsim-1": "jaxsim engine, one device",
+    "jaxsim-core": "jaxsim engine, one device pinned to one core",
     "numpy": "NumPy, vectorised over trials, Python time loop",
     "numba": "Numba @njit(parallel=True), prange over trials",
 }
@@ -73,9 +74,11 @@ def run_baseline(kind: str, resolved: dict, trials: int) -> dict:
 
 
 def worker(impl: str, trials: int, duration: float, dtype: str, noise: str, block: int) -> dict:
+    if impl == "jaxsim-core" and hasattr(os, "sched_setaffinity"):  # before JAX starts
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     resolved = scenario(duration, dtype, noise)
     if impl.startswith("jaxsim"):
-        r = run_jaxsim(resolved, trials, 1 if impl == "jaxsim-1" else None, block)
+        r = run_jaxsim(resolved, trials, None if impl == "jaxsim" else 1, block)
     else:
         r = run_baseline(impl, resolved, trials)
     from .params import n_steps

@@ -49,6 +49,13 @@ def run_block(static, n_devices: int, p, keys: np.ndarray, n: int):
     return type(out)(*(np.asarray(x)[:n] for x in out))
 
 
+def device_count() -> int:
+    """This worker's local JAX devices (run on every worker before a sweep)."""
+    import jax
+
+    return len(jax.local_devices())
+
+
 def dask_setup(worker=None) -> None:
     """Worker preload (``LocalCluster(preload=["jaxsim.cluster"])``): a Ctrl-C typed at the
     client's terminal reaches its local worker processes too; they ignore it and let the
@@ -119,6 +126,14 @@ class DaskExecutor:
         self._threads, self._asked = 0, -1e9
         self.writes = 0  # blocks written (tests read it)
 
+    def check_devices(self, n_devices: int) -> None:
+        """Every worker (so far) has the ``n_devices`` local devices a block is sharded over."""
+        counts = self.client.run(device_count)
+        if counts and min(counts.values()) < n_devices:
+            worker, have = min(counts.items(), key=lambda kv: kv[1])
+            raise JaxsimError(f"--devices {n_devices}: Dask worker {worker} has {have} "
+                              f"local device(s); choose 1 to {have}")
+
     def threads(self) -> int:
         """Worker threads of the cluster now (asked at most once a second: it may grow)."""
         now = time.monotonic()
@@ -182,6 +197,7 @@ class DaskExecutor:
                         bar.update(len(trials))
                 if interrupt is not None and interrupt.requested:
                     return False
+            assert not arrived and written.count == submitted  # every block, written once
             return True
         finally:
             if running:
@@ -197,9 +213,10 @@ def _check(fut, result, i: int) -> None:
         from distributed.scheduler import KilledWorker
 
         if isinstance(exc, KilledWorker):
-            raise JaxsimError(f"block {i} was on every worker that died under it ({exc}); "
-                              f"the output holds every finished cell: continue with "
-                              f"--resume") from None
+            last = getattr(exc.last_worker, "address", exc.last_worker)
+            raise JaxsimError(f"block {i}: {exc.allowed_failures + 1} Dask workers died "
+                              f"running it (the last {last}; see its log); the output "
+                              f"holds every finished cell: continue with --resume") from None
         raise exc.with_traceback(tb)
     if fut.status != "finished":
         raise JaxsimError(f"block {i} was {fut.status} by the Dask cluster (scheduler lost "
@@ -220,10 +237,10 @@ def _local_workers(address: str) -> int:
 
 
 @contextlib.contextmanager
-def connect(address: str) -> Iterator[DaskExecutor]:
+def connect(address: str, n_devices: int = 1) -> Iterator[DaskExecutor]:
     """An executor on the Dask scheduler at ``address``, or on a new local cluster of N
-    single-threaded worker processes for ``local:N``; closed (and the local cluster stopped)
-    on exit."""
+    single-threaded worker processes for ``local:N``, whose workers have ``n_devices`` local
+    devices for a block; closed (and the local cluster stopped) on exit."""
     n_local = _local_workers(address) if address.startswith(LOCAL) else 0
     try:
         import dask
@@ -248,4 +265,6 @@ def connect(address: str) -> Iterator[DaskExecutor]:
                                   f"start one with `dask scheduler`, or use --dask local:N"
                                   ) from None
             stack.enter_context(client)
-        yield DaskExecutor(client)
+        executor = DaskExecutor(client)
+        executor.check_devices(n_devices)
+        yield executor

@@ -1,8 +1,8 @@
 """One recorded trial: the time series behind ``jaxsim simulate`` and ``jaxsim reproduce``.
 
 The trial runs in a block of :data:`~jaxsim.loop.LANES` lanes (lane 0 is the trial; the other
-lanes are trials 1 … 15 of the same seed, discarded), so that its numbers are bit-identical to
-trial 0 of a sweep with the same parameters and seed.
+lanes are trials 1 … 15 of the same seed, discarded), so that it is trial 0 of a sweep with
+the same parameters and seed: exactly in its discrete outcomes, to rounding in its floats.
 """
 
 from __future__ import annotations

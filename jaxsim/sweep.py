@@ -387,7 +387,7 @@ def main(args) -> int:
     if dask:
         from . import cluster
 
-        engine = cluster.connect(dask)
+        engine = cluster.connect(dask, n_devices)
     progress = not args.quiet and sys.stderr.isatty()
     with engine as executor, Interrupt() as intr:
         complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,

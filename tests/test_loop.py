@@ -105,11 +105,18 @@ def test_huge_gains_and_v_through_zero_diverge_or_survive_without_nan():
 
 
 def test_simulate_is_trial_zero_of_a_block():
+    """The recorded run is trial 0 of a sweep with the same seed. It is compiled as another
+    program (a scan of scans), where XLA may contract a multiply-add differently: the
+    accumulated floats agree to rounding (float32: 1e-6 relative), the discrete outcomes
+    exactly."""
     r = params.resolve({"duration": 2.0})
     outcome, _ = simulate.simulate(r)
     block = run_block(16, duration=2.0)
     for k, v in outcome.items():
-        assert block[k][0] == v, k
+        if k in ("stable", "diverged", "t_conv", "t_tau", "t_div"):
+            assert block[k][0] == v, k
+        else:
+            assert block[k][0] == pytest.approx(v, rel=1e-6), k
 
 
 def test_tau_hat_stays_in_its_projection_interval():
