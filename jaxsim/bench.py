@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -41,7 +42,10 @@ def run_jaxsim(resolved: dict, trials: int, n_devices: int | None, block: int) -
 
     from . import devices, study, sweep
 
+    from .loop import padded
+
     n_devices = len(devices.local(n_devices))
+    block = padded(min(block, -(-trials // n_devices)))  # as `jaxsim sweep` sizes its blocks
     doc = {"name": "bench", "trials_per_cell": trials,
            "params": {k: v for k, v in resolved.items() if k != "hold_until"}}
     pl = sweep.plan(study.from_dict(doc), block=block)
@@ -74,8 +78,6 @@ def run_baseline(kind: str, resolved: dict, trials: int) -> dict:
 
 
 def worker(impl: str, trials: int, duration: float, dtype: str, noise: str, block: int) -> dict:
-    if impl == "jaxsim-core" and hasattr(os, "sched_setaffinity"):  # before JAX starts
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     resolved = scenario(duration, dtype, noise)
     if impl.startswith("jaxsim"):
         r = run_jaxsim(resolved, trials, None if impl == "jaxsim" else 1, block)
@@ -94,7 +96,12 @@ def measure(impl: str, trials: int, duration: float, dtype: str, noise: str,
     """One measurement in a fresh worker process."""
     cmd = [sys.executable, "-m", "jaxsim.bench", impl, str(trials), str(duration), dtype, noise,
            str(block)]
-    p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
+    env = {**os.environ, **(env or {})}
+    if impl == "jaxsim-core":  # the whole process on one core, with one XLA device
+        core = min(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
+        cmd = ["taskset", "-c", str(core), *cmd]
+        env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if p.returncode != 0:
         return {"impl": impl, "error": (p.stderr.strip().splitlines() or ["failed"])[-1]}
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -106,7 +113,8 @@ def main(args) -> int:
 
     if not (0 < args.duration <= 3600):
         raise JaxsimError(f"--duration {args.duration}: must be in (0, 3600] s")
-    impls = [i for i in IMPLS if i != "numba" or baselines.HAVE_NUMBA]
+    impls = [i for i in IMPLS if (i != "numba" or baselines.HAVE_NUMBA)
+             and (i != "jaxsim-core" or shutil.which("taskset"))]
     results: dict[str, list[dict]] = {i: [] for i in impls}
     print(f"jaxsim bench: {args.trials} trials × {args.duration:g} s at dt = 1 ms, "
           f"{args.dtype}, noise {args.noise}; median of {args.repeats} interleaved runs",
