@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Regenerate everything under results/: the paper reproduction, every shipped study and its
-# figures. About 5 minutes on 2 cores.
+# figures. About 3 minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 jaxsim reproduce -o results/paper
-for s in default tau_L L_channels G_tau_hat0 noise_tau w_source; do
+for s in default tau_L L_channels G_tau_hat0 noise_tau w_source frame_rate tau_jitter actuators; do
   jaxsim sweep "studies/$s.toml" --overwrite --quiet
 done
 jaxsim plot results/default.h5
@@ -16,3 +16,8 @@ jaxsim plot results/G_tau_hat0.h5
 jaxsim plot results/noise_tau.h5
 jaxsim plot results/w_source.h5 --metric t_tau_median
 jaxsim plot results/w_source.h5
+jaxsim plot results/frame_rate.h5 --metric t_tau_median
+jaxsim plot results/frame_rate.h5
+jaxsim plot results/tau_jitter.h5 --metric t_tau_median
+jaxsim plot results/tau_jitter.h5
+jaxsim plot results/actuators.h5 --metric t_conv_median

@@ -58,6 +58,9 @@ class State(NamedTuple):
     qh: Pose  # estimated pose
     v: jnp.ndarray  # compensator state: the linear velocity
     w_prev: jnp.ndarray  # w of the previous step, not yet in the w line
+    frame: jnp.ndarray  # index of the last camera frame (frame_rate > 0 or jitter only)
+    z_held: Pose  # the measurement of that frame, held until the next
+    w_m_held: jnp.ndarray  # the oracle's w(t − τ) of that frame
     est: EstimatorState
     lines: Lines
     alive: jnp.ndarray  # not diverged (the metrics of a diverged trial stay frozen)
@@ -95,8 +98,11 @@ def init(static: Static, p: Params, keys) -> State:
                   delay_line.filled(slots, full(0)))  # w = 0 before t = 0
     tau_hat = full(jnp.where(p.tau_known != 0, p.tau, p.tau_hat0))
     est = EstimatorState(tau_hat, full(0), full(q.theta + n0.theta), full(0))  # d0 = z_θ(0)
-    return State(jnp.zeros((), jnp.int32), q, qh, full(paths.speed(ref)), full(0), est, lines,
-                 jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype))
+    v0 = full(paths.speed(ref))
+    if static.saturated:
+        v0 = jnp.clip(v0, -p.v_max, p.v_max)
+    return State(jnp.zeros((), jnp.int32), q, qh, v0, full(0), full(-1), Pose(*qh), full(0),
+                 est, lines, jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype))
 
 
 def _per_channel(whole):
@@ -119,15 +125,32 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
 
     # 1. delayed, noisy measurement (7)
     lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
-    tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
     n = _noise(keys, k, p, dtype)
-    zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
-    z = Pose(*(zq[c] + n[c] for c in range(3)))
+    if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
+        frame = jnp.broadcast_to(jnp.where(p.frame_rate > 0, jnp.floor(t * p.frame_rate),
+                                           k.astype(dtype)), s.frame.shape)
+        new_frame = (k == 0) | (frame != s.frame)
+        delay = p.tau
+        if static.jittered:
+            u = noise.uniform(noise.lowbias32(keys ^ noise.JITTER_SALT),
+                              frame.astype(jnp.uint32), 0, dtype.type)
+            longest = (static.slots - 3) * dt  # causal and inside the line
+            delay = jnp.clip(p.tau + p.tau_jitter * (2 * u - 1), 0, longest)
+        tau_whole, tau_frac = delay_line.split_delay(delay / dt)
+        zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
+        z = Pose(*(jnp.where(new_frame, zq[c] + n[c], s.z_held[c]) for c in range(3)))
+    else:
+        frame, new_frame = s.frame, True
+        tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
+        zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
+        z = Pose(*(zq[c] + n[c] for c in range(3)))
 
     # 2. controller on the estimated pose (19)
     lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
     sin_h, cos_h = sincos(s.qh.theta)
     dv, w = flatness_controller(ref, s.qh.x, s.qh.y, s.v, cos_h, sin_h, p.k1, p.k2, p.v_min)
+    if static.saturated:  # what the wheels really apply
+        w = jnp.clip(w, -p.w_max, p.w_max)
 
     # 3. delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
     # The w line lags one step: it receives w_{k-1} (carried) first, then is read, with the
@@ -146,6 +169,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     dw_f = est.dw_f + alpha * (dw - est.dw_f)
     if static.w_source == "oracle":
         w_m = delay_line.read_before_write(lw, k, tau_whole, tau_frac, w)  # the true w(t − τ)
+        w_m = jnp.where(new_frame, w_m, s.w_m_held)  # seen at frames only
         d0, d1 = est.d0, est.d1
     else:  # Remark 3: differentiate the noisy delayed heading
         d0, d1 = super_twisting(est.d0, est.d1, z.theta, p.diff_lipschitz, dt)
@@ -159,6 +183,8 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     qh = euler(s.qh, dqh, dt)
     q = euler(s.q, unicycle(s.q, s.v, w), dt)
     v = s.v + dt * dv
+    if static.saturated:  # the compensator state is what is applied
+        v = jnp.clip(v, -p.v_max, p.v_max)
 
     # Metrics and divergence look at sample k only, i.e. at the carried state: nothing here
     # may depend on the *new* state, or XLA's CPU fusion recomputes the whole step inside
@@ -179,7 +205,9 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
-        k=k + 1, q=q, qh=qh, v=v, w_prev=w, est=EstimatorState(tau_hat, dw_f, d0, d1),
+        k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z,
+        w_m_held=w_m if static.w_source == "oracle" else s.w_m_held,
+        est=EstimatorState(tau_hat, dw_f, d0, d1),
         lines=Lines(lq, lqh, lw), alive=s.alive & ~dies, acc=acc,
     )
     return new, Observation(ref, z, w)

@@ -19,6 +19,7 @@ from jax import lax
 
 CHANNELS = 3  # x, y, θ
 _GOLDEN = np.uint32(0x9E3779B9)
+JITTER_SALT = np.uint32(0x6A09E667)  # an independent stream for the per-frame delay jitter
 
 
 def lowbias32(x):

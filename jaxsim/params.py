@@ -106,6 +106,15 @@ SPECS: dict[str, Spec] = {
     "circle_R": Spec(1.0, "m", "`circle`: x_r = R sin(ωt), y_r = R(1 − cos(ωt))",
                      lo=0.0, lo_open=True),
     "circle_omega": Spec(0.3, "rad/s", "`circle`: ω", lo=0.0, lo_open=True),
+    # --- beyond the paper's assumptions (README, "Beyond the paper")
+    "frame_rate": Spec(0.0, "Hz", "camera frame rate: z is sampled at frames and held between "
+                       "them; 0 = continuous measurement", lo=0.0, hi=1e4),
+    "tau_jitter": Spec(0.0, "s", "each frame's delay is τ + U(−tau_jitter, tau_jitter), clipped "
+                       "to ≥ 0", lo=0.0, hi=10.0),
+    "v_max": Spec(math.inf, "m/s", "actuator limit |v| ≤ v_max; inf = none", lo=0.0,
+                  lo_open=True, allow_inf=True),
+    "w_max": Spec(math.inf, "rad/s", "actuator limit |w| ≤ w_max; inf = none", lo=0.0,
+                  lo_open=True, allow_inf=True),
     # --- metric thresholds (SPEC §9)
     "band_pos": Spec(0.05, "m", "position band of t_conv", lo=0.0, lo_open=True),
     "band_theta": Spec(0.1, "rad", "heading band of t_conv", lo=0.0, lo_open=True),
@@ -160,6 +169,10 @@ class Params(NamedTuple):
     eight_omega: Any
     circle_R: Any
     circle_omega: Any
+    frame_rate: Any
+    tau_jitter: Any
+    v_max: Any
+    w_max: Any
     band_pos: Any
     band_theta: Any
     band_tau: Any
@@ -179,6 +192,9 @@ class Static(NamedTuple):
     dtype: str
     n_steps: int  # length of the time scan (the longest horizon in the block)
     slots: int  # delay-line capacity, a power of two
+    framed: bool = False  # some trial samples z at a frame rate (frame_rate > 0)
+    jittered: bool = False  # some trial has a per-frame random delay (tau_jitter > 0)
+    saturated: bool = False  # some trial has a finite v_max or w_max
 
 
 def known_keys() -> list[str]:
@@ -312,12 +328,17 @@ def static_for(p: Mapping[str, Any]) -> Static:
     are a sweep's axes (a full product grid), so the extremes of each decide."""
     dt = float(np.min(np.asarray(p["dt"], float)))
     duration = float(np.max(np.asarray(p["duration"], float)))
-    longest = max(float(np.max(np.asarray(p["tau"], float))),
+    jitter = float(np.max(np.asarray(p.get("tau_jitter", 0.0), float)))
+    longest = max(float(np.max(np.asarray(p["tau"], float))) + jitter,
                   float(np.max(np.asarray(p["tau_max"], float))))
     return Static(
         trajectory=p["trajectory"], w_source=p["w_source"], dtype=p["dtype"],
         n_steps=int(n_steps(duration, dt, p["dtype"])),
         slots=delay_slots(longest, dt),
+        framed=bool(np.max(np.asarray(p.get("frame_rate", 0.0), float)) > 0),
+        jittered=jitter > 0,
+        saturated=bool(np.isfinite(np.asarray(p.get("v_max", math.inf), float)).any()
+                       or np.isfinite(np.asarray(p.get("w_max", math.inf), float)).any()),
     )
 
 

@@ -142,8 +142,7 @@ def _edges(values: np.ndarray) -> np.ndarray:
     v = np.asarray(values, float)
     if len(v) == 1:
         return np.array([v[0] - 0.5, v[0] + 0.5]) if v[0] == 0 else v[0] * np.array([0.8, 1.2])
-    logish = np.all(v > 0) and len(v) > 2 and np.allclose(np.diff(np.log(v)),
-                                                            np.diff(np.log(v))[0], rtol=1e-6)
+    logish = _is_log_axis(v)
     w = np.log(v) if logish else v
     mid = (w[1:] + w[:-1]) / 2
     e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
@@ -151,11 +150,17 @@ def _edges(values: np.ndarray) -> np.ndarray:
 
 
 def _is_log_axis(values) -> bool:
+    """Log-spaced, or positive, unevenly spaced and spanning a decade (15, 30, …, 1000 Hz):
+    such an axis is drawn on a log scale so that every cell gets a readable width."""
     v = np.asarray(values)
     if v.dtype.kind == "O" or len(v) < 3 or np.any(v <= 0):
         return False
-    d = np.diff(np.log(v.astype(float)))
-    return bool(np.allclose(d, d[0], rtol=1e-6))
+    v = v.astype(float)
+    d = np.diff(np.log(v))
+    if np.allclose(d, d[0], rtol=1e-6):
+        return True
+    uniform = np.allclose(np.diff(v), np.diff(v)[0], rtol=1e-6)
+    return bool(not uniform and v.max() / v.min() >= 10)
 
 
 def figure(d: MapData):
@@ -252,7 +257,12 @@ def _heat(ax, d: MapData, sub: tuple):
         if vals.dtype.kind == "O":
             setter(np.arange(len(vals)), [str(v) for v in vals])
         elif _is_log_axis(vals):
+            from matplotlib.ticker import NullFormatter
+
             (ax.set_xscale if scale == "x" else ax.set_yscale)("log")
+            axis.set_minor_formatter(NullFormatter())
+            if len(vals) <= 12:  # label the cells themselves, not the decades
+                setter(vals.astype(float), [_fmt(float(v)) for v in vals])
     ax.set_xlabel(label(x_name))
     ax.set_ylabel(label(y_name))
     _boundaries(ax, d, x_name, y_name, xe, ye)
