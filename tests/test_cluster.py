@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from jaxsim import cli, cluster, study, sweep
+from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
 distributed = pytest.importorskip("distributed")
 
@@ -38,21 +39,6 @@ duration = 2.0
 tau = [0.05, 0.1, 0.12, 0.2]
 L = [5, 10]
 """
-
-
-def datasets(path):
-    with h5py.File(path, "r") as f:
-        return {k: f[k][()] for k in f}
-
-
-def assert_same(a, b):
-    assert a.keys() == b.keys()
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
-def run(*args):
-    return cli.main(["sweep", *map(str, args), "--quiet"])
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ import pytest
 
 from jaxsim import cli, study, sweep
 from jaxsim.metrics import OUTCOME_FIELDS
+from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
 STUDY = """
 name = "tiny"
@@ -31,21 +32,6 @@ def study_file(tmp_path):
     p = tmp_path / "tiny.toml"
     p.write_text(STUDY)
     return p
-
-
-def datasets(path):
-    with h5py.File(path, "r") as f:
-        return {k: f[k][()] for k in f}
-
-
-def assert_same(a, b):
-    assert a.keys() == b.keys()
-    for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
-def run(*args):
-    return cli.main(["sweep", *map(str, args), "--quiet"])
 
 
 def test_one_compilation_per_sweep_whatever_the_values(study_file, tmp_path):

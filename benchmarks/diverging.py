@@ -1,0 +1,51 @@
+"""Throughput of a block in which half the trials diverge, against a block in which none do.
+
+    python benchmarks/diverging.py
+
+A diverged trial's metrics freeze but its lanes keep computing (with inf/NaN values, which
+cost the same as finite ones on x86): the block's throughput must not collapse.
+Both blocks: 4096 trials × 10 s, float32, noise on, all devices, tau known to the observer;
+"half" sets L = 40 (L·τ = 4 ≫ π/2) for every other trial. Median of 3, interleaved.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    import jax
+
+    import jaxsim  # noqa: F401
+    from jaxsim import study, sweep
+
+    blocks = {}
+    for name, grid in (("none diverge", {"L": [10.0, 10.5]}), ("half diverge", {"L": [10.0, 40.0]})):
+        doc = {"name": name, "trials_per_cell": 2048,
+               "params": {"duration": 10.0, "tau_known": 1}, "grid": grid}
+        pl = sweep.plan(study.from_dict(doc), block=1024)
+        n_dev = len(jax.local_devices())
+        chunks = list(sweep.blocks(np.arange(2), 2048, 1024 * n_dev))
+        fn, p, keys = sweep.block_inputs(pl, (), chunks[0], 1024, n_dev)
+        compiled = fn.lower(p, keys).compile()
+        inputs = [sweep.block_inputs(pl, (), c, 1024, n_dev)[1:] for c in chunks]
+        blocks[name] = (compiled, inputs, pl.statics[()].n_steps)
+    times = {k: [] for k in blocks}
+    for _ in range(3):
+        for name, (compiled, inputs, _) in blocks.items():
+            t0 = time.perf_counter()
+            out = [compiled(p, k) for p, k in inputs]
+            jax.block_until_ready(out)
+            times[name].append(time.perf_counter() - t0)
+            diverged = float(np.mean(np.concatenate([np.asarray(o.diverged) for o in out])))
+            blocks[name] = (*blocks[name][:3], diverged) if len(blocks[name]) == 3 else \
+                (*blocks[name][:3], diverged)
+    for name, (_, _, steps, diverged) in blocks.items():
+        rate = 4096 * steps / np.median(times[name])
+        print(f"{name:<14} diverged fraction {diverged:.2f}   {rate:.3g} trial-steps/s")
+
+
+if __name__ == "__main__":
+    main()
