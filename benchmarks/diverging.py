@@ -33,19 +33,18 @@ def main() -> None:
         inputs = [sweep.block_inputs(pl, (), c, 1024, n_dev)[1:] for c in chunks]
         blocks[name] = (compiled, inputs, pl.statics[()].n_steps)
     times = {k: [] for k in blocks}
+    diverged = {}
     for _ in range(3):
         for name, (compiled, inputs, _) in blocks.items():
             t0 = time.perf_counter()
             out = [compiled(p, k) for p, k in inputs]
             jax.block_until_ready(out)
             times[name].append(time.perf_counter() - t0)
-            diverged = float(np.mean(np.concatenate([np.asarray(o.diverged) for o in out])))
-            blocks[name] = (*blocks[name][:3], diverged) if len(blocks[name]) == 3 else \
-                (*blocks[name][:3], diverged)
-    for name, (_, _, steps, diverged) in blocks.items():
+            diverged[name] = float(np.mean(np.concatenate([np.asarray(o.diverged)
+                                                           for o in out])))
+    for name, (_, _, steps) in blocks.items():
         rate = 4096 * steps / np.median(times[name])
-        print(f"{name:<14} diverged fraction {diverged:.2f}   {rate:.3g} trial-steps/s")
-
+        print(f"{name:<14} diverged fraction {diverged[name]:.2f}   {rate:.3g} trial-steps/s")
 
 if __name__ == "__main__":
     main()
