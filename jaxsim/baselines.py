@@ -759,7 +759,7 @@ def _kernel(dtype) -> Any:
 
 
 def _numba_call(kernel, cfg, n: int, seed: int):
-    f, p, I = cfg["f"], cfg["p"], cfg["ints"]
+    p, I = cfg["p"], cfg["ints"]
     fp = np.array([p[k] for k in _FP], cfg["dtype"])
     ip = np.array([I[k] for k in _IP], np.int64)
     keys = trial_keys(seed, np.arange(n, dtype=np.uint32))

@@ -2,24 +2,25 @@
 controller composed into one pure step, shaped for ``lax.scan``.
 
 The step is written once for a *block* of B trials: per-trial quantities are [B] arrays,
-delay lines are [slots, B] with one shared write head, and every parameter leaf is either a
-scalar (shared by the block, computed once per step) or a [B] array (swept). A single run is a
-block of one. This explicit batching is the one place where trials are vectorised; it replaces
-``vmap``, which would turn the ring-buffer writes into per-trial scatters (2.6–5× slower in
-the prototype of PERF-NOTES).
+delay lines are [slots, 3, B] (pose, estimate) and [slots, B] (w) with one shared write head,
+and every parameter leaf is either a scalar (shared by the block, computed once per step) or a
+[B] array (swept). A single run is a block of LANES trials. This explicit batching is the one
+place where trials are vectorised; it replaces ``vmap``, which would turn the ring-buffer
+writes into per-trial scatters (2.6–5× slower in the prototype of PERF-NOTES).
 
 Order of one step at t_k = k·dt (forward Euler throughout):
-  1. the plant pose q_k enters its delay line; z_k = q(t_k − τ) + n_k          (7)
-  2. the estimate q̂_k enters its delay line; the controller gives v', w_k       (19)
-  3. w_k enters its delay line; σ and w'(t_k − τ̂) update τ̂                      (8), (10)
+  1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n_k (held between frames)   (7)
+  2. the estimate q̂_k enters its line; the controller gives v', w_k from q̂_k, v_k      (19)
+  3. w_{k−1} enters the w line, w_k stands in for sample k; σ and w'(t_k − τ̂) update τ̂
+                                                                                  (8), (10)
   4. q̂_{k+1} from (16) with q̂(t_k − τ̂_k);  q_{k+1} from (2);  v_{k+1} = v_k + dt·v'
+  5. the metrics fold in sample k (the carried state only: see the note in `step`)
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 

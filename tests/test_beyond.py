@@ -42,7 +42,6 @@ def test_jitter_keeps_each_frame_delay_within_its_bounds():
     tau, jitter = 0.1, 0.03
     _, s = run(tau_jitter=jitter, frame_rate=100.0)
     _, plain = run(frame_rate=100.0)
-    k = np.arange(len(s["t"]))
     frames = np.flatnonzero(np.diff(s["z_x"]) != 0) + 1
     lo_steps, hi_steps = round((tau - jitter) / 1e-3), round((tau + jitter) / 1e-3)
     inside = 0

@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim import cli, cluster, study, sweep
+from jaxsim import cluster, study, sweep
 from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
 distributed = pytest.importorskip("distributed")
