@@ -204,3 +204,15 @@ def test_progress_summary_and_info(study_file, tmp_path, capsys):
     assert cli.main(["info", str(out)]) == 0
     info = capsys.readouterr().out
     assert "axis tau: 3 values" in info and "complete" in info and "seed 7" in info
+
+
+def test_progress_bar_only_when_enabled(capsys):
+    bar = sweep.Progress(total=100, enabled=True)
+    bar.update(40)
+    bar.close()
+    err = capsys.readouterr().err
+    assert "40/100 trials" in err and "trials/s" in err and "ETA" in err
+    quiet = sweep.Progress(total=100, enabled=False)
+    quiet.update(40)
+    quiet.close()
+    assert capsys.readouterr().err == ""
