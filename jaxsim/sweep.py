@@ -264,8 +264,6 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
     ``executor``, if given, runs and writes the work list instead of the local devices:
     ``executor(f, pl, todo, per_device, n_devices, bar, interrupt)`` returns False when
     interrupted (:class:`jaxsim.cluster.DaskExecutor`)."""
-    import jax
-
     s = pl.study
     tpc = s.trials_per_cell
     dtype = np.dtype(pl.base["dtype"])
@@ -297,11 +295,13 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
                     _write(f, pl, *pending)
                     bar.update(len(pending[0]))
                     if interrupt is not None and interrupt.requested:
-                        if nxt is not None:
-                            jax.block_until_ready(nxt[1])
-                        bar.close()
-                        return False
+                        if nxt is not None:  # the block in flight is finished and kept
+                            _write(f, pl, *nxt)
+                            bar.update(len(nxt[0]))
+                        break
                 pending = nxt
+            if interrupt is not None and interrupt.requested:
+                break
         bar.close()
         complete = bool(f["done"][()].all())
         f.attrs["complete"] = complete

@@ -84,16 +84,21 @@ def test_layout_reads_as_a_labelled_xarray_dataset(study_file, tmp_path):
     ds.close()
 
 
-def test_interrupted_sweep_resumes_to_the_uninterrupted_result(study_file, tmp_path):
+def test_interrupted_sweep_resumes_to_the_uninterrupted_result(tmp_path):
+    study_file = tmp_path / "more.toml"  # 120 trials: 8 blocks of 16
+    study_file.write_text(STUDY.replace("trials_per_cell = 5", "trials_per_cell = 20"))
     ref = tmp_path / "ref.h5"
     assert run(study_file, "-o", ref) == 0
     out = tmp_path / "part.h5"
     pl = sweep.plan(study.load(study_file), block=16)
     stop = sweep.Interrupt()
-    stop.requested = True  # as if Ctrl-C came during the first block
+    stop.requested = True  # as if Ctrl-C came during the first block: it and the block in
+    # flight behind it are written, nothing more
     assert not sweep.execute(pl, out, False, 16, 1, False, stop)
     part = datasets(out)
-    assert 0 < part["done"].sum() < part["done"].size  # some cells finished, not all
+    assert part["done"].sum() == 1  # 32 trials written: one cell of 20 finished, one begun
+    written = ~np.isnan(part["t_conv"].reshape(-1, 20))  # unwritten trials hold the NaN fill
+    assert written[0].all() and written[1, :12].all() and not written[1, 12:].any()
     with h5py.File(out) as f:
         assert not f.attrs["complete"]
     assert run(study_file, "-o", out, "--resume") == 0
