@@ -311,7 +311,11 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
 
 def _write(f, pl: Plan, trials: np.ndarray, result) -> None:
     """Write a finished block: per-trial data, then maps of completed cells, then ``done``.
-    Each stage is flushed before the next, so ``done`` never claims unwritten data."""
+    Each stage is flushed before the next, so ``done`` never claims unwritten data.
+
+    A cell split over blocks is completed by its last block, which reads the earlier trials
+    back from the file: the blocks of one cell must be written in order (the local loop and
+    the Dask executor both keep that order)."""
     tpc = pl.study.trials_per_cell
     n = len(trials)
     outcome = {k: np.asarray(getattr(result, k))[:n] for k in OUTCOME_FIELDS}
