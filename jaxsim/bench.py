@@ -37,15 +37,13 @@ def scenario(duration: float, dtype: str, noise: str) -> dict:
     return params.resolve(over)
 
 
-def run_jaxsim(resolved: dict, trials: int, n_devices: int | None, block: int) -> dict:
+def run_jaxsim(resolved: dict, trials: int, n_devices: int | None, block: int | None) -> dict:
     import jax
 
     from . import devices, study, sweep
 
-    from .loop import padded
-
     n_devices = len(devices.local(n_devices))
-    block = padded(min(block, -(-trials // n_devices)))  # as `jaxsim sweep` sizes its blocks
+    block = sweep.block_size(trials, n_devices, block)  # as `jaxsim sweep` sizes its blocks
     doc = {"name": "bench", "trials_per_cell": trials,
            "params": {k: v for k, v in resolved.items() if k != "hold_until"}}
     pl = sweep.plan(study.from_dict(doc), block=block)
@@ -77,7 +75,8 @@ def run_baseline(kind: str, resolved: dict, trials: int) -> dict:
             "stable": float(np.mean(out["stable"]))}
 
 
-def worker(impl: str, trials: int, duration: float, dtype: str, noise: str, block: int) -> dict:
+def worker(impl: str, trials: int, duration: float, dtype: str, noise: str,
+           block: int | None) -> dict:
     resolved = scenario(duration, dtype, noise)
     if impl.startswith("jaxsim"):
         r = run_jaxsim(resolved, trials, None if impl == "jaxsim" else 1, block)
@@ -92,10 +91,10 @@ def worker(impl: str, trials: int, duration: float, dtype: str, noise: str, bloc
 
 
 def measure(impl: str, trials: int, duration: float, dtype: str, noise: str,
-            block: int = 1024, env: dict | None = None) -> dict:
+            block: int | None = None, env: dict | None = None) -> dict:
     """One measurement in a fresh worker process."""
     cmd = [sys.executable, "-m", "jaxsim.bench", impl, str(trials), str(duration), dtype, noise,
-           str(block)]
+           str(block or 0)]
     env = {**os.environ, **(env or {})}
     if impl == "jaxsim-core":  # the whole process on one core, with one XLA device
         core = min(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
@@ -157,4 +156,5 @@ def table(results: dict[str, list[dict]]) -> str:
 
 if __name__ == "__main__":
     impl, trials, duration, dtype, noise, block = sys.argv[1:7]
-    print(json.dumps(worker(impl, int(trials), float(duration), dtype, noise, int(block))))
+    print(json.dumps(worker(impl, int(trials), float(duration), dtype, noise,
+                            int(block) or None)))

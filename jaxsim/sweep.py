@@ -376,9 +376,7 @@ def main(args) -> int:
     out = args.output or Path("results") / f"{s.name}.h5"
     dask = getattr(args, "dask", None)  # --dask: blocks of --devices (default 1) per worker
     n_devices = (args.devices or 1) if dask else len(devices.local(args.devices))
-    # small studies get smaller blocks, so that padding does not dominate (results do not
-    # depend on the block size)
-    per_device = _block_size(args.block or min(DEFAULT_BLOCK, -(-s.n_trials // n_devices)))
+    per_device = block_size(s.n_trials, n_devices, args.block)
     pl = plan(s, args.max_trials or DEFAULT_MAX_TRIALS, per_device)
     if out.exists() and not (args.resume or args.overwrite):
         raise JaxsimError(f"{out}: exists; use --resume to continue it or --overwrite to "
@@ -406,7 +404,10 @@ def main(args) -> int:
     return 0
 
 
-def _block_size(n: int) -> int:
+def block_size(n_trials: int, n_devices: int, block: int | None = None) -> int:
+    """Trials per device per block: ``block`` (default DEFAULT_BLOCK, but no more than a
+    small study needs, so that padding does not dominate), rounded up to whole LANES.
+    Results do not depend on it."""
     from .loop import padded
 
-    return padded(n)
+    return padded(block or min(DEFAULT_BLOCK, -(-n_trials // n_devices)))
