@@ -30,8 +30,11 @@ def worker(variant: str, trials: int, duration: float) -> float:
     import jax.numpy as jnp
     import numpy as np
 
-    import jaxsim  # noqa: F401
-    from jaxsim import delay_line, loop, metrics, noise, params
+    import jaxsim
+
+    jaxsim.configure_cpu_devices(1)
+    jax.config.update("jax_enable_x64", True)  # as the engine runs its blocks
+    from jaxsim.model import delay_line, loop, metrics, noise, params
 
     if variant == "noise":
         loop._noise = lambda keys, k, p, dtype: loop.Pose(*(jnp.zeros(keys.shape, dtype)
@@ -43,18 +46,12 @@ def worker(variant: str, trials: int, duration: float) -> float:
             i = jnp.asarray(i)
             return orig(line, i if i.ndim == 0 else i.reshape(-1)[0])
         delay_line.read_at = row_read
-    if variant == "trig":
-        class Fast:
-            def __getattr__(self, name):
-                if name == "cos":
-                    return lambda x: 1 - x * x * 0.5
-                if name == "sin":
-                    return lambda x: x - x * x * x * (1 / 6)
-                return getattr(jnp, name)
-        import jaxsim.loop
-        import jaxsim.plant
-        jaxsim.loop.jnp = Fast()
-        jaxsim.plant.jnp = Fast()
+    if variant == "trig":  # the step's only sin/cos: trig.sincos, called by loop and plant
+        from jaxsim.model import plant
+
+        def cheap_sincos(x):
+            return x - x * x * x * (1 / 6), 1 - x * x * 0.5
+        loop.sincos = plant.sincos = cheap_sincos
     if variant == "metrics":
         metrics.update = lambda acc, *a, **k: acc
 

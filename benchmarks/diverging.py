@@ -18,26 +18,32 @@ import numpy as np
 def main() -> None:
     import jax
 
-    import jaxsim  # noqa: F401
-    from jaxsim import study, sweep
+    import jaxsim
+
+    jaxsim.configure_cpu_devices()
+    from jaxsim.engine import blocks as B
+    from jaxsim.engine import devices, plan, study
 
     blocks = {}
     for name, grid in (("none diverge", {"L": [10.0, 10.5]}), ("half diverge", {"L": [10.0, 40.0]})):
         doc = {"name": name, "trials_per_cell": 2048,
                "params": {"duration": 10.0, "tau_known": 1}, "grid": grid}
-        pl = sweep.plan(study.from_dict(doc), block=1024)
+        pl = plan.plan(study.from_dict(doc), block=1024)
         n_dev = len(jax.local_devices())
-        chunks = list(sweep.blocks(np.arange(2), 2048, 1024 * n_dev))
-        fn, p, keys = sweep.block_inputs(pl, (), chunks[0], 1024, n_dev)
-        compiled = fn.lower(p, keys).compile()
-        inputs = [sweep.block_inputs(pl, (), c, 1024, n_dev)[1:] for c in chunks]
-        blocks[name] = (compiled, inputs, pl.statics[()].n_steps)
+        chunks = list(plan.blocks(np.arange(2), 2048, 1024 * n_dev))
+        inputs = [B.inputs(pl, (), c, 1024 * n_dev) for c in chunks]
+        with devices.x64():
+            compiled = B.function(inputs[0], n_dev).lower(inputs[0].params,
+                                                          inputs[0].keys).compile()
+        blocks[name] = (compiled, [(b.params, b.keys) for b in inputs],
+                        pl.statics[()].n_steps)
     times = {k: [] for k in blocks}
     diverged = {}
     for _ in range(3):
         for name, (compiled, inputs, _) in blocks.items():
             t0 = time.perf_counter()
-            out = [compiled(p, k) for p, k in inputs]
+            with devices.x64():
+                out = [compiled(p, k) for p, k in inputs]
             jax.block_until_ready(out)
             times[name].append(time.perf_counter() - t0)
             diverged[name] = float(np.mean(np.concatenate([np.asarray(o.diverged)

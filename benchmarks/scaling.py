@@ -37,7 +37,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from jaxsim import bench
+    from jaxsim.bench import throughput as bench
 
     trials = [256, 1024, 4096, 16384, 65536]
     by_trials = [bench.measure("jaxsim", n, 10.0, "float32", "on") for n in trials]

@@ -2,24 +2,21 @@
 unicycle controller of Guechi, Lauber, Dambrine & Defoort (IET Control Theory & Applications
 6(5):726–733, 2012).
 
-Importing jaxsim enables float64 in JAX (simulations choose their dtype explicitly) and, unless
-XLA_FLAGS already says otherwise, asks XLA for one CPU device per core, so that a sweep keeps
-every core busy. Both must happen before JAX initialises its backend.
+The package has four wings, imported one way (cli and bench → analysis, engine → model):
+
+- :mod:`jaxsim.model` — the paper's closed loop as pure JAX functions;
+- :mod:`jaxsim.engine` — studies, blocks, local and Dask execution, the HDF5 store;
+- :mod:`jaxsim.analysis` — theory, summaries, plots, the paper's figures;
+- :mod:`jaxsim.cli` and :mod:`jaxsim.bench` — the command line and the benchmark.
+
+Importing jaxsim changes nothing global. For one XLA CPU device per core (what the command
+line does), call :func:`configure_cpu_devices` before JAX's first computation.
 """
 
-from __future__ import annotations
+from .engine.devices import configure_cpu_devices
+from .errors import JaxsimError
+from .model.params import Params, Static, resolve
+from .version import __version__
 
-from . import devices as _devices
-
-_devices.configure_default()
-
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-
-__version__ = "0.1.0"
-
-from .errors import JaxsimError  # noqa: E402
-from .params import Params, Static, resolve  # noqa: E402
-
-__all__ = ["JaxsimError", "Params", "Static", "resolve", "__version__"]
+__all__ = ["JaxsimError", "Params", "Static", "configure_cpu_devices", "resolve",
+           "__version__"]

@@ -1,6 +1,6 @@
 """The hand-written NumPy and Numba baselines (jaxsim.baselines) against the JAX engine.
 
-Bit-equality is not asked (other libm, other operation fusion; SPEC §9). Tolerances:
+Bit-equality is not asked (other libm, other operation fusion). Tolerances:
 - noise off: ``stable`` and ``diverged`` identical for every trial; t_conv and t_div within one
   step dt (a band crossing may move by one sample through last-bit differences); +inf equal.
   On runs that converge, final τ̂ within 1e-4 s (τ̂ chatters around τ with steps of
@@ -9,7 +9,7 @@ Bit-equality is not asked (other libm, other operation fusion; SPEC §9). Tolera
   well-conditioned: there the estimator's sign decisions amplify last-bit differences).
   The unstable observer case (L = 25, Lτ = 2.5 > π/2) is chaotic: only stable / diverged /
   t_conv (= +inf) are compared.
-- noise on (paper noise, same stream): SPEC §9 says trials may differ, so ensemble statistics:
+- noise on (paper noise, same stream): the sliding-mode estimator is chaotic with noise, so trials may differ, so ensemble statistics:
   stable fraction equal; median t_conv within 5·dt (the spread q90 − q50 is ≈ 20 ms); median
   final τ̂ within 0.5 ms (a tenth of band_tau; its spread across trials is ≈ 0.25 ms).
 """
@@ -22,7 +22,8 @@ import pytest
 import jax
 import jax.numpy as jnp
 
-from jaxsim import baselines, loop, noise, params
+from jaxsim.bench import baselines
+from jaxsim.model import loop, noise, params
 
 N = 16  # trials (one LANES block); noise off makes them identical but exercises the batching
 DURATION = 3.0
@@ -176,7 +177,7 @@ def test_noise_port_statistics():
     assert abs(z.mean()) < 0.02 and abs(z.std() - 1) < 0.02
     n = np.concatenate([baselines.clipped_normal(keys, s, 0, params.PAPER_NOISE_STD, 0.02,
                                                  np.float32) for s in range(8)])
-    assert abs(np.mean(np.abs(n) == np.float32(0.02)) - 0.528) < 0.02  # PERF-NOTES: 52.8 %
+    assert abs(np.mean(np.abs(n) == np.float32(0.02)) - 0.528) < 0.02  # 52.8 % measured by a prototype
 
 
 def test_float32_uniform_never_reaches_one():

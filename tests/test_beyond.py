@@ -6,7 +6,8 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim import params, simulate
+from jaxsim.model import params
+from jaxsim.engine import record as simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

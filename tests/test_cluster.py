@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim import cluster, study, sweep
+from jaxsim.engine import cluster, plan, progress, study, sweep
 from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
 distributed = pytest.importorskip("distributed")
@@ -48,7 +48,7 @@ def dask_cluster():
 
     dask.config.set({"distributed.worker.multiprocessing-method": "spawn"})
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, preload=["jaxsim.cluster"]) as lc:
+                                  dashboard_address=None, preload=["jaxsim.engine.cluster"]) as lc:
         with distributed.Client(lc) as client:
             yield lc, client
 
@@ -89,8 +89,8 @@ def test_interrupted_on_the_cluster_resumes_locally(tmp_path, dask_cluster):
     p.write_text(STUDY)
     ref, out = tmp_path / "ref.h5", tmp_path / "part.h5"
     assert run(p, "-o", ref, "--block", "16") == 0
-    pl = sweep.plan(study.load(p), block=16)
-    stop = sweep.Interrupt()
+    pl = plan.plan(study.load(p), block=16)
+    stop = progress.Interrupt()
     stop.requested = True  # as if Ctrl-C came during the first block
     ex = cluster.DaskExecutor(client, window=1)  # one block at a time: stops after block 0
     assert not sweep.execute(pl, out, False, 16, 1, False, stop, ex)
@@ -108,13 +108,13 @@ def test_killing_a_worker_mid_sweep_loses_and_duplicates_nothing(tmp_path, dask_
     p.write_text(LONG)
     ref, out = tmp_path / "ref.h5", tmp_path / "dask.h5"
     assert run(p, "-o", ref, "--block", "64") == 0
-    pl = sweep.plan(study.load(p), block=16)
-    n_blocks = sum(1 for _ in cluster.numbered_blocks(pl, sweep.work(pl, np.zeros(
+    pl = plan.plan(study.load(p), block=16)
+    n_blocks = sum(1 for _ in cluster.numbered_blocks(pl, plan.work(pl, np.zeros(
         pl.shape, bool)), 16))
     pids = client.run(os.getpid)  # worker address → pid
     writes = []
-    real_write = sweep._write
-    monkeypatch.setattr(sweep, "_write", lambda f, pl, trials, result: (
+    real_write = sweep.write
+    monkeypatch.setattr(sweep, "write", lambda f, pl, trials, result: (
         real_write(f, pl, trials, result), writes.append(trials.copy())))
     killed = {}
 

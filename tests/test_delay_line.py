@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsim import delay_line
+from jaxsim.model import delay_line
 
 
 def history(slots, n, f, B=4):

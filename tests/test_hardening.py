@@ -28,9 +28,11 @@ import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
-from jaxsim import cli, params, study, sweep
+from jaxsim import cli
+from jaxsim.model import params
+from jaxsim.engine import plan, study
 from jaxsim.errors import JaxsimError
-from jaxsim.metrics import OUTCOME_FIELDS
+from jaxsim.model.metrics import OUTCOME_FIELDS
 
 # JAXSIM_FUZZ_EXAMPLES=5000 fuzzes deeper (the default keeps this file at a few seconds)
 FUZZ = settings(max_examples=int(os.environ.get("JAXSIM_FUZZ_EXAMPLES", "200")), deadline=None,
@@ -245,7 +247,7 @@ def test_plan_of_an_accepted_study_works_or_refuses_and_honours_the_budget(grid,
         event("study refused")
         return
     try:
-        pl = sweep.plan(s, max_trials=budget, block=block)
+        pl = plan.plan(s, max_trials=budget, block=block)
     except JaxsimError as e:
         event("plan refused")
         msg = str(e)
@@ -268,10 +270,10 @@ def test_plan_of_an_accepted_study_works_or_refuses_and_honours_the_budget(grid,
 
 def test_plan_combines_every_pair_of_swept_delays_and_horizons():
     s = study.from_dict({"grid": {"duration": [1.0, 2.0], "dt": [1e-3, 2e-3]}})
-    (static,) = sweep.plan(s).statics.values()
+    (static,) = plan.plan(s).statics.values()
     assert static.n_steps == 2000  # the longest horizon over the grid: 2 s at 1 ms
     s = study.from_dict({"grid": {"tau": [0.05, 0.1, 0.2], "tau_max": [0.2, 0.3]}})
-    (static,) = sweep.plan(s).statics.values()
+    (static,) = plan.plan(s).statics.values()
     assert static.slots >= math.ceil(0.3 / 1e-3)
 
 
@@ -454,13 +456,14 @@ def test_cell_count_does_not_overflow():
     grid = {k: {"start": 1.0, "stop": 100.0, "num": 65536} for k in ("L1", "L2", "L3", "k1")}
     with pytest.raises(JaxsimError, match="2\\^32"):
         s = study.from_dict({"grid": grid})
-        sweep.plan(s)  # must not be reached; if it is, it must refuse at least
+        plan.plan(s)  # must not be reached; if it is, it must refuse at least
 
 
 MEMORY_PROBE = textwrap.dedent("""
     import resource, sys
     resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))  # far less than the grid
-    from jaxsim import study, JaxsimError
+    from jaxsim.engine import study
+    from jaxsim import JaxsimError
     doc = {"grid": {"tau": {"start": 0.0, "stop": 1.0, "num": 100000},
                     "dt": {"start": 1e-3, "stop": 1e-2, "num": 100000}}}  # 1e10 cells
     try:
@@ -651,7 +654,7 @@ CASES = [  # (damage, command, expected exit status)
     pytest.param("done-wrong-shape", "plot", 2, marks=_bug(
         "IndexError escapes from plots.load (too many indices for array)")),
     pytest.param("no-t_conv-unfinished", "resume", 2, marks=_bug(
-        _TB + "sweep._write writes f['t_conv'] after the block has been computed")),
+        _TB + "sweep.write writes f['t_conv'] after the block has been computed")),
     ("empty-run-file", "resume", 2), ("empty-run-file", "plot", 2),
     pytest.param("empty-run-file", "info", 2, marks=_bug(_TB + "summary.info reads f['t'] of "
                                                          "a run file")),
@@ -777,7 +780,7 @@ def test_max_trials_refusal_names_the_numbers_and_how_to_proceed(tiny, tmp_path,
     assert "shrink the grid or raise --max-trials" in line
     assert not out.exists() and not list(tmp_path.iterdir())
     s = study.load(tiny[0])
-    assert sweep.plan(s, max_trials=8).shape == (2, 2)  # the budget is inclusive
+    assert plan.plan(s, max_trials=8).shape == (2, 2)  # the budget is inclusive
 
 
 def test_default_budget_refuses_a_billion_trials_up_front(tmp_path, capsys):
@@ -788,7 +791,7 @@ def test_default_budget_refuses_a_billion_trials_up_front(tmp_path, capsys):
     rc, _, err = jaxsim(capsys, "sweep", src, "-o", out, "--quiet")
     line = one_line(err)
     assert rc == 2 and "100000 cells × 10000 trials = 1000000000 trials" in line
-    assert f"--max-trials {sweep.DEFAULT_MAX_TRIALS}" in line
+    assert f"--max-trials {plan.DEFAULT_MAX_TRIALS}" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
 
 
@@ -817,11 +820,11 @@ def test_delay_lines_that_do_not_fit_are_refused_up_front_with_the_numbers(tmp_p
     gib = slots * 256 * 7 * 4 / 2**30
     assert rc == 2 and f"delay lines of {slots} slots, {gib:.1f} GiB per block of 256 trials" \
         in line
-    assert f"limit {sweep.MAX_LINE_BYTES / 2**30:.0f} GiB" in line
+    assert f"limit {plan.MAX_LINE_BYTES / 2**30:.0f} GiB" in line
     assert "raise dt, lower the delays, or use a smaller --block" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["long.toml"]
     # the advice works: a smaller block fits (planned only; running it would be long)
-    assert sweep.plan(study.load(src), block=16).statics
+    assert plan.plan(study.load(src), block=16).statics
 
 
 def test_a_huge_block_is_refused_by_the_same_limit(tiny, tmp_path, capsys):
@@ -835,8 +838,8 @@ def test_delay_line_limit_holds_for_every_dtype_of_a_dtype_axis():
     base = {"params": {"duration": 0.5, "dt": 1e-5}, "grid": {"tau": [0.1, 2.0]}}
     fixed = study.from_dict({**base, "params": {**base["params"], "dtype": "float64"}})
     with pytest.raises(JaxsimError, match="3.5 GiB"):
-        sweep.plan(fixed, block=256)
+        plan.plan(fixed, block=256)
     swept = study.from_dict({**base, "grid": {**base["grid"],
                                               "dtype": ["float32", "float64"]}})
     with pytest.raises(JaxsimError, match="3.5 GiB"):
-        sweep.plan(swept, block=256)
+        plan.plan(swept, block=256)

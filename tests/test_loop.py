@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxsim import loop, noise, params, paths, simulate
+from jaxsim.model import loop, noise, params, paths
+from jaxsim.engine import record as simulate
 
 EXACT = dict(tau_known=1, noise_std=0.0, dtype="float64", duration=1.0)
 
@@ -74,7 +75,7 @@ def test_paper_scenario_outcome():
 
 
 def test_float32_and_float64_agree_in_distribution():
-    """Noise makes the estimator chaotic (SPEC §9): compare ensembles, not trials."""
+    """Noise makes the estimator chaotic: compare ensembles, not trials."""
     a = run_block(64, duration=5.0)
     b = run_block(64, duration=5.0, dtype="float64")
     assert a["stable"].mean() == b["stable"].mean() == 1.0
@@ -138,7 +139,7 @@ def test_horizon_is_counted_alike_by_the_scan_and_the_metrics():
 
 
 def test_heading_errors_wrap_to_minus_pi_pi_closed_above():
-    from jaxsim.metrics import wrap_angle
+    from jaxsim.model.metrics import wrap_angle
 
     a = np.array([np.pi, -np.pi, 3 * np.pi, 0.5, -0.5, 2 * np.pi])
     np.testing.assert_allclose(np.asarray(wrap_angle(a)), [np.pi, np.pi, np.pi, 0.5, -0.5, 0],

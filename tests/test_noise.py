@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from jaxsim import noise, params
+from jaxsim.model import noise, params
 
 SIGMA, BOUND = params.PAPER_NOISE_STD, 0.02
 
@@ -31,7 +31,7 @@ def test_clipped_normal_statistics_match_the_paper_noise():
     assert abs(np.mean(np.abs(x) == BOUND) - p_clip) < 5 / np.sqrt(n)
     assert abs(np.std(x) - np.sqrt(var)) < 1e-4
     assert abs(np.mean(x)) < 5 * np.sqrt(var / n)
-    assert abs(np.sqrt(var) - 0.01646) < 1e-4 and abs(p_clip - 0.528) < 1e-3  # PERF-NOTES
+    assert abs(np.sqrt(var) - 0.01646) < 1e-4 and abs(p_clip - 0.528) < 1e-3  # a prototype's measurement
 
 
 def test_independent_across_trials_steps_and_channels():

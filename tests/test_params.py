@@ -2,19 +2,20 @@ import math
 
 import pytest
 
-from jaxsim import JaxsimError, params
+from jaxsim import JaxsimError
+from jaxsim.model import params
 
 
 def test_defaults_are_the_paper_scenario():
     r = params.resolve({})
-    # SPEC §8
+    # the paper's Section 4
     assert (r["k1"], r["k2"]) == (150.0, 25.0)
     assert r["L1"] == r["L2"] == r["L3"] == 10.0
     assert (r["tau"], r["tau_max"], r["tau_hat0"]) == (0.1, 0.15, 0.04)
     assert (r["e0_x"], r["e0_y"], r["e0_theta_deg"]) == (0.2, 0.0, 45.0)
     assert r["noise_std"] == pytest.approx(math.sqrt(0.001))
     assert r["noise_bound"] == 0.02
-    assert r["hold_until"] == r["tau_max"]  # SPEC §4 default
+    assert r["hold_until"] == r["tau_max"]  # the documented default
     assert r["w_source"] == "oracle" and r["trajectory"] == "bezier"
 
 

@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsim import params, paths
+from jaxsim.model import params, paths
 
 T = np.arange(0.0, 40.0, 1e-3)
 
@@ -21,7 +21,7 @@ def test_eight_and_circle_are_exactly_the_spec_formulas():
     np.testing.assert_allclose(c.y, 2.0 * (1 - np.cos(0.5 * T)), atol=1e-12)
 
 
-@pytest.mark.parametrize("kind", paths.KINDS)
+@pytest.mark.parametrize("kind", paths.TRAJECTORIES)
 def test_derivatives_match_finite_differences(kind):
     f = flat(kind)
     h = T[1] - T[0]
@@ -36,7 +36,7 @@ def test_derivatives_match_finite_differences(kind):
         np.testing.assert_allclose(np.gradient(v, h)[keep], dv[keep], atol=1e-5)
 
 
-@pytest.mark.parametrize("kind", paths.KINDS)
+@pytest.mark.parametrize("kind", paths.TRAJECTORIES)
 def test_paths_start_at_the_origin(kind):
     f = flat(kind)
     assert abs(f.x[0]) < 1e-12 and abs(f.y[0]) < 1e-12

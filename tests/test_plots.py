@@ -7,7 +7,9 @@ import pytest
 
 matplotlib.use("Agg")
 
-from jaxsim import cli, plots, study, sweep  # noqa: E402
+from jaxsim import cli  # noqa: E402
+from jaxsim.analysis import plots
+from jaxsim.engine import plan, progress, study, sweep
 
 STUDY = """
 name = "tl"
@@ -86,9 +88,9 @@ def test_one_axis_draws_median_and_band(result):
 def test_unfinished_file_plots_with_unfinished_cells_marked(result, tmp_path):
     d, p = result
     out = tmp_path / "part.h5"
-    stop = sweep.Interrupt()
+    stop = progress.Interrupt()
     stop.requested = True
-    assert not sweep.execute(sweep.plan(study.load(p), block=16), out, False, 16, 1, False, stop)
+    assert not sweep.execute(plan.plan(study.load(p), block=16), out, False, 16, 1, False, stop)
     fig = plots.figure(plots.load(out))
     assert "unfinished" in legend_texts(fig.axes[0])
 

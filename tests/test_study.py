@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from jaxsim import JaxsimError, cli, study
+from jaxsim import JaxsimError, cli
+from jaxsim.engine import study
 
 GOOD = {"name": "s", "seed": 1, "trials_per_cell": 4, "params": {"duration": 2.0},
         "grid": {"tau": {"start": 0.02, "stop": 0.1, "num": 5}, "L": [2, 5]}}

@@ -10,8 +10,9 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim import cli, study, sweep
-from jaxsim.metrics import OUTCOME_FIELDS
+from jaxsim import cli
+from jaxsim.engine import blocks, plan, progress, study, sweep
+from jaxsim.model.metrics import OUTCOME_FIELDS
 from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
 STUDY = """
@@ -35,15 +36,15 @@ def study_file(tmp_path):
 
 
 def test_one_compilation_per_sweep_whatever_the_values(study_file, tmp_path):
-    sweep._compiled.cache_clear()
-    before = sweep.TRACES["count"]
+    blocks.compiled.cache_clear()
+    before = blocks.TRACES["count"]
     assert run(study_file, "-o", tmp_path / "a.h5", "--block", "16") == 0  # 30 trials: 2 blocks
-    assert sweep.TRACES["count"] == before + 1
+    assert blocks.TRACES["count"] == before + 1
     other = tmp_path / "other.toml"
     other.write_text(STUDY.replace("[0.05, 0.1, 0.2]", "[0.01, 0.07, 0.13]")
                      .replace("[5, 10]", "[3, 4]"))
     assert run(other, "-o", tmp_path / "b.h5", "--block", "16") == 0
-    assert sweep.TRACES["count"] == before + 1  # same shapes: no new trace
+    assert blocks.TRACES["count"] == before + 1  # same shapes: no new trace
 
 
 def test_results_do_not_depend_on_block_size_or_devices(study_file, tmp_path):
@@ -90,8 +91,8 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     ref = tmp_path / "ref.h5"
     assert run(study_file, "-o", ref) == 0
     out = tmp_path / "part.h5"
-    pl = sweep.plan(study.load(study_file), block=16)
-    stop = sweep.Interrupt()
+    pl = plan.plan(study.load(study_file), block=16)
+    stop = progress.Interrupt()
     stop.requested = True  # as if Ctrl-C came during the first block: it and the block in
     # flight behind it are written, nothing more
     assert not sweep.execute(pl, out, False, 16, 1, False, stop)
@@ -212,12 +213,12 @@ def test_progress_summary_and_info(study_file, tmp_path, capsys):
 
 
 def test_progress_bar_only_when_enabled(capsys):
-    bar = sweep.Progress(total=100, enabled=True)
+    bar = progress.Progress(total=100, enabled=True)
     bar.update(40)
     bar.close()
     err = capsys.readouterr().err
     assert "40/100 trials" in err and "trials/s" in err and "ETA" in err
-    quiet = sweep.Progress(total=100, enabled=False)
+    quiet = progress.Progress(total=100, enabled=False)
     quiet.update(40)
     quiet.close()
     assert capsys.readouterr().err == ""

@@ -21,16 +21,16 @@ from __future__ import annotations
 import math
 import os
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from jax import lax
 from scipy import special
 
-from jaxsim import loop, noise, params, paths, theory
+from jaxsim.model import noise, params, paths
+from jaxsim.analysis import theory
+from jaxsim.engine import record
 
 B = 16  # one block: a multiple of loop.LANES
 EXAMPLES = int(os.environ.get("JAXSIM_THEORY_EXAMPLES", "4"))
@@ -57,29 +57,11 @@ MARGIN = 0.25
 SLOWEST_RATE = 0.7  # 1/s, |discrete_rate| at b(τ_max) ± MARGIN, rounded down
 
 
-def _record_impl(static: params.Static, every: int, p: params.Params, keys):
-    """A block run: its outcome (from :func:`jaxsim.loop.run` itself, so that the metrics are
-    exactly the sweep's) and, every ``every`` steps, the pose, its estimate, τ̂ and alive."""
-    outcome = loop.run(static, p, keys)
-    p = loop.cast(p, static.dtype)
-    s0 = loop.init(static, p, keys)
-    n = -(-static.n_steps // every)
-
-    def inner(s, _):
-        return loop.step(static, p, keys, s)[0], None
-
-    def outer(s, _):
-        snap = (s.q, s.qh, s.est.tau_hat, s.alive)
-        s1 = loop.step(static, p, keys, s)[0]
-        if every > 1:
-            s1, _ = lax.scan(inner, s1, None, length=every - 1)
-        return s1, snap
-
-    _, rec = lax.scan(outer, s0, None, length=n)
-    return outcome, rec
+_CACHE_BEFORE: list[int] = []  # compiled recorders before this module's first run
 
 
-_record = jax.jit(_record_impl, static_argnums=(0, 1))  # compiles once per (static, every)
+def _recorder_cache() -> int:
+    return record._record._cache_size()
 
 
 def run_block(fixed: dict, per_trial: dict, every: int = 1, seed: int = 0):
@@ -100,7 +82,10 @@ def run_block(fixed: dict, per_trial: dict, every: int = 1, seed: int = 0):
     p = params.Params(*(np.broadcast_to(np.asarray(arr[k], float), (B,))
                         for k in params.TRACED_KEYS))
     keys = noise.trial_key(seed, jnp.arange(B, dtype=jnp.uint32))
-    out, (q, qh, tau_hat, alive) = _record(static, every, p, keys)
+    if not _CACHE_BEFORE:
+        _CACHE_BEFORE.append(_recorder_cache())
+    out, rec = record.record(static, every, p, keys)
+    q, qh, tau_hat, alive = rec.q, rec.qh, rec.tau_hat, rec.alive
     out = {k: np.asarray(v) for k, v in out._asdict().items()}
     q, qh = [np.asarray(c) for c in q], [np.asarray(c) for c in qh]
     n = q[0].shape[0]
@@ -123,25 +108,30 @@ REAL_BELOW = st.one_of(st.floats(-20.0, -math.exp(-1)), st.floats(-1e6, -20.0))
 
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.one_of(REAL_ABOVE, REAL_BELOW), min_size=64, max_size=64))
+@example([0.0] * 63 + [-0.36787944061874694])  # the draw that broke a fixed bound
 def test_lambert_w0_matches_scipy(xs):
-    """Against scipy.special.lambertw to 1e-12·(1 + |W|) (measured: 9e-16), except within
-    |e·x + 1| < 1e-12 of the branch point, where W has a square-root singularity and any
-    double-precision value is only good to about eps/sqrt(|e·x + 1|): there only the backward
-    error is asserted (scipy returns nan at x = −1/e itself). Backward error everywhere:
-    |w e^w − x| ≤ 8 eps·(1 + |x|)(1 + |w|) — evaluating w e^w in floating point costs
-    eps·|w| relative through exp, so no better bound holds for large x."""
+    """Against scipy.special.lambertw to 1e-12·(1 + |W|) (measured: 9e-16), plus what the
+    square-root singularity at the branch point x = −1/e allows: there dW/dx ≈ 1/√(2|e·x + 1|)
+    in units of 1/e, so rounding x (eps·|x| ≈ eps/e) alone moves W by eps/√(2|e·x + 1|), in
+    our value and in scipy's; 8 eps/√|e·x + 1| covers both with room (a fixed bound failed on
+    a draw 1e-12 from the branch point). scipy returns nan at x = −1/e itself, which is
+    left out. Backward error everywhere: |w e^w − x| ≤ 8 eps·(1 + |x|)(1 + |w|) — evaluating
+    w e^w in floating point costs eps·|w| relative through exp, so no better bound holds for
+    large x."""
     x = np.array(xs)
     w = theory.lambert_w0(x)
     assert w.dtype == np.complex128 and w.shape == x.shape
     ref = special.lambertw(x, 0)
-    away = np.abs(math.e * x + 1) >= 1e-12
-    np.testing.assert_array_less(np.abs(w - ref)[away], 1e-12 * (1 + np.abs(ref[away])))
+    known = np.isfinite(ref)
+    with np.errstate(divide="ignore"):
+        singular = 8 * EPS / np.sqrt(np.abs(math.e * x + 1))
+    allowed = 1e-12 * (1 + np.abs(ref)) + singular
+    np.testing.assert_array_less(np.abs(w - ref)[known], allowed[known])
     resid = np.abs(w * np.exp(w) - x)
     np.testing.assert_array_less(resid, 8 * EPS * (1 + np.abs(x)) * (1 + np.abs(w)))
     # branch: real for x ≥ −1/e (exactly: a real iteration), upper half-plane below it
     assert np.all(w.imag[x >= -math.exp(-1)] == 0)
     assert np.all(w.imag[x < -math.exp(-1)] > 0)
-
 
 def test_lambert_w0_closed_forms_and_complex_arguments():
     # exact values: W(0) = 0, W(e) = 1, W(−1/e) = −1, W(−ln2/2) = −ln 2, W(−π/2) = iπ/2,
@@ -200,10 +190,10 @@ def test_levin_may_boundary_closed_forms():
     b = theory.euler_boundary_LT(N)
     np.testing.assert_allclose(b, 2 * N * np.sin(np.pi / (4 * N + 2)), rtol=0, atol=1e-15)
     assert np.all(np.diff(b) > 0) and np.all(b < math.pi / 2)
-    # π/2 − π/(4N) + O(N⁻²): the SPEC's "π/2 − L·dt/2" since N ≈ (π/2)/(L·dt)
+    # π/2 − π/(4N) + O(N⁻²): the documented "π/2 − L·dt/2" since N ≈ (π/2)/(L·dt)
     # the N⁻² coefficient is π/8 − π³/192 ≈ 0.231 for large N (at most 0.235, near N = 10)
     assert np.all(np.abs(b - (np.pi / 2 - np.pi / (4 * N))) <= 0.25 / N**2)
-    # SPEC §7: "1.566 at L = 10, dt = 1 ms" (τ ≈ 0.1566 s, N ≈ 157)
+    # documented: "1.566 at L = 10, dt = 1 ms" (τ ≈ 0.1566 s, N ≈ 157)
     assert float(theory.euler_boundary_LT(157)) == pytest.approx(1.566, abs=5e-4)
     # no delay: e_{k+1} = (1 − L dt) e_k, stable iff L dt < 2
     assert float(theory.euler_boundary_L(0.0, 1e-3)) == pytest.approx(2000.0, rel=1e-15)
@@ -265,8 +255,9 @@ def test_the_margin_is_visible_within_the_horizon():
 
 # ============================================================================ the closed loop
 def _exact_recursion(e0, L, tau, n_steps):
-    """e_{k+1} = e_k − a((1 − f) e_{k−n} + f e_{k−n−1}), constant history e_{<0} = e0 (SPEC
-    §3), with n, f split exactly as jaxsim.delay_line.split_delay does (float64)."""
+    """e_{k+1} = e_k − a((1 − f) e_{k−n} + f e_{k−n−1}), constant history e_{<0} = e0 (the
+    robot at rest before t = 0), with n, f split exactly as jaxsim.model.delay_line.split_delay
+    does (float64)."""
     a = np.asarray(L) * DT
     N = np.asarray(tau) / DT
     n = np.floor(N).astype(int)
@@ -422,7 +413,7 @@ def test_fitted_rates_match_the_discrete_rate_and_lambert_w(N, u):
 def test_between_the_euler_boundary_and_pi_over_2_the_simulation_grows():
     """Where the continuous delay equation decays (Lτ < π/2) but the simulated scheme is past
     its own boundary b(N) < Lτ, the simulated error grows at the discrete rate: the π/2 of
-    Lemma 2 is not the boundary of the simulation (SPEC §7). τ = N·dt, N = 10 and 20 (b =
+    Lemma 2 is not the boundary of the simulation (docs/model.md). τ = N·dt, N = 10 and 20 (b =
     1.4946, 1.5321); also fractional N = 10.5 (b = 1.5019, linear interpolation)."""
     taus = np.repeat([0.010, 0.020, 0.0105, 0.010], 4)
     b = theory.euler_boundary_LT(taus / DT)
@@ -632,4 +623,4 @@ def test_tau_hat_chatters_with_noise_by_about_one_estimator_step():
 def test_the_recorder_compiled_once_per_configuration():
     """Runs last: every property above reused one of the two compiled programs (BASE_A with
     every = 1, BASE_L1 with every = EVERY_L1), whatever its draws (STYLE: count traces)."""
-    assert _record._cache_size() <= 2
+    assert _recorder_cache() - _CACHE_BEFORE[0] <= 2

@@ -2,7 +2,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsim import trig
+from jaxsim.model import trig
 
 
 @pytest.mark.parametrize("dtype, tol", [

@@ -1,13 +1,13 @@
-"""Hand-written reference implementations of the closed loop of :mod:`jaxsim.loop`, for
+"""Hand-written reference implementations of the closed loop of :mod:`jaxsim.model.loop`, for
 benchmarks and cross-checks: what a careful NumPy user and a typical Numba user would write.
 
-Both compute exactly the model of :func:`jaxsim.loop.run` for ``w_source = "oracle"`` and scalar
+Both compute exactly the model of :func:`jaxsim.model.loop.run` for ``w_source = "oracle"`` and scalar
 parameters (one value of every parameter for the whole ensemble; trials differ only by their
 noise stream): the same step order, forward Euler, ring-buffer delay lines read by linear
 interpolation with the constant pre-start histories, the same delay estimator (hold_until,
 dw_hold, projection onto [0, tau_max], dw_filter), the flatness controller with its v_min
-guard, and the metrics of :mod:`jaxsim.metrics` (divergence freezes a trial). The noise is the
-counter hash of :mod:`jaxsim.noise` (bit-identical uniforms; the inverse-CDF normal uses XLA's
+guard, and the metrics of :mod:`jaxsim.model.metrics` (divergence freezes a trial). The noise is the
+counter hash of :mod:`jaxsim.model.noise` (bit-identical uniforms; the inverse-CDF normal uses XLA's
 erf_inv polynomials, so normals agree to a few ulps). Results are not bit-identical to the
 JAX engine (other libm, other operation fusion), but with noise off they agree on ``stable``
 for every trial and on ``t_conv`` within one step (``tests/test_baselines.py``).
@@ -30,16 +30,16 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .metrics import OUTCOME_FIELDS
-from .params import delay_slots, n_steps
-from .paths import BEZIER_CONTROL_POINTS, BEZIER_SEGMENT_TIME, BEZIER_SEGMENTS
+from ..model.metrics import OUTCOME_FIELDS
+from ..model.params import delay_slots, n_steps, resolve
+from ..model.paths import (BEZIER_CONTROL_POINTS, BEZIER_SEGMENT_TIME, BEZIER_SEGMENTS,
+                           TRAJECTORIES)
 
 __all__ = ["HAVE_NUMBA", "OUTCOME_FIELDS", "numpy_run", "numba_run", "numba_compile",
            "trial_keys", "uniform", "clipped_normal", "erf_inv"]
 
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
 
-TRAJECTORIES = ("bezier", "eight", "circle")
 _GOLDEN = 0x9E3779B9
 _M32 = 0xFFFFFFFF
 CHANNELS = 3
@@ -112,8 +112,8 @@ def _counters(step: int, channel: int) -> tuple[np.uint32, np.uint32]:
 
 
 def uniform(keys, step: int, channel: int, dtype) -> np.ndarray:
-    """jaxsim.noise.uniform: 24-bit uniform; bit-identical (including float32's rounding of
-    (h>>8) + 0.5, which can give exactly 1.0)."""
+    """jaxsim.model.noise.uniform, bit-identical: 23 bits, ((h >> 9) + 0.5) · 2⁻²³, so that the
+    largest value 1 − 2⁻²⁴ is exact in float32 and never rounds to 1.0."""
     f = np.dtype(dtype).type
     c1, c2 = _counters(step, channel)
     h = _lowbias32(_lowbias32(np.asarray(keys, np.uint32) ^ c1) ^ c2)
@@ -293,15 +293,15 @@ def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v
 def _reference_np(cfg, t):
     """paths.reference at the scalar time t (dtype scalars), same operation order."""
     f, p = cfg["f"], cfg["p"]
-    kind = cfg["trajectory"]
-    if kind == "eight":
+    trajectory = cfg["trajectory"]
+    if trajectory == "eight":
         A, w = p["eight_A"], p["eight_omega"]
         wt, w2t = w * t, (f(2) * w) * t
         s, c, s2, c2 = np.sin(wt), np.cos(wt), np.sin(w2t), np.cos(w2t)
         ww = w * w
         return (A * s, (A * w) * c, ((-A) * ww) * s,
                 (A / f(2)) * s2, (A * w) * c2, ((f(-2) * A) * ww) * s2)
-    if kind == "circle":
+    if trajectory == "circle":
         R, w = p["circle_R"], p["circle_omega"]
         s, c = np.sin(w * t), np.cos(w * t)
         ww = w * w
@@ -348,8 +348,8 @@ def _wrap_np(a, f):
 
 
 def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """The closed loop of jaxsim.loop.run for ``n_trials`` trials, NumPy-vectorised over
-    trials; returns arrays keyed by :data:`jaxsim.metrics.OUTCOME_FIELDS`."""
+    """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials, NumPy-vectorised over
+    trials; returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`."""
     cfg = _prepare(resolved)
     f, p, I = cfg["f"], cfg["p"], cfg["ints"]
     n = int(n_trials)
@@ -776,8 +776,6 @@ def numba_compile(dtype="float32") -> float:
     name = np.dtype(dtype).name
     if name in _NUMBA_COMPILE_S and name in _NUMBA_KERNELS:
         return 0.0
-    from .params import resolve
-
     t0 = time.perf_counter()
     kernel = _kernel(dtype)
     cfg = _prepare(resolve({"duration": 0.002, "dtype": name}))
@@ -787,8 +785,8 @@ def numba_compile(dtype="float32") -> float:
 
 
 def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """The closed loop of jaxsim.loop.run for ``n_trials`` trials in a Numba kernel (prange
-    over trials); returns arrays keyed by :data:`jaxsim.metrics.OUTCOME_FIELDS`. The first
+    """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials in a Numba kernel (prange
+    over trials); returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`. The first
     call per dtype compiles (see :func:`numba_compile`)."""
     cfg = _prepare(resolved)
     numba_compile(cfg["dtype"])

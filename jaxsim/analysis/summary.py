@@ -1,4 +1,5 @@
-"""Text for people: the metrics table of a run and the description of a result file."""
+"""Text for people: the metrics table of a run, the summary of a sweep, the description of a
+result file."""
 
 from __future__ import annotations
 
@@ -8,11 +9,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..engine import store
+
 UNITS = {"t_conv": "s", "t_tau": "s", "t_div": "s", "rms_error": "m", "peak_error": "m",
          "final_tau_hat": "s", "peak_v": "m/s", "peak_w": "rad/s"}
 
 
-def _fmt(v: Any) -> str:
+def fmt(v: Any) -> str:
     if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
     v = float(v)
@@ -20,19 +23,17 @@ def _fmt(v: Any) -> str:
 
 
 def outcome_table(outcome: Mapping[str, Any]) -> str:
-    """The metrics of one run (SPEC §9), one per line."""
+    """The metrics of one run, one per line."""
     width = max(map(len, outcome))
     rows = []
     for k, v in outcome.items():
-        text = _fmt(v)
+        text = fmt(v)
         unit = "" if text in ("never", "yes", "no") else UNITS.get(k, "")
         rows.append(f"{k:<{width}}  {text:>10} {unit}".rstrip())
     return "\n".join(rows)
 
 
 def info(path: Path) -> str:
-    from . import store
-
     with store.open_jaxsim(path) as f:
         kind = f.attrs["jaxsim_kind"]
         lines = [f"{path}: jaxsim {kind} file, jaxsim {f.attrs.get('jaxsim_version')}, "
@@ -44,14 +45,12 @@ def info(path: Path) -> str:
             lines += ["  " + s for s in outcome_table(
                 {k[7:]: f.attrs[k] for k in f.attrs if k.startswith("metric_")}).splitlines()]
             return "\n".join(lines)
-        axes = [a for a in str(f.attrs["axes"]).split(",") if a]
+        axes = store.axis_values(f)
         done = f["done"][()]
         lines.append(f"  study {f.attrs['study_name']!r}: {int(np.prod(done.shape))} cells × "
                      f"{f.attrs['trials_per_cell']} trials, seed {f.attrs['seed']}")
-        for a in axes:
-            v = f[a][()]
-            vs = v.astype(str) if v.dtype.kind in "OSU" else v
-            rng = (", ".join(map(str, vs)) if len(v) <= 6 or v.dtype.kind in "OSU"
+        for a, v in axes.items():
+            rng = (", ".join(map(str, v)) if len(v) <= 6 or v.dtype.kind == "O"
                    else f"{v.min():g} … {v.max():g}")
             lines.append(f"  axis {a}: {len(v)} values [{rng}]")
         n_done = int(done.sum())
@@ -61,4 +60,25 @@ def info(path: Path) -> str:
         if n_done:
             sf = f["stable_fraction"][()][done.astype(bool)]
             lines.append(f"  stable fraction over done cells: {np.mean(sf):.3f}")
+        return "\n".join(lines)
+
+
+def sweep_summary(out: Path) -> str:
+    """Overall stable fraction and, per axis, where stability is lost."""
+    with store.open_jaxsim(out, "sweep") as f:
+        sf = f["stable_fraction"][()]
+        done = f["done"][()].astype(bool)
+        axes = store.axis_values(f)
+        lines = [f"stable fraction overall: {np.nanmean(np.where(done, sf, np.nan)):.3f} "
+                 f"({int(done.sum())} of {done.size} cells done)"]
+        for i, (a, vals) in enumerate(axes.items()):
+            other = tuple(x for x in range(len(axes)) if x != i)
+            with np.errstate(invalid="ignore"):
+                marg = np.nanmean(np.where(done, sf, np.nan), axis=other) if other else sf
+            lost = [str(v) if vals.dtype.kind == "O" else f"{v:g}"
+                    for v, m in zip(vals, marg) if m < 0.5]
+            msg = (f"stable fraction < 0.5 at {a} = " + ", ".join(lost[:8])
+                   + (" …" if len(lost) > 8 else "")) if lost else "stable fraction ≥ 0.5 "\
+                "at every value"
+            lines.append(f"  {a}: {msg}")
         return "\n".join(lines)

@@ -1,7 +1,7 @@
 """HDF5 files: the recorded run of ``simulate``/``reproduce`` and the maps of ``sweep``.
 
 Every file carries its provenance as root attributes: every resolved parameter under its
-SPEC §10 name, the jaxsim and jax versions, the creation time, and ``jaxsim_kind`` ("run" or
+parameter name, the jaxsim and jax versions, the creation time, and ``jaxsim_kind`` ("run" or
 "sweep"), by which jaxsim recognises its own files.
 """
 
@@ -16,13 +16,14 @@ from typing import Any, Iterator, Mapping
 import h5py
 import numpy as np
 
-from .errors import JaxsimError
+from ..errors import JaxsimError
+from ..model.maps import MAP_FIELDS
+from ..model.metrics import OUTCOME_FIELDS
+from ..version import __version__
 
 
 def provenance(kind: str) -> dict[str, Any]:
     import jax
-
-    from . import __version__
 
     return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": jax.__version__,
             "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
@@ -102,16 +103,14 @@ def _damage(f: h5py.File, kind: str) -> str | None:
     for a in ("axes", "trials_per_cell", "seed", "study_name"):
         if a not in f.attrs:
             return f"no attribute {a!r}"
-    axes = [a for a in str(f.attrs["axes"]).split(",") if a]
+    axes = axis_names(f)
     shape = []
     for a in axes:
         if a not in f or f[a].ndim != 1:
             return f"no 1-D axis dataset {a!r}"
         shape.append(f[a].shape[0])
     trials = int(f.attrs["trials_per_cell"])
-    from .metrics import OUTCOME_FIELDS
-
-    for name, shp in ([("done", tuple(shape))] + [(m, tuple(shape)) for m in MAPS]
+    for name, shp in ([("done", tuple(shape))] + [(m, tuple(shape)) for m in MAP_FIELDS]
                       + [(k, tuple(shape) + (trials,)) for k in OUTCOME_FIELDS]):
         if name not in f:
             return f"no dataset {name!r}"
@@ -128,7 +127,22 @@ def _damage(f: h5py.File, kind: str) -> str | None:
 # the file's structure: a sweep killed at any moment leaves a readable file.
 
 PER_TRIAL_BOOL = ("stable", "diverged")
-MAPS = ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90", "t_tau_median")
+
+
+def axis_names(f: h5py.File) -> list[str]:
+    """The grid's axes of a sweep file, in order (the one reader of the ``axes`` attribute)."""
+    return [a for a in str(f.attrs["axes"]).split(",") if a]
+
+
+def axis_values(f: h5py.File) -> dict[str, np.ndarray]:
+    """Each axis's values: floats, or an object array of str for a choice-valued axis."""
+    out = {}
+    for a in axis_names(f):
+        v = f[a][()]
+        if v.dtype.kind in "OS":
+            v = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in v], dtype=object)
+        out[a] = v
+    return out
 
 
 def _early(fill) -> h5py.h5p.PropDCID:
@@ -138,7 +152,7 @@ def _early(fill) -> h5py.h5p.PropDCID:
     return dcpl
 
 
-def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, fields, dtype,
+def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
                  attrs: Mapping[str, Any]) -> None:
     """Lay out a sweep file with every dataset allocated; ``done`` all false."""
     shape = tuple(len(v) for v in axes.values())
@@ -158,11 +172,11 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, fields
                 d.dims[i].attach_scale(scales[dn])
             return d
 
-        for name in fields:
+        for name in OUTCOME_FIELDS:
             boolean = name in PER_TRIAL_BOOL
             make(name, shape + (trials,), np.bool_ if boolean else dtype,
                  False if boolean else np.nan, dims)
-        for name in MAPS:
+        for name in MAP_FIELDS:
             make(name, shape, dtype, np.nan, dims[:-1])
         make("done", shape, np.bool_, False, dims[:-1])
         write_attrs(f, provenance("sweep"))

@@ -6,7 +6,7 @@ delay lines are [slots, 3, B] (pose, estimate) and [slots, B] (w) with one share
 and every parameter leaf is either a scalar (shared by the block, computed once per step) or a
 [B] array (swept). A single run is a block of LANES trials. This explicit batching is the one
 place where trials are vectorised; it replaces ``vmap``, which would turn the ring-buffer
-writes into per-trial scatters (2.6–5× slower in the prototype of PERF-NOTES).
+writes into per-trial scatters (2.6–5× slower, measured).
 
 Order of one step at t_k = k·dt (forward Euler throughout):
   1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n_k (held between frames)   (7)
@@ -81,7 +81,7 @@ def cast(p: Params, dtype) -> Params:
 
 
 def init(static: Static, p: Params, keys) -> State:
-    """Initial state (SPEC §3) of a block; ``keys`` are the trials' noise keys, shape [B]."""
+    """Initial state of a block (the robot at rest before t = 0, q̂(0) = z(0) + ê); ``keys`` are the trials' noise keys, shape [B]."""
     dtype = jnp.dtype(static.dtype)
     shape = jnp.shape(keys)
     ref = paths.reference(static.trajectory, p, jnp.zeros((), dtype))
@@ -215,7 +215,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
 
 
 def run(static: Static, p: Params, keys) -> metrics.Outcome:
-    """Run a block for static.n_steps steps; returns the per-trial outcome (SPEC §9)."""
+    """Run a block for static.n_steps steps; returns the per-trial outcome."""
     p = cast(p, static.dtype)
     s0 = init(static, p, keys)
 

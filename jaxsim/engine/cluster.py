@@ -1,16 +1,16 @@
 """Scale-out: a sweep's blocks as tasks on a Dask distributed cluster (``jaxsim sweep --dask``).
 
 The client plans the study as usual and keeps the HDF5 file to itself; each block becomes one
-task that carries only what the block needs: the hashable :class:`~jaxsim.params.Static`, the
-number of devices to shard it over, the block's batched :class:`~jaxsim.params.Params`
-(NumPy arrays) and its uint32 noise keys. A worker needs only the installed package: it
-compiles each static configuration once (:func:`jaxsim.sweep._compiled` is a per-process
-cache) and sends back the block's per-trial outcome.
+task that carries only what the block needs (:class:`~jaxsim.engine.blocks.BlockInputs`: the
+hashable static configuration, the batched parameters as NumPy arrays and the uint32 noise
+keys) and the number of devices to shard it over. A worker needs only the installed package:
+it compiles each static configuration once (:func:`jaxsim.engine.blocks.compiled` is a
+per-process cache) and sends back the block's per-trial outcome.
 
 Results are those of the local engine, bit for bit: every block is a multiple of 16 lanes and a
 trial's noise depends only on (seed, global trial index), so neither the block size, nor the
 worker, nor the order of arrival matters. Blocks are written as they arrive, each exactly once,
-with :func:`jaxsim.sweep._write`; the one ordering it needs is kept: a block that completes a
+with :func:`jaxsim.engine.sweep.write`; the one ordering it needs is kept: a block that completes a
 cell begun in earlier blocks is written only after them, so ``done`` never claims a cell with
 a trial missing, and a killed client resumes with ``--resume`` on a cluster of any size (or
 none). A worker lost mid-block costs nothing but time: the scheduler runs its tasks elsewhere.
@@ -29,10 +29,10 @@ import time
 import uuid
 from typing import Iterator
 
-import numpy as np
 
-from . import sweep
-from .errors import JaxsimError
+from ..errors import JaxsimError
+from . import blocks, devices, sweep
+from .plan import Plan, blocks as plan_blocks
 
 LOCAL = "local:"
 WINDOW_PER_THREAD = 2  # blocks in flight per worker thread: one running, one queued
@@ -41,12 +41,9 @@ MIN_WINDOW = 4
 
 # --- the worker side --------------------------------------------------------------------
 
-def run_block(static, n_devices: int, p, keys: np.ndarray, n: int):
-    """A task: run one block on this worker's local devices; the outcome of its first ``n``
-    trials as NumPy arrays (the rest is padding)."""
-    shared = tuple(np.ndim(leaf) == 0 for leaf in p)
-    out = sweep._compiled(static, n_devices, shared)(p, keys)
-    return type(out)(*(np.asarray(x)[:n] for x in out))
+def run_block(b: blocks.BlockInputs, n_devices: int):
+    """A task: run one block on this worker's local devices (its real trials, as NumPy)."""
+    return blocks.run(b, n_devices)
 
 
 def device_count() -> int:
@@ -57,40 +54,29 @@ def device_count() -> int:
 
 
 def dask_setup(worker=None) -> None:
-    """Worker preload (``LocalCluster(preload=["jaxsim.cluster"])``): a Ctrl-C typed at the
+    """Worker preload (``LocalCluster(preload=["jaxsim.engine.cluster"])``): a Ctrl-C typed at the
     client's terminal reaches its local worker processes too; they ignore it and let the
-    client stop the sweep after the blocks in flight."""
+    client stop the sweep after the blocks in flight. It also asks for one XLA CPU device per
+    core, as the command line does, so that ``--devices`` means the same on a worker."""
+    devices.configure_cpu_devices()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 # --- the client side --------------------------------------------------------------------
 
-def task_inputs(pl: sweep.Plan, combo: tuple, trials: np.ndarray, size: int):
-    """(static, params, keys) of one block: what :func:`sweep.block_inputs` gives the local
-    engine, as plain NumPy arrays and without the compiled function."""
-    import jax.numpy as jnp
-
-    from . import noise
-
-    padded = np.concatenate([trials, np.full(size - len(trials), trials[-1])])
-    p = sweep.block_params(pl, padded // pl.study.trials_per_cell)
-    keys = np.asarray(noise.trial_key(pl.study.seed, jnp.asarray(padded, jnp.uint32)))
-    return pl.statics[combo], p, keys
-
-
-def numbered_blocks(pl: sweep.Plan, todo, size: int) -> Iterator[tuple]:
+def numbered_blocks(pl: Plan, todo, size: int) -> Iterator[tuple]:
     """(i, combo, trials, need) for every block of the work list, in the local engine's order.
 
     ``need`` is the first block that must be written before block i: block i itself, unless
-    its first cell began in an earlier block and ends in this one (then :func:`sweep._write`
+    its first cell began in an earlier block and ends in this one (then :func:`sweep.write`
     reads that cell's earlier trials back from the file to make its maps).
     """
     tpc = pl.study.trials_per_cell
     i = 0
     for combo, cells in todo:
         tail_cell, tail_first = -1, -1  # the last cell seen, and the first block holding it
-        for trials in sweep.blocks(cells, tpc, size):
+        for trials in plan_blocks(cells, tpc, size):
             head, last = trials[0] // tpc, trials[-1] // tpc
             ends_here = last != head or trials[-1] % tpc == tpc - 1
             need = tail_first if head == tail_cell and ends_here else i
@@ -145,7 +131,7 @@ class DaskExecutor:
     def _window(self) -> int:
         return self.window or max(MIN_WINDOW, WINDOW_PER_THREAD * self.threads())
 
-    def __call__(self, f, pl: sweep.Plan, todo, per_device: int, n_devices: int, bar,
+    def __call__(self, f, pl: Plan, todo, per_device: int, n_devices: int, bar,
                  interrupt=None) -> bool:
         """Run ``todo`` into the open file ``f``; False when interrupted (the file then holds
         every finished cell, as after an interrupted local sweep)."""
@@ -171,9 +157,8 @@ class DaskExecutor:
                         exhausted = True
                         break
                     i, combo, trials, need = nxt
-                    static, p, keys = task_inputs(pl, combo, trials, size)
-                    fut = self.client.submit(run_block, static, n_devices, p, keys,
-                                             len(trials), key=f"jaxsim-block-{tag}-{i}")
+                    fut = self.client.submit(run_block, blocks.inputs(pl, combo, trials, size),
+                                             n_devices, key=f"jaxsim-block-{tag}-{i}")
                     running[i] = fut
                     info[i] = (trials, need)
                     ac.add(fut)
@@ -190,7 +175,7 @@ class DaskExecutor:
                 for j in sorted(arrived):  # dependencies point backwards: one pass
                     trials, need = info[j]
                     if written.all_of(need, j):
-                        sweep._write(f, pl, trials, arrived.pop(j))
+                        sweep.write(f, pl, trials, arrived.pop(j))
                         del info[j]
                         written.add(j)
                         self.writes += 1
@@ -253,7 +238,7 @@ def connect(address: str, n_devices: int = 1) -> Iterator[DaskExecutor]:
             dask.config.set({"distributed.worker.multiprocessing-method": "spawn"})
             cluster = stack.enter_context(distributed.LocalCluster(
                 n_workers=n_local, threads_per_worker=1, processes=True,
-                dashboard_address=None, preload=["jaxsim.cluster"]))
+                dashboard_address=None, preload=["jaxsim.engine.cluster"]))
             client = stack.enter_context(distributed.Client(cluster))
         else:
             timeout = dask.config.get("distributed.comm.timeouts.connect")

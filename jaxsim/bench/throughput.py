@@ -4,7 +4,7 @@ Every measurement runs in its own worker process (``python -m jaxsim.bench IMPL 
 each reports its own peak RSS and the device count is set before JAX starts; the repeats are
 interleaved (a, b, c, d, a, b, c, d, …) and medians reported, because these machines are
 shared and noisy. All implementations run the same model, dt, horizon and trials: the paper's
-scenario (SPEC §8) on the default path.
+scenario (Section 4) on the default path.
 """
 
 from __future__ import annotations
@@ -19,6 +19,12 @@ import time
 
 import numpy as np
 
+from ..engine import blocks as B
+from ..engine import devices, plan, study
+from ..errors import JaxsimError
+from ..model import params
+from . import baselines
+
 IMPLS = {
     "jaxsim": "jaxsim engine, all local devices",
     "jaxsim-1": "jaxsim engine, one device",
@@ -29,8 +35,6 @@ IMPLS = {
 
 
 def scenario(duration: float, dtype: str, noise: str) -> dict:
-    from . import params
-
     over = {"duration": duration, "dtype": dtype}
     if noise == "off":
         over["noise_std"] = 0.0
@@ -40,31 +44,28 @@ def scenario(duration: float, dtype: str, noise: str) -> dict:
 def run_jaxsim(resolved: dict, trials: int, n_devices: int | None, block: int | None) -> dict:
     import jax
 
-    from . import devices, study, sweep
-
     n_devices = len(devices.local(n_devices))
-    block = sweep.block_size(trials, n_devices, block)  # as `jaxsim sweep` sizes its blocks
+    block = plan.block_size(trials, n_devices, block)  # as `jaxsim sweep` sizes its blocks
     doc = {"name": "bench", "trials_per_cell": trials,
-           "params": {k: v for k, v in resolved.items() if k != "hold_until"}}
-    pl = sweep.plan(study.from_dict(doc), block=block)
+           "params": {k: v for k, v in resolved.items() if k not in params.DERIVED}}
+    pl = plan.plan(study.from_dict(doc), block=block)
     size = block * n_devices
-    chunks = list(sweep.blocks(np.arange(1), trials, size))
-    t0 = time.perf_counter()
-    fn, p, keys = sweep.block_inputs(pl, (), chunks[0], block, n_devices)
-    compiled = fn.lower(p, keys).compile()
-    compile_s = time.perf_counter() - t0
-    inputs = [sweep.block_inputs(pl, (), c, block, n_devices)[1:] for c in chunks]
-    t0 = time.perf_counter()
-    out = [compiled(p, k) for p, k in inputs]
-    jax.block_until_ready(out)
-    wall = time.perf_counter() - t0
+    chunks = list(plan.blocks(np.arange(1), trials, size))
+    inputs = [B.inputs(pl, (), c, size) for c in chunks]
+    with devices.x64():
+        t0 = time.perf_counter()
+        fn = B.function(inputs[0], n_devices)
+        compiled = fn.lower(inputs[0].params, inputs[0].keys).compile()
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        out = [compiled(b.params, b.keys) for b in inputs]
+        jax.block_until_ready(out)
+        wall = time.perf_counter() - t0
     stable = np.concatenate([np.asarray(o.stable)[:len(c)] for o, c in zip(out, chunks)])
     return {"wall": wall, "compile": compile_s, "stable": float(stable.mean())}
 
 
 def run_baseline(kind: str, resolved: dict, trials: int) -> dict:
-    from . import baselines
-
     compile_s = 0.0
     if kind == "numba":
         compile_s = baselines.numba_compile(resolved["dtype"])
@@ -82,9 +83,7 @@ def worker(impl: str, trials: int, duration: float, dtype: str, noise: str,
         r = run_jaxsim(resolved, trials, None if impl == "jaxsim" else 1, block)
     else:
         r = run_baseline(impl, resolved, trials)
-    from .params import n_steps
-
-    steps = int(n_steps(duration, resolved["dt"], dtype))
+    steps = int(params.n_steps(duration, resolved["dt"], dtype))
     r.update(impl=impl, rate=trials * steps / r["wall"],
              rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     return r
@@ -107,9 +106,6 @@ def measure(impl: str, trials: int, duration: float, dtype: str, noise: str,
 
 
 def main(args) -> int:
-    from . import baselines
-    from .errors import JaxsimError
-
     if not (0 < args.duration <= 3600):
         raise JaxsimError(f"--duration {args.duration}: must be in (0, 3600] s")
     impls = [i for i in IMPLS if (i != "numba" or baselines.HAVE_NUMBA)
@@ -152,9 +148,3 @@ def table(results: dict[str, list[dict]]) -> str:
         if impl not in med:
             rows.append(f"{IMPLS[impl]:<52} failed: {runs[-1].get('error')}")
     return "\n".join(rows)
-
-
-if __name__ == "__main__":
-    impl, trials, duration, dtype, noise, block = sys.argv[1:7]
-    print(json.dumps(worker(impl, int(trials), float(duration), dtype, noise,
-                            int(block) or None)))

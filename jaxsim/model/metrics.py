@@ -1,4 +1,4 @@
-"""Per-trial outcome metrics (SPEC §9), accumulated in the scan carry: no trajectory is kept.
+"""Per-trial outcome metrics, accumulated in the scan carry: no trajectory is kept.
 
 The samples t_k = k·dt, k = 0 … n − 1 of a run enter the metrics. A trial *diverges* when its
 position error exceeds ``diverge_pos`` or its state stops being finite; from then on its
@@ -41,7 +41,7 @@ class Outcome(NamedTuple):
 
 
 def wrap_angle(a):
-    """Wrap to (−π, π] (SPEC §6) without trigonometric functions."""
+    """Wrap to (−π, π] without trigonometric functions."""
     return jnp.pi - jnp.remainder(jnp.pi - a, 2 * jnp.pi)
 
 

@@ -1,8 +1,8 @@
 """sin and cos of one angle together, as polynomials (Cephes' kernels).
 
 The closed loop needs cos and sin of θ and of θ̂ every step; XLA evaluates jnp.sin and jnp.cos
-separately, each with its own range reduction, and they were 31 % of the step (ablation in the
-README). One shared Cody–Waite reduction to [−π/4, π/4] and the two short minimax polynomials
+separately, each with its own range reduction, which made them the largest single cost of the
+step when they were used. One shared Cody–Waite reduction to [−π/4, π/4] and the two short minimax polynomials
 of Cephes (Moshier, *Methods and Programs for Mathematical Functions*, 1989) cost a third of
 that. Accuracy (tests/test_trig.py): within 1.5 ulp-of-1 of numpy in float32 and 4e-16 in
 float64 for |x| ≤ 1000 rad; angles beyond that only occur in diverged trials.

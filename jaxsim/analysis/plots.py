@@ -15,12 +15,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import params as P
-from . import store, theory
-from .errors import JaxsimError
-from .metrics import OUTCOME_FIELDS
+from ..engine import store
+from ..errors import JaxsimError
+from ..model import params as P
+from ..model.maps import MAP_FIELDS as MAPS
+from ..model.maps import quantile
+from ..model.metrics import OUTCOME_FIELDS
+from . import theory
 
-MAPS = store.MAPS
 SOURCE = {"t_conv_median": "t_conv", "t_conv_p90": "t_conv", "t_tau_median": "t_tau"}
 LOG_METRICS = {"t_conv_median", "t_conv_p90", "t_tau_median", "t_conv", "t_tau", "t_div"}
 LABELS = {"stable_fraction": "stable fraction", "diverged_fraction": "diverged fraction",
@@ -56,18 +58,11 @@ def label(name: str) -> str:
     return f"{name}{unit}"
 
 
-def _decode(values: np.ndarray) -> np.ndarray:
-    if values.dtype.kind in "OS":
-        return np.array([v.decode() if isinstance(v, bytes) else str(v) for v in values],
-                        dtype=object)
-    return values
-
-
 def load(path: Path, metric: str = "stable_fraction",
          select: Mapping[str, str] | None = None) -> MapData:
     select = dict(select or {})
     with store.open_jaxsim(path, "sweep") as f:
-        axes = {a: _decode(f[a][()]) for a in str(f.attrs["axes"]).split(",") if a}
+        axes = store.axis_values(f)
         available = list(MAPS) + [k for k in OUTCOME_FIELDS]
         if metric not in available:
             raise JaxsimError(f"{path}: no metric {metric!r}; available: {', '.join(available)}")
@@ -89,10 +84,10 @@ def load(path: Path, metric: str = "stable_fraction",
             value = f[metric][()][key].astype(float)
         else:
             trials = f[metric][()][key].astype(float)
-            value = _nanquantile(trials, 0.5)
+            value = quantile(trials, 0.5)
         if source is not None and source != "stable":
             trials = f[source][()][key].astype(float)
-            lo, hi = _nanquantile(trials, 0.1), _nanquantile(trials, 0.9)
+            lo, hi = quantile(trials, 0.1), quantile(trials, 0.9)
         dt = float(f.attrs["dt"]) if "dt" in f.attrs else None
         name = str(f.attrs.get("study_name", Path(path).stem))
     left = {a: v for i, (a, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
@@ -102,7 +97,7 @@ def load(path: Path, metric: str = "stable_fraction",
 
 def _differs(key: str, value: Any) -> bool:
     default = P.SPECS[key].default
-    if key == "hold_until" or default is None:
+    if key in P.DERIVED or default is None:
         return False
     if isinstance(default, str):
         return str(value) != default
@@ -126,15 +121,6 @@ def _position(path, name: str, text: str, values: np.ndarray) -> int:
         raise JaxsimError(f"{path}: --select {name}={text}: not on the axis; nearest: "
                           f"{', '.join(f'{values[j]:g}' for j in near)}")
     return i
-
-
-def _nanquantile(trials: np.ndarray, q: float) -> np.ndarray:
-    """Order statistic over trials (last axis), +inf kept as "never"; NaN = not yet run."""
-    if trials.shape[-1] == 0:
-        return np.full(trials.shape[:-1], np.nan)
-    with np.errstate(invalid="ignore"):
-        out = np.nanquantile(trials, q, axis=-1, method="inverted_cdf")
-    return out
 
 
 def _edges(values: np.ndarray) -> np.ndarray:

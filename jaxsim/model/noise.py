@@ -1,4 +1,4 @@
-"""Measurement noise n(t) (SPEC §3): clipped normal, from a counter-based hash.
+"""Measurement noise n(t) of (7): clipped normal, from a counter-based hash.
 
 Each sample is a pure function of (trial key, step, channel), where the trial key is a hash of
 (study seed, global trial index). So a trial's noise is the same whatever block, chunk or
@@ -8,7 +8,7 @@ CDF (``erf_inv``). ``tests/test_noise.py`` checks mean, variance, clipping, and 
 across trials, steps and channels.
 
 jax.random's threefry per step would cost about half of the whole closed-loop step
-(PERF-NOTES); this generator costs a few integer operations per sample.
+(measured); this generator costs a few integer operations per sample.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The parameter namespace (SPEC §10): names, units, defaults, allowed ranges, validation.
+"""The parameter namespace: names, units, defaults, allowed ranges, validation.
 
 One flat namespace serves study files, ``--set key=value`` and HDF5 attributes. Every numeric
 parameter is a *traced* leaf of :class:`Params`, so a sweep over any of them compiles once; the
@@ -15,7 +15,7 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
-from .errors import JaxsimError
+from ..errors import JaxsimError
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ SPECS: dict[str, Spec] = {
     # --- integration and horizon
     "dt": Spec(1e-3, "s", "integration step (forward Euler)", lo=0.0, hi=0.1, lo_open=True),
     "duration": Spec(20.0, "s", "simulated time", lo=0.0, hi=3600.0, lo_open=True),
-    # --- delay and its estimator (SPEC §3, §4)
+    # --- delay and its estimator (7), (8), (10)
     "tau": Spec(0.1, "s", "true measurement delay τ", lo=0.0, hi=10.0),
     "tau_max": Spec(0.15, "s", "known bound on the delay; τ̂ is kept in [0, tau_max]",
                     lo=0.0, hi=10.0, lo_open=True),
@@ -85,13 +85,13 @@ SPECS: dict[str, Spec] = {
     "k1": Spec(150.0, "1/s²", "controller position gain", lo=0.0, hi=1e6),
     "k2": Spec(25.0, "1/s", "controller velocity gain", lo=0.0, hi=1e6),
     "v_min": Spec(0.01, "m/s", "guard of the division by v in w (sign kept)", lo=0.0, lo_open=True),
-    # --- measurement noise (SPEC §3)
+    # --- measurement noise (7)
     "noise_std": Spec(PAPER_NOISE_STD, "m, rad", "standard deviation σ of the measurement noise",
                       lo=0.0, hi=10.0),
     "noise_bound": Spec(0.02, "m, rad", "noise is clipped to [−noise_bound, noise_bound]; inf = "
                         "no clipping", lo=0.0, allow_inf=True),
     "seed": Spec(0, "-", "seed of the noise stream", lo=0, hi=2**32 - 1, integer=True),
-    # --- initial conditions (SPEC §3)
+    # --- initial conditions
     "e0_x": Spec(0.2, "m", "initial pose error x(0) − x_r(0)", lo=-100.0, hi=100.0),
     "e0_y": Spec(0.0, "m", "initial pose error y(0) − y_r(0)", lo=-100.0, hi=100.0),
     "e0_theta_deg": Spec(45.0, "deg", "initial heading error θ(0) − θ_r(0)", lo=-360.0, hi=360.0),
@@ -99,7 +99,7 @@ SPECS: dict[str, Spec] = {
     "eh0_y": Spec(0.0, "m", "initial estimation error ŷ(0) − z_y(0)", lo=-100.0, hi=100.0),
     "eh0_theta_deg": Spec(0.0, "deg", "initial estimation error θ̂(0) − z_θ(0)",
                           lo=-360.0, hi=360.0),
-    # --- reference path (SPEC §2)
+    # --- reference path (3), (4)
     "trajectory": Spec("bezier", "-", "reference path", choices=("bezier", "eight", "circle")),
     "eight_A": Spec(2.0, "m", "`eight`: x_r = A sin(ωt), y_r = (A/2) sin(2ωt)", lo=0.0, lo_open=True),
     "eight_omega": Spec(0.25, "rad/s", "`eight`: ω", lo=0.0, lo_open=True),
@@ -115,7 +115,7 @@ SPECS: dict[str, Spec] = {
                   lo_open=True, allow_inf=True),
     "w_max": Spec(math.inf, "rad/s", "actuator limit |w| ≤ w_max; inf = none", lo=0.0,
                   lo_open=True, allow_inf=True),
-    # --- metric thresholds (SPEC §9)
+    # --- metric thresholds (docs/model.md, "Metrics")
     "band_pos": Spec(0.05, "m", "position band of t_conv", lo=0.0, lo_open=True),
     "band_theta": Spec(0.1, "rad", "heading band of t_conv", lo=0.0, lo_open=True),
     "band_tau": Spec(0.005, "s", "band of t_tau on |τ̂ − τ|", lo=0.0, lo_open=True),
@@ -129,6 +129,7 @@ SPECS: dict[str, Spec] = {
 }
 
 ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
+DERIVED = {"hold_until": "tau_max"}  # a parameter left unset takes another's value
 STATIC_KEYS = ("trajectory", "w_source", "dtype")
 NON_TRACED = STATIC_KEYS + ("seed",)
 
@@ -211,7 +212,7 @@ def unknown_key_error(key: str, where: str) -> JaxsimError:
 
 def parse_value(key: str, text: str, where: str = "--set") -> Any:
     """Turn the text of ``--set key=value`` into the parameter's type (not yet range-checked)."""
-    spec = _spec(key, where)
+    spec = spec_of(key, where)
     if spec.is_choice:
         return text.strip()
     try:
@@ -223,7 +224,8 @@ def parse_value(key: str, text: str, where: str = "--set") -> Any:
         ) from None
 
 
-def _spec(key: str, where: str) -> Spec:
+def spec_of(key: str, where: str) -> Spec:
+    """The spec of a parameter or alias (an alias has the spec of its first member)."""
     name = ALIASES[key][0] if key in ALIASES else key
     if name not in SPECS:
         raise unknown_key_error(key, where)
@@ -232,7 +234,7 @@ def _spec(key: str, where: str) -> Spec:
 
 def check_value(key: str, value: Any, where: str) -> Any:
     """Validate one value against its spec; returns it normalised (float, int or str)."""
-    spec = _spec(key, where)
+    spec = spec_of(key, where)
     if spec.is_choice:
         if not isinstance(value, str) or value not in spec.choices:
             raise JaxsimError(f"{where}: {key}={value!r} is not allowed; {key} must be "
@@ -279,15 +281,24 @@ def expand_aliases(values: Mapping[str, Any], where: str) -> dict[str, Any]:
 def resolve(values: Mapping[str, Any], where: str = "--set") -> dict[str, Any]:
     """Defaults overlaid with ``values``, aliases expanded, every value checked.
 
-    Returns one value per name of SPECS (``hold_until`` derived from ``tau_max`` when unset).
+    Returns one value per name of SPECS (those of :data:`DERIVED` that are unset follow
+    their source).
     """
     given = {k: check_value(k, v, where) for k, v in expand_aliases(values, where).items()}
     out = {k: s.default for k, s in SPECS.items()}
     out.update(given)
-    if out["hold_until"] is None:
-        out["hold_until"] = out["tau_max"]
+    derive(out, given)
     check_relations(out, where)
     return out
+
+
+def derive(values: dict[str, Any], given) -> dict[str, Any]:
+    """Set, in place, every parameter of :data:`DERIVED` whose name is not in ``given`` to
+    its source's value (scalars or a block's arrays alike); returns ``values``."""
+    for key, source in DERIVED.items():
+        if key not in given:
+            values[key] = values[source]
+    return values
 
 
 def check_relations(p: Mapping[str, Any], where: str) -> None:
@@ -346,7 +357,7 @@ def markdown_table() -> str:
     """The README's parameter table, generated from SPECS so the two cannot drift apart."""
     rows = ["| name | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
     for k, s in SPECS.items():
-        default = "tau_max" if k == "hold_until" else (
+        default = DERIVED[k] if k in DERIVED else (
             f"{s.default:.6g}" if isinstance(s.default, float) else str(s.default))
         rows.append(f"| `{k}` | {s.unit} | {default} | {s.allowed()} | {s.doc} |")
     rows.append("| `L` | 1/s | — | as L1 | sets L1, L2 and L3 at once |")

@@ -1,14 +1,16 @@
-"""``jaxsim reproduce``: the paper's scenario (Section 4), its data, the figures that answer the
-paper's Figs. 3–10, and the measured outcomes beside the published ones."""
+"""The paper's scenario (Section 4) as ``jaxsim reproduce`` shows it: the figures that answer
+the paper's Figs. 3–10 from a recorded run, and the measured outcomes beside the published
+ones."""
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
-from . import params, simulate, store, summary
+from ..model.metrics import wrap_angle
+from . import theory
+from .summary import fmt
 
 PUBLISHED = {
     "t_tau": "about 0.25 s (Figs. 9–10)",
@@ -17,47 +19,21 @@ PUBLISHED = {
 }
 
 
-def main(out_dir: Path, overrides: Mapping[str, Any]) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    resolved = params.resolve(overrides)
-    every = max(1, round(0.002 / resolved["dt"]))  # 2 ms: fine enough for the 1 s zoom
-    outcome, series = simulate.simulate(resolved, every)
-    out_dir = Path(out_dir)
-    store.write_run(out_dir / "paper.h5", series, resolved, outcome, every)
-    written = [out_dir / "paper.h5"]
-    for name, draw in FIGURES.items():
-        fig = draw(series, resolved)
-        path = out_dir / f"{name}.png"
-        fig.savefig(path, dpi=110)
-        written.append(path)
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
-    print(report(outcome, resolved))
-    for p in written:
-        print(f"wrote {p}")
-    return 0
-
-
 def report(outcome: Mapping[str, Any], resolved: Mapping[str, Any]) -> str:
     rows = [("τ̂ settles within ±%g ms of τ after" % (resolved["band_tau"] * 1e3),
-             f"{summary._fmt(outcome['t_tau'])} s", PUBLISHED["t_tau"]),
+             f"{fmt(outcome['t_tau'])} s", PUBLISHED["t_tau"]),
             (f"RMS position error, last {resolved['rms_window']:g} s",
              f"{outcome['rms_error'] * 1e3:.2f} mm", PUBLISHED["rms_error"]),
             ("tracking error enters its band for good after",
-             f"{summary._fmt(outcome['t_conv'])} s", "—"),
+             f"{fmt(outcome['t_conv'])} s", "—"),
             ("final τ̂ (τ = %g s)" % resolved["tau"], f"{outcome['final_tau_hat']:.4f} s", "τ"),
-            ("stable", summary._fmt(outcome["stable"]), PUBLISHED["stable"])]
-    from . import theory
-
+            ("stable", fmt(outcome["stable"]), PUBLISHED["stable"])]
     rho = theory.path_rho(resolved["trajectory"], resolved, threshold=resolved["dw_hold"])
     bound = float(theory.lemma1_bound(rho.rho1, rho.rho2))
     rows.append(("Lemma 1 on this path: ρ1, ρ2 of |w_r'| [rad/s²]",
                  f"{rho.rho1:.3g}, {rho.rho2:.3g}", "not published"))
     rows.append(("  its sufficient gain 2ρ2/ρ1² [s²/rad] vs G used", f"{bound:.3g}",
-                 f"G = {resolved['G']:g} (README: Choosing G)"))
+                 f"G = {resolved['G']:g} (docs: choosing G)"))
     w = max(len(r[0]) for r in rows)
     lines = [f"Paper scenario (Guechi et al. 2012, Section 4), G = {resolved['G']:g}, "
              f"noise σ = {resolved['noise_std']:.4g}, {resolved['trajectory']} path",
@@ -67,8 +43,6 @@ def report(outcome: Mapping[str, Any], resolved: Mapping[str, Any]) -> str:
 
 
 def _errors(s):
-    from .metrics import wrap_angle
-
     return (s["x"] - s["x_ref"], s["y"] - s["y_ref"],
             np.asarray(wrap_angle(s["theta"] - s["theta_ref"])))
 

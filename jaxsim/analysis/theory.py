@@ -1,4 +1,4 @@
-"""Analytic results the simulator is checked against (SPEC §4, §7): pure numpy.
+"""Analytic results the simulator is checked against: pure numpy.
 
 Two stability questions of the paper reduce to closed forms.
 
@@ -59,6 +59,9 @@ import math
 from typing import Any, Mapping, NamedTuple
 
 import numpy as np
+
+from ..engine.devices import x64
+from ..model import params, paths
 
 __all__ = [
     "lambert_w0", "rightmost_root", "decay_rate", "continuous_boundary", "discrete_roots",
@@ -358,7 +361,7 @@ def lemma1_bound(rho1: Any, rho2: Any) -> np.ndarray:
     """Lemma 1's gain bound 2ρ2/ρ1² (s²/rad): finite-time convergence of τ̂ for G above it.
 
     With σ = w(t − τ) − w(t − τ̂) and τ̂' = −G w'(t − τ̂) sign σ,
-    σσ' ≤ (2ρ2 − Gρ1²)|σ| whenever ρ1 ≤ |w'| ≤ ρ2 (SPEC §4).
+    σσ' ≤ (2ρ2 − Gρ1²)|σ| whenever ρ1 ≤ |w'| ≤ ρ2.
 
     Notes
     -----
@@ -387,17 +390,17 @@ class PathRho(NamedTuple):
     active_fraction: float  # fraction of the samples where |w_r'| > threshold
 
 
-def path_rho(kind: str = "bezier", params_dict: Mapping[str, Any] | None = None,
+def path_rho(trajectory: str = "bezier", params_dict: Mapping[str, Any] | None = None,
              duration: float | None = None, dt: float = 1e-3,
              threshold: float = 1e-3) -> PathRho:
     """ρ1, ρ2 of Lemma 1 on the reference path, and how often |w_r'| exceeds ``threshold``.
 
     Parameters
     ----------
-    kind : str
-        Path kind (:data:`jaxsim.paths.KINDS`).
+    trajectory : str
+        The reference path (:data:`jaxsim.model.paths.TRAJECTORIES`).
     params_dict : mapping, optional
-        Parameters over the defaults (path parameters such as ``eight_A``), SPEC §10 names.
+        Parameters over the defaults (path parameters such as ``eight_A``).
     duration : float, optional
         Sampled horizon [0, duration), s; default 20 s (one period of the bezier path).
     dt : float
@@ -415,15 +418,13 @@ def path_rho(kind: str = "bezier", params_dict: Mapping[str, Any] | None = None,
     On the default bezier path (a C² cubic B-spline) w_r' jumps at the knots, every 2 s; the
     finite difference smears each jump over one sample.
     """
-    from . import params as _params
-    from . import paths as _paths
-
-    r = _params.resolve(dict(params_dict or {}, trajectory=kind))
+    r = params.resolve(dict(params_dict or {}, trajectory=trajectory))
     if duration is None:
-        duration = _paths.BEZIER_PERIOD
-    p = _params.Params(*(np.float64(r[k]) for k in _params.TRACED_KEYS))
+        duration = paths.BEZIER_PERIOD
+    p = params.Params(*(np.float64(r[k]) for k in params.TRACED_KEYS))
     t = np.arange(0.0, float(duration), float(dt))
-    w = np.asarray(_paths.yaw_rate(_paths.reference(kind, p, t)), float)
+    with x64():
+        w = np.asarray(paths.yaw_rate(paths.reference(trajectory, p, t)), float)
     dw = np.abs(np.gradient(w, float(dt)))
     active = dw > threshold
     rho1 = float(dw[active].min()) if active.any() else math.nan

@@ -1,4 +1,4 @@
-"""Reference paths: the flat output (x_r, y_r) and its first two derivatives (SPEC §2).
+"""Reference paths: the flat output (x_r, y_r) and its first two derivatives.
 
 Everything the virtual robot (4) needs follows from the flat output by (3): v_r, θ_r, w_r.
 All paths start at the origin at t = 0. Functions broadcast: ``t`` and the path parameters may
@@ -12,7 +12,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-KINDS = ("bezier", "eight", "circle")
+from .params import SPECS
+
+TRAJECTORIES = SPECS["trajectory"].choices  # the values of the `trajectory` parameter
 
 # The default path: a closed, periodic uniform cubic B-spline (a C² chain of cubic Bézier
 # segments) through ten control points on a wobbly loop. Period 20 s, speed 0.48–0.88 m/s,
@@ -39,15 +41,16 @@ class Flat(NamedTuple):
     ddy: jnp.ndarray
 
 
-def reference(kind: str, p, t) -> Flat:
-    """The reference flat output of path ``kind`` at time ``t`` (p: :class:`~jaxsim.params.Params`)."""
-    if kind == "eight":
+def reference(trajectory: str, p, t) -> Flat:
+    """The flat output of the reference path ``trajectory`` at time ``t``
+    (p: :class:`~jaxsim.model.params.Params`)."""
+    if trajectory == "eight":
         return _eight(p.eight_A, p.eight_omega, t)
-    if kind == "circle":
+    if trajectory == "circle":
         return _circle(p.circle_R, p.circle_omega, t)
-    if kind == "bezier":
+    if trajectory == "bezier":
         return _bspline(t)
-    raise ValueError(f"unknown trajectory {kind!r}")
+    raise ValueError(f"unknown trajectory {trajectory!r}")
 
 
 def _eight(A, w, t) -> Flat:

@@ -3,7 +3,7 @@
     name = "tau_L"
     seed = 0
     trials_per_cell = 16
-    [params]                 # SPEC §10 names, over the defaults
+    [params]                 # parameter names, over the defaults
     duration = 10.0
     [grid]                   # the axes, in this order
     tau = { start = 0.02, stop = 0.3, num = 29 }     # optionally log = true
@@ -25,8 +25,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from . import params as P
-from .errors import JaxsimError
+from ..model import params as P
+from ..errors import JaxsimError
 
 TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid")
 RANGE_KEYS = ("start", "stop", "num", "log")
@@ -108,7 +108,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         if axis == "seed":
             raise JaxsimError(f"{source}: seed cannot be an axis; trials_per_cell already "
                               "draws independent noise realisations")
-        P._spec(axis, f"{source}: [grid]")  # unknown axis → error with suggestion
+        P.spec_of(axis, f"{source}: [grid]")  # unknown axis → error with suggestion
         grid[axis] = _axis(axis, spec, source)
     fixed_names = set(fixed) | set(P.expand_aliases(fixed, f"{source}: [params]"))
     for axis in grid:
@@ -143,7 +143,7 @@ def _integer(value, key, source, lo, hi) -> int:
 
 def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
     where = f"{source}: [grid] {axis}"
-    choice = P._spec(axis, where).is_choice
+    choice = P.spec_of(axis, where).is_choice
     if isinstance(spec, dict):
         for k in spec:
             if k not in RANGE_KEYS:

@@ -4,7 +4,7 @@ A line is a [slots, ...] array (slots a power of two, trials on the trailing axi
 write head shared by the whole block: the step counter k. Writing sample k is then one
 contiguous row (``dynamic_update_slice``), and reading at a delay of d steps is a row read when
 d is shared by the block and a per-trial gather when it is not. Before t = 0 the line holds
-the constant history it was filled with (SPEC §3).
+the constant history it was filled with: the robot at rest at its initial pose.
 """
 
 from __future__ import annotations

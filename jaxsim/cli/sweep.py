@@ -1,0 +1,44 @@
+"""``jaxsim sweep``: a study file run into a resumable HDF5 file, locally or on Dask."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+
+from ..analysis.summary import sweep_summary
+from ..engine import cluster, devices, store, study
+from ..engine.plan import DEFAULT_MAX_TRIALS, block_size, plan
+from ..engine.progress import Interrupt
+from ..engine.sweep import execute
+from ..errors import JaxsimError
+from .args import EXIT_INTERRUPTED, parse_sets
+
+
+def cmd_sweep(args) -> int:
+    s = study.load(args.study, parse_sets(args.set))
+    out = args.output or Path("results") / f"{s.name}.h5"
+    dask = args.dask  # --dask: blocks of --devices (default 1) per worker
+    n_devices = (args.devices or 1) if dask else len(devices.local(args.devices))
+    per_device = block_size(s.n_trials, n_devices, args.block)
+    pl = plan(s, args.max_trials or DEFAULT_MAX_TRIALS, per_device)
+    if out.exists() and not (args.resume or args.overwrite):
+        raise JaxsimError(f"{out}: exists; use --resume to continue it or --overwrite to "
+                          f"replace it")
+    if args.resume and not out.exists():
+        raise JaxsimError(f"{out}: no such file to resume")
+    if args.resume:
+        store.open_jaxsim(out, "sweep").close()
+    engine = cluster.connect(dask, n_devices) if dask else contextlib.nullcontext()
+    progress = not args.quiet and sys.stderr.isatty()
+    with engine as executor, Interrupt() as intr:
+        complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,
+                           executor)
+    if not complete:
+        print(f"interrupted: {out} holds every finished cell; continue with\n"
+              f"  jaxsim sweep {args.study} -o {out} --resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if not args.quiet:
+        print(sweep_summary(out))
+        print(f"wrote {out}")
+    return 0

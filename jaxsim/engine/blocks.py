@@ -1,0 +1,75 @@
+"""Running one block: its inputs (padded trials, batched parameters, noise keys) and the
+jitted, device-sharded closed loop, compiled once per static configuration.
+
+Both the local engine and a Dask worker run blocks through here, so a block's numbers do
+not depend on where it runs: every compiled block is a multiple of
+:data:`~jaxsim.model.loop.LANES` trials and a trial's noise key depends on (seed, global
+trial index) alone.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+
+from ..model import loop, noise
+from ..model import params as P
+from . import devices
+from .plan import Plan, block_params
+
+TRACES = {"count": 0}  # incremented each time the block function is traced (tests read it)
+
+
+class BlockInputs(NamedTuple):
+    """What a block needs, as plain NumPy arrays (picklable for a Dask task)."""
+
+    static: P.Static
+    params: P.Params  # leaves: scalars (shared) or [size] arrays
+    keys: np.ndarray  # [size] uint32 noise keys
+    n: int  # the block's real trials; the rest repeat the last one (padding)
+
+
+def inputs(pl: Plan, combo: tuple, trials: np.ndarray, size: int) -> BlockInputs:
+    """The inputs of a block of global trial indices ``trials``, padded to ``size``."""
+    full = np.concatenate([trials, np.full(size - len(trials), trials[-1])])
+    p = block_params(pl, full // pl.study.trials_per_cell)
+    with devices.x64():
+        keys = np.asarray(noise.trial_key(pl.study.seed, np.asarray(full, np.uint32)))
+    return BlockInputs(pl.statics[combo], p, keys, len(trials))
+
+
+@lru_cache(maxsize=None)
+def compiled(static: P.Static, n_devices: int, shared: tuple[bool, ...]):
+    """The jitted block function for one static configuration, sharded over devices."""
+    import jax
+    from jax.sharding import Mesh, PartitionSpec as PS
+
+    mesh = Mesh(np.array(devices.local(n_devices)), ("trials",))
+    spec = P.Params(*(PS() if s else PS("trials") for s in shared))
+
+    def run(p, keys):
+        TRACES["count"] += 1
+        return loop.run(static, p, keys)
+
+    sharded = jax.shard_map(run, mesh=mesh, in_specs=(spec, PS("trials")),
+                            out_specs=PS("trials"), check_vma=False)
+    return jax.jit(sharded)
+
+
+def function(b: BlockInputs, n_devices: int):
+    """The compiled function that runs ``b`` on ``n_devices`` local devices."""
+    return compiled(b.static, n_devices, tuple(np.ndim(leaf) == 0 for leaf in b.params))
+
+
+def dispatch(b: BlockInputs, n_devices: int):
+    """Start a block; returns its not-yet-materialised outcome (JAX's async dispatch)."""
+    with devices.x64():
+        return function(b, n_devices)(b.params, b.keys)
+
+
+def run(b: BlockInputs, n_devices: int):
+    """Run a block to the end; the outcome of its real trials as NumPy arrays."""
+    out = dispatch(b, n_devices)
+    return type(out)(*(np.asarray(x)[:b.n] for x in out))

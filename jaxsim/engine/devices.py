@@ -1,0 +1,59 @@
+"""CPU devices and float64: the two pieces of JAX configuration a sweep needs.
+
+Importing jaxsim configures nothing. The command line calls :func:`configure_cpu_devices`
+as it starts; a library user who wants one XLA CPU device per core (so that a sweep keeps
+every core busy) calls it before anything initialises JAX's backend::
+
+    import jaxsim
+    jaxsim.configure_cpu_devices()      # before the first JAX computation
+
+float64 needs no global switch: the engine runs every block inside ``jax.enable_x64(True)``
+(:func:`x64`), so a study with ``dtype = "float64"`` works in any session.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+from ..errors import JaxsimError
+
+_FLAG = "--xla_force_host_platform_device_count"
+
+
+def usable_cores() -> int:
+    if hasattr(os, "sched_getaffinity"):
+        return max(len(os.sched_getaffinity(0)), 1)
+    return max(os.cpu_count() or 1, 1)
+
+
+def configure_cpu_devices(n: int | None = None) -> None:
+    """Ask XLA for ``n`` CPU devices (default: one per usable core) unless ``XLA_FLAGS``
+    already sets a count and ``n`` is not given. Sets ``XLA_FLAGS`` in this process's
+    environment; has no effect once JAX's backend is initialised."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _FLAG in flags and n is None:
+        return
+    n = usable_cores() if n is None else max(int(n), 1)
+    flags = re.sub(_FLAG + r"=\d+", "", flags).strip()
+    os.environ["XLA_FLAGS"] = f"{flags} {_FLAG}={n}".strip()
+
+
+def x64():
+    """The context the engine traces and runs in: float64 available, float32 unchanged."""
+    import jax
+
+    return jax.enable_x64(True)
+
+
+def local(n: int | None = None):
+    """The first ``n`` local devices (all by default)."""
+    import jax
+
+    devs = jax.local_devices()
+    if n is None:
+        return devs
+    if not 1 <= n <= len(devs):
+        raise JaxsimError(f"--devices {n}: this machine has {len(devs)} device(s); "
+                          f"choose 1 to {len(devs)}")
+    return devs[:n]

@@ -1,0 +1,141 @@
+"""A study's plan: its axes, the compiled configurations it needs, and its work in blocks.
+
+Every trial is identified by its global index g = cell · trials_per_cell + j, cells in C
+order over the grid. A block is a list of global indices; its batched :class:`Params` hold a
+scalar leaf for every fixed parameter and a [B] leaf for every axis.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from typing import Any, Iterator
+
+import numpy as np
+
+from ..errors import JaxsimError
+from ..model import params as P
+from ..model.loop import padded
+from .study import Study
+
+DEFAULT_BLOCK = 1024  # trials per device per block: the fastest on this machine (docs)
+DEFAULT_MAX_TRIALS = 100_000_000
+MAX_LINE_BYTES = 2 << 30  # delay-line memory of one block
+
+
+@dataclass(frozen=True)
+class Plan:
+    study: Study
+    axes: dict[str, np.ndarray]
+    static_axes: tuple[str, ...]  # choice-valued axes: one compilation per combination
+    base: dict[str, Any]  # resolved fixed parameters
+    statics: dict[tuple, P.Static]  # static-axis values → Static
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.study.shape
+
+    @property
+    def given(self) -> set[str]:
+        """Parameters the study sets, in [params] or as an axis (aliases expanded)."""
+        names = set(self.study.params) | set(self.axes)
+        return names | {m for a in names for m in P.ALIASES.get(a, ())}
+
+    def fingerprint(self) -> str:
+        """Identifies the study's numbers; a file resumes only under the same fingerprint."""
+        doc = {"name": self.study.name, "seed": self.study.seed,
+               "trials_per_cell": self.study.trials_per_cell,
+               "base": {k: v for k, v in sorted(self.base.items()) if k not in self.axes},
+               "axes": {k: [str(x) if isinstance(x, str) else float(x) for x in v]
+                        for k, v in self.axes.items()}}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAULT_BLOCK) -> Plan:
+    if study.n_trials > max_trials:
+        raise JaxsimError(f"{study.source}: {study.n_cells} cells × {study.trials_per_cell} "
+                          f"trials = {study.n_trials} trials is more than --max-trials "
+                          f"{max_trials}; shrink the grid or raise --max-trials")
+    base = dict(study.resolved)
+    axes = dict(study.grid)
+    static_axes = tuple(a for a in axes if a in P.STATIC_KEYS)
+    probe = dict(base)
+    for a, v in axes.items():
+        if a not in static_axes:
+            for m in P.ALIASES.get(a, (a,)):
+                probe[m] = v.astype(float)
+    statics = {}
+    for combo in itertools.product(*(axes[a] for a in static_axes)):
+        statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))})
+    slots = next(iter(statics.values())).slots
+    itemsize = max(np.dtype(st.dtype).itemsize for st in statics.values())
+    line_bytes = slots * block * 7 * itemsize
+    if line_bytes > MAX_LINE_BYTES:
+        raise JaxsimError(f"{study.source}: the longest delay needs delay lines of {slots} "
+                          f"slots, {line_bytes / 2**30:.1f} GiB per block of {block} trials "
+                          f"(limit {MAX_LINE_BYTES / 2**30:.0f} GiB); raise dt, lower the "
+                          f"delays, or use a smaller --block")
+    return Plan(study, axes, static_axes, base, statics)
+
+
+def block_params(pl: Plan, cells: np.ndarray) -> P.Params:
+    """The batched parameters of trials in ``cells`` (flat cell indices, one per trial)."""
+    values: dict[str, Any] = dict(pl.base)
+    index = np.unravel_index(cells, pl.shape) if pl.axes else ()
+    for i, (axis, axis_values) in enumerate(pl.axes.items()):
+        if axis in pl.static_axes:
+            continue
+        v = np.asarray(axis_values, dtype=float)[index[i]]
+        for m in P.ALIASES.get(axis, (axis,)):
+            values[m] = v
+    P.derive(values, pl.given)
+    dtype = np.dtype(pl.base["dtype"])
+    return P.Params(*(np.asarray(values[k], dtype) for k in P.TRACED_KEYS))
+
+
+def study_attrs(pl: Plan) -> dict[str, Any]:
+    """Root attributes of a sweep file: every fixed parameter, the study and its fingerprint."""
+    s = pl.study
+    varying = set(pl.axes) | {m for a in pl.axes for m in P.ALIASES.get(a, ())}
+    varying |= {k for k, src in P.DERIVED.items() if k not in pl.given and src in varying}
+    attrs = {k: v for k, v in pl.base.items() if k not in varying}
+    attrs.update(study_name=s.name, study_description=s.description, study_text=s.text,
+                 seed=s.seed, trials_per_cell=s.trials_per_cell, axes=",".join(pl.axes),
+                 fingerprint=pl.fingerprint())
+    return attrs
+
+
+# --- the work list and its blocks -------------------------------------------------------
+
+def work(pl: Plan, done: np.ndarray) -> list[tuple[tuple, np.ndarray]]:
+    """For each static combination, the flat indices of its cells not yet done, in order."""
+    flat_done = done.reshape(-1)
+    n = pl.study.n_cells
+    cells = np.arange(n)
+    index = np.unravel_index(cells, pl.shape) if pl.axes else ()
+    out = []
+    for combo in pl.statics:
+        mask = ~flat_done
+        for a, value in zip(pl.static_axes, combo):
+            i = list(pl.axes).index(a)
+            mask &= np.asarray(pl.axes[a])[index[i]] == value
+        if mask.any():
+            out.append((combo, cells[mask]))
+    return out
+
+
+def blocks(cells: np.ndarray, tpc: int, size: int) -> Iterator[np.ndarray]:
+    """Global trial indices of the given cells, in order, in chunks of ``size``."""
+    total = len(cells) * tpc
+    for start in range(0, total, size):
+        pos = np.arange(start, min(start + size, total))
+        yield cells[pos // tpc] * tpc + pos % tpc
+
+
+def block_size(n_trials: int, n_devices: int, block: int | None = None) -> int:
+    """Trials per device per block: ``block`` (default DEFAULT_BLOCK, but no more than a
+    small study needs, so that padding does not dominate), rounded up to whole lanes.
+    Results do not depend on it."""
+    return padded(block or min(DEFAULT_BLOCK, -(-n_trials // n_devices)))
