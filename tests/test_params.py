@@ -76,8 +76,3 @@ def test_delay_slots_hold_the_longest_delay_and_are_a_power_of_two():
         s = params.delay_slots(delay, dt)
         assert s & (s - 1) == 0
         assert s >= math.ceil(delay / dt) + 3  # interpolation + w' taps
-
-
-def test_readme_documents_every_parameter(repo_root):
-    readme = (repo_root / "README.md").read_text()
-    assert params.markdown_table() in readme, "regenerate the README table: params.markdown_table()"

@@ -1,4 +1,4 @@
-"""The analytic anchors of :mod:`jaxsim.theory`, and the simulator against them (issue 5).
+"""The analytic anchors of :mod:`jaxsim.analysis.theory`, and the simulator against them.
 
 Two groups:
 
@@ -98,6 +98,22 @@ def run_block(fixed: dict, per_trial: dict, every: int = 1, seed: int = 0):
 def unit_vectors(n=B):
     """n numbers in [0, 1] (hypothesis shrinks them towards 0)."""
     return st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n).map(np.array)
+
+
+# The first-order prediction is the tests' own: the package needs only the exact rate.
+def euler_rate_first_order(L: Any, tau: Any, dt: Any) -> np.ndarray:
+    """First-order (in dt) prediction of :func:`discrete_rate`: Re[s* − s*² dt / (2(1 + τ s*))].
+
+    With z = e^{σ dt}, the Euler scheme (z − 1)/dt = −L z^{−N} reads
+    σ + σ² dt/2 + O(dt²) = −L e^{−στ}; expanding about the root s* of F(s) = s + L e^{−sτ}
+    (F'(s*) = 1 + τ s*) gives σ = s* − s*² dt / (2(1 + τ s*)) + O(dt²). Linear interpolation
+    of a fractional delay changes only the O(dt²) term. Invalid near Lτ = 1/e, where s* is a
+    double root (1 + τ s* = 0).
+    """
+    s = theory.rightmost_root(L, tau)
+    tau = np.asarray(tau, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.real(s - s * s * np.asarray(dt, float) / (2.0 * (1.0 + tau * s)))
 
 
 # ============================================================================ Lambert W
@@ -239,7 +255,7 @@ def test_discrete_rate_tends_to_the_lambert_rate_at_first_order_in_dt(LT, N):
     L = LT / tau
     c = float(theory.decay_rate(L, tau))
     d = float(theory.discrete_rate(L, tau, dt))
-    fo = float(theory.euler_rate_first_order(L, tau, dt))
+    fo = float(euler_rate_first_order(L, tau, dt))
     assert abs(d - fo) <= 0.15 * abs(fo - c) + 1e-9
 
 
@@ -403,7 +419,7 @@ def test_fitted_rates_match_the_discrete_rate_and_lambert_w(N, u):
                     for i in range(B)])
     disc = theory.discrete_rate(L, tau, DT)
     cont = theory.decay_rate(L, tau)
-    first = theory.euler_rate_first_order(L, tau, DT)
+    first = euler_rate_first_order(L, tau, DT)
     np.testing.assert_array_less(np.abs(fit - disc), 1e-6)
     np.testing.assert_array_less(np.abs(fit - first), 0.15 * np.abs(first - cont) + 1e-6)
     # and the verdicts agree with the boundary: decay below b, growth above
@@ -492,7 +508,7 @@ def test_lemma1_bound_and_path_rho_on_the_default_path():
     r = theory.path_rho("bezier", {}, 20.0, 1e-3, 0.5)
     assert 0.5 < r.rho1 < 0.501 and r.active_fraction == pytest.approx(0.331, abs=2e-3)
     assert float(theory.lemma1_bound(r.rho1, r.rho2)) == pytest.approx(12.69, abs=0.01)
-    # the README's "|w_r'| > 0.01 rad/s² 99.7 % of the time"
+    # docs/model.md: "|w_r'| > 0.01 rad/s² 99.7 % of the time"
     assert theory.path_rho("bezier", {}, 20.0, 1e-3, 0.01).active_fraction > 0.996
     # a circle has w_r' = 0: the delay is unidentifiable (Remark 4/5), ρ1 undefined
     c = theory.path_rho("circle", {}, 20.0, 1e-3, 1e-3)

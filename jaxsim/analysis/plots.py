@@ -270,7 +270,7 @@ def _boundaries(ax, d: MapData, x_name: str, y_name: str, xe, ye) -> None:
         return
     tau_lo, tau_hi = (xe[0], xe[-1]) if x_name == delay else (ye[0], ye[-1])
     tau = np.linspace(max(tau_lo, 1e-4), tau_hi, 400)
-    curves = [(np.pi / 2 / tau, "k-", r"$L\tau = \pi/2$ (Lemma 2)")]
+    curves = [(theory.continuous_boundary() / tau, "k-", r"$L\tau = \pi/2$ (Lemma 2)")]
     if d.dt:
         curves.append((theory.euler_boundary_L(tau, d.dt), "w--",
                        f"exact boundary of forward Euler, dt = {d.dt:g} s"))

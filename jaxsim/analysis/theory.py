@@ -65,7 +65,7 @@ from ..model import params, paths
 
 __all__ = [
     "lambert_w0", "rightmost_root", "decay_rate", "continuous_boundary", "discrete_roots",
-    "discrete_rate", "euler_rate_first_order", "euler_boundary_LT", "euler_boundary_L",
+    "discrete_rate", "euler_boundary_LT", "euler_boundary_L",
     "lemma1_bound", "PathRho", "path_rho",
 ]
 
@@ -266,21 +266,6 @@ def discrete_rate(L: Any, tau: Any, dt: Any) -> np.ndarray:
         z = discrete_roots(L[i], tau[i], dt[i])[0]
         out[i] = math.log(abs(z)) / dt[i]
     return out
-
-
-def euler_rate_first_order(L: Any, tau: Any, dt: Any) -> np.ndarray:
-    """First-order (in dt) prediction of :func:`discrete_rate`: Re[s* − s*² dt / (2(1 + τ s*))].
-
-    With z = e^{σ dt}, the Euler scheme (z − 1)/dt = −L z^{−N} reads
-    σ + σ² dt/2 + O(dt²) = −L e^{−στ}; expanding about the root s* of F(s) = s + L e^{−sτ}
-    (F'(s*) = 1 + τ s*) gives σ = s* − s*² dt / (2(1 + τ s*)) + O(dt²). Linear interpolation
-    of a fractional delay changes only the O(dt²) term. Invalid near Lτ = 1/e, where s* is a
-    double root (1 + τ s* = 0).
-    """
-    s = rightmost_root(L, tau)
-    tau = np.asarray(tau, float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.real(s - s * s * np.asarray(dt, float) / (2.0 * (1.0 + tau * s)))
 
 
 def _boundary_a(N: Any) -> np.ndarray:

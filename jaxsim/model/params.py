@@ -52,7 +52,7 @@ def _fmt(x: float) -> str:
 PAPER_NOISE_STD = math.sqrt(0.001)  # sigma^2 = 0.001 in the paper (Section 4)
 
 # The default G: chosen from `jaxsim reproduce` measurements on the default path with the
-# paper's noise (README, "Choosing G"); the paper does not publish its value.
+# paper's noise (docs/studies.md, "Choosing G"); the paper does not publish its value.
 DEFAULT_G = 1e-2
 
 SPECS: dict[str, Spec] = {
@@ -106,7 +106,7 @@ SPECS: dict[str, Spec] = {
     "circle_R": Spec(1.0, "m", "`circle`: x_r = R sin(ωt), y_r = R(1 − cos(ωt))",
                      lo=0.0, lo_open=True),
     "circle_omega": Spec(0.3, "rad/s", "`circle`: ω", lo=0.0, lo_open=True),
-    # --- beyond the paper's assumptions (README, "Beyond the paper")
+    # --- beyond the paper's assumptions (docs/model.md, "Beyond the paper")
     "frame_rate": Spec(0.0, "Hz", "camera frame rate: z is sampled at frames and held between "
                        "them; 0 = continuous measurement", lo=0.0, hi=1e4),
     "tau_jitter": Spec(0.0, "s", "each frame's delay is τ + U(−tau_jitter, tau_jitter), clipped "
@@ -354,11 +354,32 @@ def static_for(p: Mapping[str, Any]) -> Static:
 
 
 def markdown_table() -> str:
-    """The README's parameter table, generated from SPECS so the two cannot drift apart."""
+    """The parameter table of the docs, generated from SPECS so the two cannot drift apart."""
+    cell = lambda text: str(text).replace("|", "\\|")  # noqa: E731  (a pipe ends a cell)
     rows = ["| name | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
     for k, s in SPECS.items():
         default = DERIVED[k] if k in DERIVED else (
             f"{s.default:.6g}" if isinstance(s.default, float) else str(s.default))
-        rows.append(f"| `{k}` | {s.unit} | {default} | {s.allowed()} | {s.doc} |")
+        rows.append(f"| `{k}` | {cell(s.unit)} | {cell(default)} | {cell(s.allowed())} | "
+                    f"{cell(s.doc)} |")
     rows.append("| `L` | 1/s | — | as L1 | sets L1, L2 and L3 at once |")
     return "\n".join(rows)
+
+
+PARAMETERS_PAGE_HEADER = """# Parameters
+
+One flat namespace serves study files (`[params]`, `[grid]`), `--set KEY=VALUE` and the
+attributes of every result file. SI units, radians inside, degrees only where the name says
+so. `L` is an alias that sets L1, L2 and L3 at once. A parameter whose default names another
+(`hold_until`: `tau_max`) follows that parameter unless it is given.
+
+This page is generated from `jaxsim/model/params.py`; `tests/test_docs.py` fails when it is
+stale. Regenerate it with
+
+    python -c "from jaxsim.model.params import parameters_page; print(parameters_page(), end='')" > docs/parameters.md
+"""
+
+
+def parameters_page() -> str:
+    """docs/parameters.md: a header and :func:`markdown_table`."""
+    return PARAMETERS_PAGE_HEADER + "\n" + markdown_table() + "\n"

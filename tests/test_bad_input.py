@@ -1,8 +1,8 @@
-"""Hardening (issue 8): fuzzed inputs, injected faults end to end, numerical faults kept inside
+"""Bad input and injected faults: fuzzed inputs, injected faults end to end, numerical faults kept inside
 their trial, and bounded work.
 
-The contract under test (README, "Commands"): bad input — a study document, a ``--set`` value,
-a result file, an output path — is either accepted or refused with a
+The contract under test (docs/failures.md): bad input — a study document, a ``--set``
+value, a result file, an output path — is either accepted or refused with a
 :class:`~jaxsim.errors.JaxsimError`, which the CLI turns into exit status 2 and one line on
 stderr; no other exception reaches the user, nothing is written, and no work proportional to a
 huge grid is done before the refusal.

@@ -1,4 +1,4 @@
-"""Beyond the paper's assumptions: camera frames, delay jitter, actuator limits (issue 9)."""
+"""Beyond the paper's assumptions: camera frames, delay jitter, actuator limits."""
 
 from pathlib import Path
 

@@ -1,0 +1,76 @@
+"""The docs stand alone and stay current: a short README that links to docs/, a generated
+parameter page that is never stale, links that resolve, every command listed."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from jaxsim import cli
+from jaxsim.model import params
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+PAGES = [ROOT / "README.md", *DOCS]
+
+
+def test_parameter_page_is_generated_from_the_namespace():
+    page = (ROOT / "docs" / "parameters.md").read_text(encoding="utf-8")
+    assert page == params.parameters_page(), (
+        "docs/parameters.md is stale: regenerate it with the command at its top")
+
+
+def test_readme_is_short_and_links_every_page_of_the_docs():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 200
+    for page in DOCS:
+        assert f"docs/{page.name}" in text, f"README does not link docs/{page.name}"
+
+
+def test_docs_cite_nothing_outside_the_repository():
+    for page in PAGES:
+        text = page.read_text(encoding="utf-8")
+        assert not re.search(r"\bSPEC\b|PERF-NOTES|shared/", text), page.name
+
+
+def test_every_relative_link_and_image_resolves():
+    missing = []
+    for page in PAGES:
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text(encoding="utf-8")):
+            if "://" in target:
+                continue
+            if not (page.parent / target).exists():
+                missing.append(f"{page.relative_to(ROOT)} → {target}")
+    assert not missing, missing
+
+
+def test_readme_lists_every_command():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    sub = next(a for a in cli.build_parser()._actions if a.dest == "command")
+    for name in sub.choices:
+        assert f"`jaxsim {name}" in text, name
+
+
+def test_every_test_the_docs_name_exists():
+    """A row of the failure-mode table (or any page) that names a test names a real one."""
+    missing = []
+    for page in PAGES:
+        text = page.read_text(encoding="utf-8")
+        for row in text.splitlines():
+            files = re.findall(r"(test_\w+\.py)(?:::(\w+))?", row)
+            current = None
+            for name, first in files:
+                path = ROOT / "tests" / name
+                if not path.exists():
+                    missing.append(f"{page.name}: {name}")
+                    continue
+                current = path.read_text(encoding="utf-8")
+                if first and f"def {first}" not in current:
+                    missing.append(f"{page.name}: {name}::{first}")
+            # further names in the same cell, after the first `file::name`, belong to that file
+            for extra in re.findall(r"`(test_\w+)`", row):
+                if current is not None and f"def {extra}" not in current and not any(
+                        f"def {extra}" in (ROOT / "tests" / n).read_text(encoding="utf-8")
+                        for n, _ in files if (ROOT / "tests" / n).exists()):
+                    missing.append(f"{page.name}: {extra}")
+    assert not missing, missing
