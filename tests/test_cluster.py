@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim.engine import cluster, plan, progress, study, sweep
+from jaxsim.engine import cluster, ordered, plan, progress, study, sweep
 from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
 distributed = pytest.importorskip("distributed")
@@ -61,7 +61,7 @@ def test_blocks_and_their_dependencies():
             trials_per_cell = 40
 
     todo = [((), np.array([0, 1, 2])), (("x",), np.array([5, 7]))]
-    got = list(cluster.numbered_blocks(Pl, todo, 16))
+    got = list(ordered.numbered_blocks(Pl, todo, 16))
     assert [i for i, *_ in got] == list(range(13))
     # cell 0: blocks 0–2, so block 2 needs 0; cell 1: blocks 2–4, so 4 needs 2; and so on
     assert [need for *_, need in got] == [0, 1, 0, 3, 2, 5, 6, 5, 8, 9, 8, 11, 10]
@@ -109,7 +109,7 @@ def test_killing_a_worker_mid_sweep_loses_and_duplicates_nothing(tmp_path, dask_
     ref, out = tmp_path / "ref.h5", tmp_path / "dask.h5"
     assert run(p, "-o", ref, "--block", "64") == 0
     pl = plan.plan(study.load(p), block=16)
-    n_blocks = sum(1 for _ in cluster.numbered_blocks(pl, plan.work(pl, np.zeros(
+    n_blocks = sum(1 for _ in ordered.numbered_blocks(pl, plan.work(pl, np.zeros(
         pl.shape, bool)), 16))
     pids = client.run(os.getpid)  # worker address → pid
     writes = []

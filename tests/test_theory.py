@@ -101,7 +101,7 @@ def unit_vectors(n=B):
 
 
 # The first-order prediction is the tests' own: the package needs only the exact rate.
-def euler_rate_first_order(L: Any, tau: Any, dt: Any) -> np.ndarray:
+def euler_rate_first_order(L, tau, dt) -> np.ndarray:
     """First-order (in dt) prediction of :func:`discrete_rate`: Re[s* − s*² dt / (2(1 + τ s*))].
 
     With z = e^{σ dt}, the Euler scheme (z − 1)/dt = −L z^{−N} reads

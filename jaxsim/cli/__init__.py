@@ -16,7 +16,8 @@ from typing import Sequence
 from ..engine.devices import configure_cpu_devices
 from ..errors import JaxsimError
 from ..version import __version__
-from .args import EXIT_BAD_INPUT, EXIT_INTERRUPTED, key_value, parse_sets, positive_int
+from .args import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, key_value, nonnegative_int, parse_sets,
+                   positive_int)
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "build_parser", "main", "parse_sets"]
 
@@ -55,7 +56,11 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--block", type=positive_int, default=None,
                    help="trials per device per block (rounded up to a multiple of 16)")
     w.add_argument("--devices", type=positive_int, default=None,
-                   help="number of local devices to use (default: all)")
+                   help="run in this process over N local devices (default: all, or worker "
+                   "processes for a large study, see --workers)")
+    w.add_argument("--workers", type=nonnegative_int, default=None,
+                   help="N worker processes, each pinned to a core with one device (default: "
+                   "one per core for a study of more than 5e7 trial-steps; 0: in this process)")
     w.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     w.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run the blocks on a Dask cluster: a scheduler address "

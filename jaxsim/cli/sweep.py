@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from ..analysis.summary import sweep_summary
-from ..engine import cluster, devices, store, study
+from ..engine import cluster, devices, store, study, workers
 from ..engine.plan import DEFAULT_MAX_TRIALS, block_size, plan
 from ..engine.progress import Interrupt
 from ..engine.sweep import execute
@@ -19,8 +19,15 @@ def cmd_sweep(args) -> int:
     s = study.load(args.study, parse_sets(args.set))
     out = args.output or Path("results") / f"{s.name}.h5"
     dask = args.dask  # --dask: blocks of --devices (default 1) per worker
-    n_devices = (args.devices or 1) if dask else len(devices.local(args.devices))
-    per_device = block_size(s.n_trials, n_devices, args.block)
+    if args.workers is not None and (dask or args.devices):
+        raise JaxsimError(f"--workers {args.workers} with --{'dask' if dask else 'devices'}: "
+                          f"choose one (each worker process has one device)")
+    n_workers = 0 if dask or args.devices else _workers(s, args)
+    if dask or n_workers:
+        n_devices = args.devices or 1
+    else:
+        n_devices = len(devices.local(args.devices))
+    per_device = block_size(s.n_trials, max(n_workers, 1) * n_devices, args.block)
     pl = plan(s, args.max_trials or DEFAULT_MAX_TRIALS, per_device)
     if out.exists() and not (args.resume or args.overwrite):
         raise JaxsimError(f"{out}: exists; use --resume to continue it or --overwrite to "
@@ -29,7 +36,12 @@ def cmd_sweep(args) -> int:
         raise JaxsimError(f"{out}: no such file to resume")
     if args.resume:
         store.open_jaxsim(out, "sweep").close()
-    engine = cluster.connect(dask, n_devices) if dask else contextlib.nullcontext()
+    if dask:
+        engine = cluster.connect(dask, n_devices)
+    elif n_workers:
+        engine = workers.ProcessExecutor(min(n_workers, -(-s.n_trials // per_device)))
+    else:
+        engine = contextlib.nullcontext()
     progress = not args.quiet and sys.stderr.isatty()
     with engine as executor, Interrupt() as intr:
         complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,
@@ -42,3 +54,13 @@ def cmd_sweep(args) -> int:
         print(sweep_summary(out))
         print(f"wrote {out}")
     return 0
+
+
+def _workers(s: study.Study, args) -> int:
+    """Worker processes for this sweep: ``--workers``, or by default one per core for a
+    study worth their start (about 2 s: small studies run in this process)."""
+    if args.workers is not None:
+        return args.workers
+    steps = max(st.n_steps for st in plan(s, args.max_trials or DEFAULT_MAX_TRIALS
+                                           ).statics.values())
+    return workers.default_workers() if s.n_trials * steps >= workers.MIN_TRIAL_STEPS else 0

@@ -32,7 +32,8 @@ from typing import Iterator
 
 from ..errors import JaxsimError
 from . import blocks, devices, sweep
-from .plan import Plan, blocks as plan_blocks
+from .ordered import InOrder, numbered_blocks
+from .plan import Plan
 
 LOCAL = "local:"
 WINDOW_PER_THREAD = 2  # blocks in flight per worker thread: one running, one queued
@@ -64,44 +65,6 @@ def dask_setup(worker=None) -> None:
 
 
 # --- the client side --------------------------------------------------------------------
-
-def numbered_blocks(pl: Plan, todo, size: int) -> Iterator[tuple]:
-    """(i, combo, trials, need) for every block of the work list, in the local engine's order.
-
-    ``need`` is the first block that must be written before block i: block i itself, unless
-    its first cell began in an earlier block and ends in this one (then :func:`sweep.write`
-    reads that cell's earlier trials back from the file to make its maps).
-    """
-    tpc = pl.study.trials_per_cell
-    i = 0
-    for combo, cells in todo:
-        tail_cell, tail_first = -1, -1  # the last cell seen, and the first block holding it
-        for trials in plan_blocks(cells, tpc, size):
-            head, last = trials[0] // tpc, trials[-1] // tpc
-            ends_here = last != head or trials[-1] % tpc == tpc - 1
-            need = tail_first if head == tail_cell and ends_here else i
-            if last != tail_cell:
-                tail_cell, tail_first = last, i
-            yield i, combo, trials, need
-            i += 1
-
-
-class _Written:
-    """The set of written block indices: everything below ``low``, plus ``above``."""
-
-    def __init__(self):
-        self.low, self.above, self.count = 0, set(), 0
-
-    def add(self, i: int) -> None:
-        self.above.add(i)
-        self.count += 1
-        while self.low in self.above:
-            self.above.discard(self.low)
-            self.low += 1
-
-    def all_of(self, start: int, stop: int) -> bool:
-        return all(j < self.low or j in self.above for j in range(start, stop))
-
 
 class DaskExecutor:
     """Runs a sweep's work list on a Dask cluster; a ``sweep.execute`` executor."""
@@ -145,13 +108,17 @@ class DaskExecutor:
                   file=sys.stderr)
         ac = as_completed(loop=self.client.loop, with_results=True, raise_errors=False)
         running: dict[int, object] = {}  # block → its future, until its result arrives
-        info: dict[int, tuple] = {}  # block → (trials, need), until written
-        arrived: dict[int, object] = {}  # block → result, until written
-        written = _Written()
-        submitted, exhausted = 0, False
+
+        def write(trials, result):
+            sweep.write(f, pl, trials, result)
+            self.writes += 1
+            bar.update(len(trials))
+
+        order = InOrder(write)
+        exhausted = False
         try:
             while True:
-                while not exhausted and submitted - written.count < self._window():
+                while not exhausted and order.pending < self._window():
                     nxt = next(specs, None)
                     if nxt is None:
                         exhausted = True
@@ -160,9 +127,8 @@ class DaskExecutor:
                     fut = self.client.submit(run_block, blocks.inputs(pl, combo, trials, size),
                                              n_devices, key=f"jaxsim-block-{tag}-{i}")
                     running[i] = fut
-                    info[i] = (trials, need)
+                    order.expect(i, trials, need)
                     ac.add(fut)
-                    submitted += 1
                 if not running:
                     break
                 fut, result = next(ac)
@@ -170,19 +136,11 @@ class DaskExecutor:
                 if running.pop(i, None) is None:
                     continue  # already seen: a block is written once
                 _check(fut, result, i)
-                arrived[i] = result
+                order.arrive(i, result)
                 del fut, result
-                for j in sorted(arrived):  # dependencies point backwards: one pass
-                    trials, need = info[j]
-                    if written.all_of(need, j):
-                        sweep.write(f, pl, trials, arrived.pop(j))
-                        del info[j]
-                        written.add(j)
-                        self.writes += 1
-                        bar.update(len(trials))
                 if interrupt is not None and interrupt.requested:
                     return False
-            assert not arrived and written.count == submitted  # every block, written once
+            assert order.pending == 0  # every block, written once
             return True
         finally:
             if running:

@@ -1,0 +1,188 @@
+"""Every core busy: one pinned, single-device JAX process per core, fed blocks by the parent,
+which alone writes the file (the default executor of ``jaxsim sweep``).
+
+XLA's CPU runtime spreads one computation's kernels over every core it may use, so two XLA
+devices in one process fight over the same cores; a process pinned to one core with one
+device runs a block about twice as fast as a device of a two-device process. Here each worker
+is such a process (``python -m jaxsim.engine.workers CORE``): it pins itself before JAX starts,
+then reads pickled :class:`~jaxsim.engine.blocks.BlockInputs` from its stdin and writes each
+block's outcome to its stdout. The parent keeps two blocks in flight per worker and writes the
+results in an order the file accepts (:class:`~jaxsim.engine.ordered.InOrder`).
+
+Results are bit-identical to the in-process engine: a block's numbers depend only on its
+trials (every block is a multiple of the lane width, a trial's noise key is a function of
+(seed, global trial index)). Workers run in their own session, so a Ctrl-C at the terminal
+reaches only the parent, which stops after the blocks in flight; a worker whose parent dies
+sees its stdin close and exits.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import queue
+import subprocess
+import sys
+import threading
+from collections import deque
+
+from ..errors import JaxsimError
+from . import blocks, sweep
+from .devices import usable_cores
+from .ordered import InOrder, numbered_blocks
+from .plan import Plan
+
+IN_FLIGHT = 2  # blocks per worker: one running, one queued
+# Below this many trial-steps (about a second of one core) a sweep is not worth starting
+# workers for (about 2 s: each imports JAX and compiles the block).
+MIN_TRIAL_STEPS = 5e7
+POLL_S = 0.2  # how often the parent looks at Ctrl-C and dead workers while it waits
+
+
+def default_workers() -> int:
+    """One worker per usable core where there is more than one; 0 (run in this process)
+    on a single core."""
+    n = usable_cores()
+    return n if n > 1 else 0
+
+
+class _Worker:
+    def __init__(self, index: int, core: int | None, results: queue.Queue):
+        env = dict(os.environ)
+        env.pop("XLA_FLAGS", None)  # the worker asks for exactly one device itself
+        cmd = [sys.executable, "-m", "jaxsim.engine.workers", str(-1 if core is None else core)]
+        self.index, self.in_flight = index, 0
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, env=env, start_new_session=True)
+        self.stderr: deque[str] = deque(maxlen=20)
+        threading.Thread(target=self._read, args=(results,), daemon=True).start()
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _read(self, results: queue.Queue) -> None:
+        try:
+            while True:
+                i, outcome = pickle.load(self.proc.stdout)
+                results.put((self.index, i, outcome))
+        except (EOFError, OSError, pickle.UnpicklingError):
+            results.put((self.index, None, None))  # the worker is gone
+
+    def _drain(self) -> None:
+        for line in self.proc.stderr:
+            self.stderr.append(line.decode(errors="replace").rstrip())
+
+    def send(self, i: int, b: blocks.BlockInputs) -> None:
+        pickle.dump((i, b), self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+        self.proc.stdin.flush()
+        self.in_flight += 1
+
+    def died(self) -> str:
+        self.proc.wait(timeout=5)
+        last = next((ln for ln in reversed(self.stderr) if ln.strip()), "")
+        return f"exit status {self.proc.returncode}" + (f": {last}" if last else "")
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+class ProcessExecutor:
+    """Runs a sweep's work list on local worker processes; a ``sweep.execute`` executor
+    (each block is ``per_device`` trials on one worker; ``n_devices`` must be 1)."""
+
+    def __init__(self, n_workers: int):
+        self.n_workers = n_workers
+        self.workers: list[_Worker] = []
+        self.results: queue.Queue = queue.Queue()
+        self.writes = 0  # blocks written (tests read it)
+
+    def __enter__(self) -> ProcessExecutor:
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        for w in range(self.n_workers):
+            core = cores[w % len(cores)] if len(cores) >= self.n_workers else None
+            self.workers.append(_Worker(w, core, self.results))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for w in self.workers:
+            w.close()
+
+    def __call__(self, f, pl: Plan, todo, per_device: int, n_devices: int, bar,
+                 interrupt=None) -> bool:
+        """Run ``todo`` into the open file ``f``; False when interrupted (the file then holds
+        every finished cell and the blocks that were in flight)."""
+        size = per_device * n_devices
+
+        def write(trials, result):
+            sweep.write(f, pl, trials, result)
+            self.writes += 1
+            bar.update(len(trials))
+
+        order = InOrder(write)
+        specs = numbered_blocks(pl, todo, size)
+        exhausted = False
+        while True:
+            stopping = interrupt is not None and interrupt.requested
+            while not (exhausted or stopping):
+                free = min(self.workers, key=lambda w: w.in_flight)
+                if free.in_flight >= IN_FLIGHT:
+                    break
+                nxt = next(specs, None)
+                if nxt is None:
+                    exhausted = True
+                    break
+                i, combo, trials, need = nxt
+                order.expect(i, trials, need)
+                self._send(free, i, blocks.inputs(pl, combo, trials, size))
+            if not any(w.in_flight for w in self.workers):
+                return exhausted and not stopping
+            try:
+                w, i, outcome = self.results.get(timeout=POLL_S)
+            except queue.Empty:
+                continue
+            worker = self.workers[w]
+            if i is None:
+                raise JaxsimError(f"worker process {w} died ({worker.died()}); the output "
+                                  f"holds every finished cell: continue with --resume")
+            worker.in_flight -= 1
+            order.arrive(i, outcome)
+
+    def _send(self, worker: _Worker, i: int, b: blocks.BlockInputs) -> None:
+        try:
+            worker.send(i, b)
+        except OSError:
+            raise JaxsimError(f"worker process {worker.index} died ({worker.died()}); the "
+                              f"output holds every finished cell: continue with --resume"
+                              ) from None
+
+
+def serve(core: int) -> None:
+    """A worker's life: pin to ``core`` (−1: no pinning), one XLA device, then blocks in
+    and outcomes out until stdin closes."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    if core >= 0 and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {core})
+    from .devices import configure_cpu_devices
+
+    configure_cpu_devices(1)
+    stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr  # nothing but outcomes may reach the parent's pipe
+    while True:
+        try:
+            i, b = pickle.load(stdin)
+        except EOFError:
+            return
+        pickle.dump((i, blocks.run(b, 1)), stdout, protocol=pickle.HIGHEST_PROTOCOL)
+        stdout.flush()
+
+
+if __name__ == "__main__":
+    serve(int(sys.argv[1]))

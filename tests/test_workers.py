@@ -1,0 +1,111 @@
+"""Local worker processes (``jaxsim sweep --workers N``, the default for large studies):
+the same file as the in-process engine, Ctrl-C and dead workers handled as the engine's."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxsim import JaxsimError, cli
+from jaxsim.engine import plan, progress, study, sweep, workers
+from sweep_helpers import assert_same, datasets, run  # noqa: E402
+
+STUDY = """
+name = "tiny"
+seed = 7
+trials_per_cell = 20
+[params]
+duration = 1.0
+[grid]
+tau = [0.05, 0.1, 0.2]
+L = [5, 10]
+"""
+
+
+@pytest.fixture
+def study_file(tmp_path):
+    p = tmp_path / "tiny.toml"
+    p.write_text(STUDY)
+    return p
+
+
+def test_workers_write_the_file_the_in_process_engine_writes(study_file, tmp_path):
+    ref, out = tmp_path / "ref.h5", tmp_path / "w.h5"
+    assert run(study_file, "-o", ref, "--workers", "0") == 0
+    assert run(study_file, "-o", out, "--workers", "2", "--block", "16") == 0  # 8 blocks
+    assert_same(datasets(ref), datasets(out))
+
+
+def test_workers_with_devices_or_dask_is_refused_in_one_line(study_file, tmp_path, capsys):
+    for extra in (("--devices", "1"), ("--dask", "local:1")):
+        assert cli.main(["sweep", str(study_file), "-o", str(tmp_path / "x.h5"), "--workers",
+                         "2", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--workers 2" in err[0]
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_a_dead_worker_is_one_line_and_the_file_resumes(study_file, tmp_path, monkeypatch):
+    ref, out = tmp_path / "ref.h5", tmp_path / "dead.h5"
+    assert run(study_file, "-o", ref, "--workers", "0") == 0
+    pl = plan.plan(study.load(study_file), block=16)
+    real_write = sweep.write
+    with workers.ProcessExecutor(2) as ex:
+        def write_then_kill(f, pl, trials, result):
+            real_write(f, pl, trials, result)
+            if ex.writes == 0:  # after the first block: kill the other worker
+                for w in ex.workers:
+                    os.kill(w.proc.pid, signal.SIGKILL)
+        monkeypatch.setattr(sweep, "write", write_then_kill)
+        with pytest.raises(JaxsimError, match=r"worker process \d died .*--resume"):
+            sweep.execute(pl, out, False, 16, 1, False, progress.Interrupt(), ex)
+    monkeypatch.undo()
+    with h5py.File(out) as f:
+        assert not f.attrs["complete"]
+    assert run(study_file, "-o", out, "--resume", "--workers", "0") == 0
+    assert_same(datasets(ref), datasets(out))
+
+
+def test_interrupt_keeps_the_blocks_in_flight_and_resumes(study_file, tmp_path):
+    ref, out = tmp_path / "ref.h5", tmp_path / "part.h5"
+    assert run(study_file, "-o", ref, "--workers", "0") == 0
+    pl = plan.plan(study.load(study_file), block=16)
+    stop = progress.Interrupt()
+    stop.requested = True  # as if Ctrl-C came before the first result: nothing new is sent
+    with workers.ProcessExecutor(2) as ex:
+        assert not sweep.execute(pl, out, False, 16, 1, False, stop, ex)
+    assert ex.writes == 0
+    assert run(study_file, "-o", out, "--resume", "--workers", "2", "--block", "16") == 0
+    assert_same(datasets(ref), datasets(out))
+
+
+def test_sigint_at_the_terminal_stops_the_parent_and_its_workers(tmp_path):
+    long = tmp_path / "long.toml"  # 150 blocks of 16: Ctrl-C lands mid-sweep
+    long.write_text(STUDY.replace("trials_per_cell = 20", "trials_per_cell = 400")
+                    .replace("duration = 1.0", "duration = 2.0"))
+    out = tmp_path / "int.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "jaxsim", "sweep", str(long), "-o", str(out),
+                             "--quiet", "--block", "16", "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 90
+    while time.time() < deadline:  # until the first cell is done
+        time.sleep(0.2)
+        try:
+            with h5py.File(out, "r", locking=False) as f:
+                if f["done"][()].any():
+                    break
+        except (OSError, KeyError):
+            pass
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, err
+    assert "--resume" in err and "Traceback" not in err
+    with h5py.File(out) as f:
+        done = f["done"][()]
+        assert not f.attrs["complete"] and 0 < done.sum() < done.size
+    assert np.isfinite(datasets(out)["t_conv"][done.astype(bool)]).any()
