@@ -37,7 +37,8 @@ def info(path: Path) -> str:
     with store.open_jaxsim(path) as f:
         kind = f.attrs["jaxsim_kind"]
         lines = [f"{path}: jaxsim {kind} file, jaxsim {f.attrs.get('jaxsim_version')}, "
-                 f"jax {f.attrs.get('jax_version')}, created {f.attrs.get('created')}"]
+                 f"jax {f.attrs.get('jax_version')}"
+                 + (f", created {f.attrs['created']}" if "created" in f.attrs else "")]
         if kind == "run":
             t = f["t"][()]
             lines.append(f"  {len(t)} samples over [0, {t[-1]:g}] s, every {f.attrs['every']} "

@@ -1,13 +1,12 @@
 """HDF5 files: the recorded run of ``simulate``/``reproduce`` and the maps of ``sweep``.
 
 Every file carries its provenance as root attributes: every resolved parameter under its
-parameter name, the jaxsim and jax versions, the creation time, and ``jaxsim_kind`` ("run" or
-"sweep"), by which jaxsim recognises its own files.
+parameter name, the jaxsim and jax versions, and ``jaxsim_kind`` ("run" or "sweep"), by
+which jaxsim recognises its own files. No creation time: the same run gives the same bytes.
 """
 
 from __future__ import annotations
 
-import datetime as _dt
 import os
 from contextlib import contextmanager
 from pathlib import Path
@@ -25,8 +24,9 @@ from ..version import __version__
 def provenance(kind: str) -> dict[str, Any]:
     import jax
 
-    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": jax.__version__,
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+    # no wall-clock time: the same study gives the same bytes, so a regenerated result that
+    # did not change leaves a checkout clean
+    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": jax.__version__}
 
 
 def write_attrs(obj, values: Mapping[str, Any]) -> None:

@@ -1,0 +1,53 @@
+"""The committed results are what the current code computes: every shipped study has its file,
+made from the same study and parameters (fingerprint), and two of its cells recomputed now
+give the committed per-trial numbers bit for bit. When the model changes, this fails until
+`benchmarks/make_results.sh` has regenerated results/."""
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxsim.engine import blocks, plan, store, study
+from jaxsim.model.metrics import OUTCOME_FIELDS
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDIES = sorted((ROOT / "studies").glob("*.toml"))
+
+
+def _committed(s):
+    path = ROOT / "results" / f"{s.name}.h5"
+    assert path.exists(), f"{path.name} is missing: run benchmarks/make_results.sh"
+    return path
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=[p.stem for p in STUDIES])
+def test_committed_result_is_of_this_study_and_complete(path):
+    s = study.load(path)
+    pl = plan.plan(s)
+    with store.open_jaxsim(_committed(s), "sweep") as f:
+        assert f.attrs["fingerprint"] == pl.fingerprint(), (
+            f"results/{s.name}.h5 was made by another version of {path.name} or of the "
+            f"parameter defaults: run benchmarks/make_results.sh")
+        assert bool(f.attrs["complete"]) and f["done"][()].all()
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=[p.stem for p in STUDIES])
+def test_committed_result_is_what_the_code_computes_now(path):
+    """The first and the last cell, recomputed through the engine's own blocks (one block
+    each, the same program a sweep runs; results do not depend on the block size)."""
+    s = study.load(path)
+    pl = plan.plan(s)
+    tpc = s.trials_per_cell
+    cells = sorted({0, s.n_cells - 1})
+    with h5py.File(_committed(s), "r") as f:
+        for cell in cells:
+            combo = tuple(pl.axes[a][np.unravel_index(cell, pl.shape)[list(pl.axes).index(a)]]
+                          for a in pl.static_axes)
+            trials = np.arange(cell * tpc, (cell + 1) * tpc)
+            got = blocks.run(blocks.inputs(pl, combo, trials, plan.block_size(tpc, 1)), 1)
+            index = np.unravel_index(cell, pl.shape) if pl.axes else ()
+            for k in OUTCOME_FIELDS:
+                np.testing.assert_array_equal(
+                    np.asarray(getattr(got, k)), f[k][index], err_msg=f"{s.name} cell {cell} {k}")
