@@ -22,6 +22,7 @@ from ..model.maps import MAP_FIELDS as MAPS
 from ..model.maps import quantile
 from ..model.metrics import OUTCOME_FIELDS
 from . import theory
+from .summary import differs
 
 SOURCE = {"t_conv_median": "t_conv", "t_conv_p90": "t_conv", "t_tau_median": "t_tau"}
 LOG_METRICS = {"t_conv_median", "t_conv_p90", "t_tau_median", "t_conv", "t_tau", "t_div"}
@@ -68,7 +69,7 @@ def load(path: Path, metric: str = "stable_fraction",
             raise JaxsimError(f"{path}: no metric {metric!r}; available: {', '.join(available)}")
         index: list[Any] = [slice(None)] * len(axes)
         fixed = {k: f.attrs[k] for k in P.SPECS if k in f.attrs and k != "seed"
-                 and _differs(k, f.attrs[k])}
+                 and differs(k, f.attrs[k])}
         for name, text in select.items():
             if name not in axes:
                 raise JaxsimError(f"{path}: --select {name}: no such axis; axes: "
@@ -93,15 +94,6 @@ def load(path: Path, metric: str = "stable_fraction",
     left = {a: v for i, (a, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     value = np.where(done, value, np.nan)
     return MapData(name, metric, left, value, lo, hi, done, fixed, dt)
-
-
-def _differs(key: str, value: Any) -> bool:
-    default = P.SPECS[key].default
-    if key in P.DERIVED or default is None:
-        return False
-    if isinstance(default, str):
-        return str(value) != default
-    return not math.isclose(float(value), float(default), rel_tol=1e-9)
 
 
 def _position(path, name: str, text: str, values: np.ndarray) -> int:

@@ -10,9 +10,10 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..engine import store
+from ..model import params as P
+from ..model.metrics import OUTCOME_META
 
-UNITS = {"t_conv": "s", "t_tau": "s", "t_div": "s", "rms_error": "m", "peak_error": "m",
-         "final_tau_hat": "s", "peak_v": "m/s", "peak_w": "rad/s"}
+UNITS = {k: u for k, (u, _) in OUTCOME_META.items() if u != "1"}
 
 
 def fmt(v: Any) -> str:
@@ -20,6 +21,27 @@ def fmt(v: Any) -> str:
         return "yes" if v else "no"
     v = float(v)
     return "never" if math.isinf(v) else f"{v:.4g}"
+
+
+def fmt_value(v: Any) -> str:
+    """A parameter value as a study file would write it."""
+    if isinstance(v, bytes):
+        v = v.decode()
+    if isinstance(v, str):
+        return v
+    return f"{float(v):g}"
+
+
+def differs(key: str, value: Any) -> bool:
+    """Whether a stored parameter value is not its default (derived ones never count)."""
+    default = P.SPECS[key].default
+    if key in P.DERIVED or default is None:
+        return False
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(default, str):
+        return str(value) != default
+    return not math.isclose(float(value), float(default), rel_tol=1e-9)
 
 
 def outcome_table(outcome: Mapping[str, Any]) -> str:
@@ -50,6 +72,14 @@ def info(path: Path) -> str:
         done = f["done"][()]
         lines.append(f"  study {f.attrs['study_name']!r}: {int(np.prod(done.shape))} cells × "
                      f"{f.attrs['trials_per_cell']} trials, seed {f.attrs['seed']}")
+        if f.attrs.get("study_description"):
+            lines.append(f"  {f.attrs['study_description']}")
+        changed = [f"{k}={fmt_value(f.attrs[k])}" for k in P.SPECS
+                   if k in f.attrs and k != "seed" and differs(k, f.attrs[k])]
+        lines.append("  fixed parameters other than the defaults: "
+                     + (", ".join(changed) or "none"))
+        if f.attrs.get("study_overrides"):
+            lines.append(f"  --set on the command line: {f.attrs['study_overrides']}")
         for a, v in axes.items():
             rng = (", ".join(map(str, v)) if len(v) <= 6 or v.dtype.kind == "O"
                    else f"{v.min():g} … {v.max():g}")

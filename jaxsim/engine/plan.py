@@ -102,6 +102,7 @@ def study_attrs(pl: Plan) -> dict[str, Any]:
     varying |= {k for k, src in P.DERIVED.items() if k not in pl.given and src in varying}
     attrs = {k: v for k, v in pl.base.items() if k not in varying}
     attrs.update(study_name=s.name, study_description=s.description, study_text=s.text,
+                 study_overrides=" ".join(f"{k}={v}" for k, v in s.overrides.items()),
                  seed=s.seed, trials_per_cell=s.trials_per_cell, axes=",".join(pl.axes),
                  fingerprint=pl.fingerprint())
     return attrs

@@ -16,8 +16,9 @@ import h5py
 import numpy as np
 
 from ..errors import JaxsimError
-from ..model.maps import MAP_FIELDS
-from ..model.metrics import OUTCOME_FIELDS
+from ..model import params as P
+from ..model.maps import MAP_FIELDS, MAP_META
+from ..model.metrics import OUTCOME_FIELDS, OUTCOME_META
 from ..version import __version__
 
 
@@ -27,6 +28,42 @@ def provenance(kind: str) -> dict[str, Any]:
     # no wall-clock time: the same study gives the same bytes, so a regenerated result that
     # did not change leaves a checkout clean
     return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": jax.__version__}
+
+
+# (units, long name) of the time series of a run file
+SERIES_META = {
+    "t": ("s", "time"), "x": ("m", "x"), "y": ("m", "y"), "theta": ("rad", "heading θ"),
+    "x_ref": ("m", "reference x_r"), "y_ref": ("m", "reference y_r"),
+    "theta_ref": ("rad", "reference heading θ_r"), "x_hat": ("m", "estimate x̂"),
+    "y_hat": ("m", "estimate ŷ"), "theta_hat": ("rad", "estimated heading θ̂"),
+    "v": ("m/s", "linear velocity v"), "w": ("rad/s", "angular velocity w"),
+    "v_ref": ("m/s", "reference v_r"), "w_ref": ("rad/s", "reference w_r"),
+    "tau_hat": ("s", "delay estimate τ̂"), "z_x": ("m", "measured x (delayed, noisy)"),
+    "z_y": ("m", "measured y (delayed, noisy)"), "z_theta": ("rad", "measured θ (delayed, noisy)"),
+}
+
+
+def meta(name: str) -> tuple[str, str] | None:
+    """(units, long name) of a dataset of a jaxsim file (CF conventions), or None."""
+    for table in (OUTCOME_META, MAP_META, SERIES_META):
+        if name in table:
+            return table[name]
+    if name == "trial":
+        return "1", "trial index within the cell"
+    key = P.ALIASES.get(name, (name,))[0]
+    if key in P.SPECS:
+        unit = P.SPECS[key].unit
+        unit = {"-": "1", "deg": "degree"}.get(unit, unit)
+        return unit, f"{name}: {P.SPECS[key].doc}" if name in P.ALIASES else P.SPECS[key].doc
+    return None
+
+
+def describe(f: h5py.File) -> None:
+    """Label every dataset of ``f`` with ``units`` and ``long_name`` where known."""
+    for name, d in f.items():
+        m = meta(name)
+        if m is not None:
+            d.attrs["units"], d.attrs["long_name"] = m
 
 
 def write_attrs(obj, values: Mapping[str, Any]) -> None:
@@ -65,6 +102,11 @@ def write_run(path: Path, series: Mapping[str, np.ndarray], resolved: Mapping[st
     with atomic_create(path) as f:
         for name, values in series.items():
             f.create_dataset(name, data=np.asarray(values))
+        f["t"].make_scale("t")  # the dimension of every series (xarray opens it as such)
+        for name in series:
+            if name != "t":
+                f[name].dims[0].attach_scale(f["t"])
+        describe(f)
         write_attrs(f, provenance("run"))
         write_attrs(f, resolved)
         f.attrs["every"] = every
@@ -179,6 +221,7 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
         for name in MAP_FIELDS:
             make(name, shape, dtype, np.nan, dims[:-1])
         make("done", shape, np.bool_, False, dims[:-1])
+        describe(f)
         write_attrs(f, provenance("sweep"))
         write_attrs(f, attrs)
         f.attrs["complete"] = False

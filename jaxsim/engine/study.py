@@ -44,6 +44,7 @@ class Study:
     text: str = ""
     source: str = "<study>"
     resolved: dict[str, Any] = field(default_factory=dict)  # defaults + params, checked
+    overrides: dict[str, Any] = field(default_factory=dict)  # what --set replaced or added
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -132,7 +133,8 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                 probe[member] = values.astype(float)
     P.check_relations(probe, f"{source}: [grid]")
     return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
-                 description=description, text=text, source=source, resolved=resolved)
+                 description=description, text=text, source=source, resolved=resolved,
+                 overrides=dict(overrides or {}))
 
 
 def _integer(value, key, source, lo, hi) -> int:

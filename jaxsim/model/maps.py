@@ -14,6 +14,16 @@ import numpy as np
 MAP_FIELDS = ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90",
               "t_tau_median")
 
+# (units, long name) of each map, as the files label them
+MAP_META = {
+    "stable_fraction": ("1", "stable fraction of the cell's trials"),
+    "diverged_fraction": ("1", "diverged fraction of the cell's trials"),
+    "t_conv_median": ("s", "median convergence time t_conv"),
+    "t_conv_p90": ("s", "90th percentile of t_conv"),
+    "t_tau_median": ("s", "median settling time of the delay estimate t_tau"),
+    "done": ("1", "cell finished"),
+}
+
 
 def quantile(x: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
     """An order statistic over trials (no interpolation, so +inf = "never" stays well defined);

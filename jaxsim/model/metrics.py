@@ -15,6 +15,20 @@ import jax.numpy as jnp
 OUTCOME_FIELDS = ("stable", "diverged", "t_conv", "t_tau", "t_div", "rms_error", "peak_error",
                   "final_tau_hat", "peak_v", "peak_w")
 
+# (units, long name) of each outcome, as the files label them (CF conventions; "1": a flag)
+OUTCOME_META = {
+    "stable": ("1", "stable: not diverged and converged"),
+    "diverged": ("1", "diverged: non-finite state or position error above diverge_pos"),
+    "t_conv": ("s", "convergence time of the tracking error (inf: never)"),
+    "t_tau": ("s", "settling time of the delay estimate (inf: never)"),
+    "t_div": ("s", "divergence time (inf: not diverged)"),
+    "rms_error": ("m", "RMS position error over the last rms_window"),
+    "peak_error": ("m", "peak position error"),
+    "final_tau_hat": ("s", "final delay estimate"),
+    "peak_v": ("m/s", "peak |v|"),
+    "peak_w": ("rad/s", "peak |w|"),
+}
+
 
 class Accumulator(NamedTuple):
     last_out: jnp.ndarray  # last step with the tracking error outside its band (−1: none)
