@@ -74,3 +74,12 @@ def test_every_test_the_docs_name_exists():
                         for n, _ in files if (ROOT / "tests" / n).exists()):
                     missing.append(f"{page.name}: {extra}")
     assert not missing, missing
+
+
+def test_jaxsim_params_lists_what_the_docs_list(capsys):
+    assert cli.main(["params"]) == 0
+    text = capsys.readouterr().out
+    for key in [*params.SPECS, *params.ALIASES]:
+        assert any(line.split()[0] == key for line in text.splitlines()[1:]), key
+    assert cli.main(["params", "--markdown"]) == 0
+    assert capsys.readouterr().out.strip() == params.markdown_table()

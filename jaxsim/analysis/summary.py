@@ -113,3 +113,18 @@ def sweep_summary(out: Path) -> str:
                 "at every value"
             lines.append(f"  {a}: {msg}")
         return "\n".join(lines)
+
+
+def parameters_text() -> str:
+    """Every parameter, one per line: name, unit, default, allowed, meaning (the same source
+    as docs/parameters.md)."""
+    rows = []
+    for k, spec in P.SPECS.items():
+        default = P.DERIVED[k] if k in P.DERIVED else (
+            f"{spec.default:.6g}" if isinstance(spec.default, float) else str(spec.default))
+        rows.append((k, spec.unit, default, spec.allowed(), spec.doc))
+    rows.append(("L", "1/s", "—", "as L1", "sets L1, L2 and L3 at once"))
+    w = [max(len(r[i]) for r in rows) for i in range(3)]
+    head = f"{'name':<{w[0]}}  {'unit':<{w[1]}}  {'default':<{w[2]}}  allowed; meaning"
+    return "\n".join([head] + [f"{a:<{w[0]}}  {b:<{w[1]}}  {c:<{w[2]}}  {d}; {e}"
+                                for a, b, c, d, e in rows])

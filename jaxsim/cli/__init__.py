@@ -1,4 +1,4 @@
-"""The command line: ``jaxsim simulate | reproduce | sweep | info | plot | bench``.
+"""The command line: ``jaxsim simulate | reproduce | sweep | info | plot | bench | params``.
 
 Bad input exits with status 2 and one line on stderr; nothing else here raises to the user.
 The commands' modules are imported only after :func:`main` has configured the XLA CPU
@@ -15,6 +15,8 @@ from typing import Sequence
 
 from ..engine.devices import configure_cpu_devices
 from ..errors import JaxsimError
+from ..model.maps import MAP_FIELDS
+from ..model.metrics import OUTCOME_FIELDS
 from ..version import __version__
 from .args import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, key_value, nonnegative_int, parse_sets,
                    positive_int)
@@ -24,12 +26,13 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "build_parser", "main", "parse_
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
             "sweep": ("sweep", "cmd_sweep"), "info": ("files", "cmd_info"),
-            "plot": ("files", "cmd_plot"), "bench": ("..bench.throughput", "main")}
+            "plot": ("files", "cmd_plot"), "bench": ("..bench.throughput", "main"),
+            "params": ("files", "cmd_params")}
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="jaxsim", description=__doc__.splitlines()[0])
-    ap.add_argument("--version", action="version", version=f"jaxsim {__version__}")
+    ap.add_argument("-V", "--version", action="version", version=f"jaxsim {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     setter = dict(action="append", type=key_value, default=[], metavar="KEY=VALUE",
                   help="set a parameter (any name of the parameter table; `L` sets L1, L2, L3)")
@@ -37,16 +40,18 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="run one trial and record its time series")
     s.add_argument("study", nargs="?", type=Path, help="study file whose [params] to use")
     s.add_argument("--set", **setter)
-    s.add_argument("-o", "--output", type=Path, default=Path("results/simulate.h5"))
+    s.add_argument("-o", "--output", type=Path, default=Path("results/simulate.h5"),
+                   help="output file (default: results/simulate.h5)")
     s.add_argument("--every", type=positive_int, default=None,
                    help="record every N steps (default: every 10 ms)")
 
     r = sub.add_parser("reproduce", help="the paper's scenario: data, figures, outcomes")
-    r.add_argument("-o", "--output", type=Path, default=Path("results/paper"))
+    r.add_argument("-o", "--output", type=Path, default=Path("results/paper"),
+                   help="output directory (default: results/paper)")
     r.add_argument("--set", **setter)
 
     w = sub.add_parser("sweep", help="run a study: many trials across a grid, maps to HDF5")
-    w.add_argument("study", type=Path)
+    w.add_argument("study", type=Path, help="study file (TOML)")
     w.add_argument("-o", "--output", type=Path, default=None,
                    help="output file (default: results/<name>.h5)")
     w.add_argument("--set", **setter)
@@ -69,20 +74,33 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refuse studies with more trials than this (default 1e8)")
 
     i = sub.add_parser("info", help="describe a result file")
-    i.add_argument("file", type=Path)
+    i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")
 
     p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep")
-    p.add_argument("file", type=Path)
-    p.add_argument("-o", "--output", type=Path, default=None)
-    p.add_argument("--metric", default="stable_fraction")
-    p.add_argument("--select", action="append", type=key_value, default=[], metavar="AXIS=VALUE")
+    p.add_argument("file", type=Path, help="a jaxsim sweep file (.h5)")
+    p.add_argument("-o", "--output", type=Path, default=None,
+                   help="figure file (default: beside the input, FILE.png or FILE_METRIC.png)")
+    p.add_argument("--metric", default="stable_fraction",
+                   help="what to draw: a map (" + ", ".join(MAP_FIELDS) + ") or a per-trial "
+                   "outcome, drawn as its median over trials (" + ", ".join(OUTCOME_FIELDS)
+                   + "); default stable_fraction")
+    p.add_argument("--select", action="append", type=key_value, default=[], metavar="AXIS=VALUE",
+                   help="fix an axis at one of its values (repeatable), to draw the others")
 
     b = sub.add_parser("bench", help="throughput against NumPy and Numba baselines")
-    b.add_argument("--trials", type=positive_int, default=4096)
-    b.add_argument("--duration", type=float, default=10.0)
-    b.add_argument("--dtype", choices=("float32", "float64"), default="float32")
-    b.add_argument("--noise", choices=("on", "off"), default="on")
-    b.add_argument("--repeats", type=positive_int, default=3)
+    b.add_argument("--trials", type=positive_int, default=4096, help="trials (default 4096)")
+    b.add_argument("--duration", type=float, default=10.0,
+                   help="simulated seconds per trial (default 10)")
+    b.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                   help="floating-point type (default float32)")
+    b.add_argument("--noise", choices=("on", "off"), default="on",
+                   help="measurement noise on or off (default on)")
+    b.add_argument("--repeats", type=positive_int, default=3,
+                   help="interleaved repeats; medians are reported (default 3)")
+
+    m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
+    m.add_argument("--markdown", action="store_true",
+                   help="the table of docs/parameters.md instead of plain text")
     return ap
 
 

@@ -1,8 +1,10 @@
-"""``jaxsim info`` and ``jaxsim plot``: reading result files."""
+"""``jaxsim info``, ``jaxsim plot`` and ``jaxsim params``: reading result files and the
+parameter namespace."""
 
 from __future__ import annotations
 
 from ..analysis import plots, summary
+from ..model import params
 
 
 def cmd_info(args) -> int:
@@ -13,4 +15,12 @@ def cmd_info(args) -> int:
 def cmd_plot(args) -> int:
     out = plots.main(args.file, args.output, args.metric, dict(args.select))
     print(f"wrote {out}")
+    return 0
+
+
+def cmd_params(args) -> int:
+    if args.markdown:
+        print(params.markdown_table())
+        return 0
+    print(summary.parameters_text())
     return 0
