@@ -206,7 +206,9 @@ def test_progress_summary_and_info(study_file, tmp_path, capsys):
     out = tmp_path / "x.h5"
     assert cli.main(["sweep", str(study_file), "-o", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "stable fraction overall" in text and "tau: stable fraction < 0.5 at tau = 0.2" in text
+    assert "stable fraction overall" in text and "for L in:" in text
+    # per value of tau (no averaging over it): the stable range of L
+    assert "  tau = 0.05: 5–10\n" in text and "  tau = 0.2: none\n" in text
     assert cli.main(["info", str(out)]) == 0
     info = capsys.readouterr().out
     assert "axis tau: 3 values" in info and "complete" in info and "seed 7" in info
@@ -222,3 +224,15 @@ def test_progress_bar_only_when_enabled(capsys):
     quiet.update(40)
     quiet.close()
     assert capsys.readouterr().err == ""
+
+
+def test_summary_ranges_name_every_run_and_unfinished_cells():
+    from jaxsim.analysis.summary import _ranges
+
+    v = np.arange(40) * 0.5
+    stable = (v < 3) | ((v > 10) & (v < 11)) | (v > 18)
+    done = np.ones(40, bool)
+    assert _ranges(v, stable, done) == "0–2.5, 10.5, 18.5–19.5"  # nothing cut, however long
+    done[0] = False
+    assert _ranges(v, stable, done) == "0.5–2.5, 10.5, 18.5–19.5 (1 cells not yet run)"
+    assert _ranges(v, np.zeros(40, bool), np.ones(40, bool)) == "none"

@@ -95,24 +95,46 @@ def info(path: Path) -> str:
 
 
 def sweep_summary(out: Path) -> str:
-    """Overall stable fraction and, per axis, where stability is lost."""
+    """The overall stable fraction, then where the loop is stable (fraction ≥ 0.5): along
+    the last axis, for every value of the others (no averaging over an axis, nothing cut)."""
     with store.open_jaxsim(out, "sweep") as f:
         sf = f["stable_fraction"][()]
         done = f["done"][()].astype(bool)
         axes = store.axis_values(f)
-        lines = [f"stable fraction overall: {np.nanmean(np.where(done, sf, np.nan)):.3f} "
-                 f"({int(done.sum())} of {done.size} cells done)"]
-        for i, (a, vals) in enumerate(axes.items()):
-            other = tuple(x for x in range(len(axes)) if x != i)
-            with np.errstate(invalid="ignore"):
-                marg = np.nanmean(np.where(done, sf, np.nan), axis=other) if other else sf
-            lost = [str(v) if vals.dtype.kind == "O" else f"{v:g}"
-                    for v, m in zip(vals, marg) if m < 0.5]
-            msg = (f"stable fraction < 0.5 at {a} = " + ", ".join(lost[:8])
-                   + (" …" if len(lost) > 8 else "")) if lost else "stable fraction ≥ 0.5 "\
-                "at every value"
-            lines.append(f"  {a}: {msg}")
+    lines = [f"stable fraction overall: {np.nanmean(np.where(done, sf, np.nan)):.3f} "
+             f"({int(done.sum())} of {done.size} cells done)"]
+    if not axes:
         return "\n".join(lines)
+    names = list(axes)
+    along, others = names[-1], names[:-1]
+    lines.append(f"stable (stable fraction ≥ 0.5) for {along} in:" if others else
+                 f"stable (stable fraction ≥ 0.5) for {along} in: "
+                 + _ranges(axes[along], sf >= 0.5, done))
+    for index in np.ndindex(*sf.shape[:-1]) if others else ():
+        where = ", ".join(f"{a} = {_value(axes[a][i])}" for a, i in zip(others, index))
+        lines.append(f"  {where}: {_ranges(axes[along], sf[index] >= 0.5, done[index])}")
+    return "\n".join(lines)
+
+
+def _value(v) -> str:
+    return str(v) if isinstance(v, str) else f"{float(v):g}"
+
+
+def _ranges(values, stable, done) -> str:
+    """Runs of consecutive stable values as "a–b", unfinished cells named as such."""
+    runs, start = [], None
+    for i in range(len(values) + 1):
+        inside = i < len(values) and done[i] and stable[i]
+        if inside and start is None:
+            start = i
+        if not inside and start is not None:
+            a, b = _value(values[start]), _value(values[i - 1])
+            runs.append(a if start == i - 1 else f"{a}–{b}")
+            start = None
+    text = ", ".join(runs) if runs else "none"
+    if not np.all(done):
+        text += f" ({int(np.sum(~np.asarray(done)))} cells not yet run)"
+    return text
 
 
 def parameters_text() -> str:
