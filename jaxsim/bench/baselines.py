@@ -261,7 +261,7 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
 
 
 def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v, peak_w,
-                 tau_hat, dt, n_k, rms_from) -> dict[str, np.ndarray]:
+                 tau_hat, dt, n_k, rms_from, log_growth) -> dict[str, np.ndarray]:
     """metrics.finalize."""
     inf = f(np.inf)
     diverged = div_step >= 0
@@ -272,6 +272,9 @@ def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v
 
     t_conv = settle(last_out)
     rms = np.sqrt(sum_sq / f(n_k - rms_from))
+    m, second, last = _growth_windows(n_k)
+    growth = (log_growth / f(2 * m * (last - second) * dt)).astype(f) if m > 0 else \
+        np.full_like(log_growth, np.nan)
     return dict(
         stable=~diverged & np.isfinite(t_conv),
         diverged=diverged,
@@ -283,7 +286,14 @@ def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v
         final_tau_hat=tau_hat.astype(f),
         peak_v=peak_v.astype(f),
         peak_w=peak_w.astype(f),
+        growth_rate=np.where(diverged, inf, growth).astype(f),
     )
+
+
+def _growth_windows(n_k: int) -> tuple[int, int, int]:
+    """metrics.growth_windows: (m, start of the second quarter, start of the last quarter)."""
+    m = n_k // 4
+    return m, m, n_k - m
 
 
 # --------------------------------------------------------------------------------------------
@@ -388,6 +398,9 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     last_tau_out = np.full(n, -1, np.int64)
     div_step = np.full(n, -1, np.int64)
     peak_error, sum_sq, peak_v, peak_w = full(0), full(0), full(0), full(0)
+    log_growth = full(0)
+    g_m, g_second, g_last = _growth_windows(I["n_k"])
+    tiny = np.finfo(f).tiny
     ar = np.arange(n)
     G, L1, L2, L3, k1, k2 = p["G"], p["L1"], p["L2"], p["L3"], p["k1"], p["k2"]
     v_min, alpha, tau, tau_max = p["v_min"], p["alpha"], p["tau"], p["tau_max"]
@@ -453,6 +466,11 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
                 sum_sq = np.where(live, sum_sq + pos * pos, sum_sq)
             peak_v = np.where(live, np.maximum(peak_v, np.abs(v)), peak_v)
             peak_w = np.where(live, np.maximum(peak_w, np.abs(w)), peak_w)
+            g_sign = 1 if k >= g_last else -1 if g_second <= k < g_second + g_m else 0
+            if g_sign:
+                e2 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
+                log_growth = np.where(live, log_growth + f(g_sign) * np.log(np.maximum(e2, tiny)),
+                                      log_growth)
             finite = np.isfinite(qx_n + qy_n + qt_n + qhx_n + qhy_n + qht_n + v_n + tau_hat_new
                                  + zero)  # + d1 (= 0 for the oracle)
             too_far = pos > p["diverge_pos"]
@@ -468,7 +486,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
             alive = alive & ~dies
 
         return _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v,
-                            peak_w, tau_hat, dt, I["n_k"], I["rms_from"])
+                            peak_w, tau_hat, dt, I["n_k"], I["rms_from"], log_growth)
 
 
 # --------------------------------------------------------------------------------------------
@@ -496,6 +514,7 @@ def _build_kernel(dtype: np.dtype):
     HALF, QUARTER, M_TWO, M_THREE = f(0.5), f(0.25), f(-2), f(-3)
     PI, TWO_PI, DEG = f(np.pi), f(2 * np.pi), f(np.pi / 180)
     SQRT2, U_SCALE, INF, FMAX = f(np.sqrt(2.0)), f(2.0**-23), f(np.inf), np.finfo(f).max
+    TINY = f(np.finfo(f).tiny)
     SEG_T = f(BEZIER_SEGMENT_TIME)
     NSEG = BEZIER_SEGMENTS
     IS32 = np.dtype(dtype) == np.float32
@@ -628,7 +647,7 @@ def _build_kernel(dtype: np.dtype):
 
     @njit(parallel=True, fastmath=False, cache=False)
     def kernel(fp, ip, P, keys, tmpl, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
-               o_peak_v, o_peak_w, o_tau_hat):
+               o_peak_v, o_peak_w, o_tau_hat, o_log_g):
         n = keys.shape[0]
         n_scan, n_k, rms_from = ip[_P_N_SCAN], ip[_P_N_K], ip[_P_RMS_FROM]
         mask = ip[_P_SLOTS] - 1
@@ -644,6 +663,9 @@ def _build_kernel(dtype: np.dtype):
         std, bound = fp[_F_NOISE_STD], fp[_F_NOISE_BOUND]
         band_pos, band_theta = fp[_F_BAND_POS], fp[_F_BAND_THETA]
         band_tau, diverge_pos = fp[_F_BAND_TAU], fp[_F_DIVERGE_POS]
+        g_m = n_k // 4
+        g_second, g_last = g_m, n_k - g_m
+        tiny = TINY
         for i in numba.prange(n):
             key = np.uint64(keys[i])
             buf = np.empty_like(tmpl)  # 7 ring buffers: q.x, q.y, q.θ, q̂.x, q̂.y, q̂.θ, w
@@ -668,6 +690,7 @@ def _build_kernel(dtype: np.dtype):
             v = math.sqrt(rdx * rdx + rdy * rdy)
             last_out, last_tau, div_step = -1, -1, -1
             peak_e, sum_sq, peak_v, peak_w = ZERO, ZERO, ZERO, ZERO
+            log_g = ZERO
             for k in range(n_scan):
                 if k >= n_k:
                     break
@@ -736,6 +759,10 @@ def _build_kernel(dtype: np.dtype):
                     peak_v = abs(v)
                 if not abs(w) <= peak_w:
                     peak_w = abs(w)
+                if k >= g_last or (k >= g_second and k < g_second + g_m):
+                    e2 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
+                    ln = math.log(max(e2, tiny))
+                    log_g = log_g + ln if k >= g_last else log_g - ln
                 total = ((((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
                          + tau_hat_new) + ZERO)
                 too_far = pos > diverge_pos
@@ -747,6 +774,7 @@ def _build_kernel(dtype: np.dtype):
             o_last_out[i], o_last_tau[i], o_div[i] = last_out, last_tau, div_step
             o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
             o_tau_hat[i] = tau_hat
+            o_log_g[i] = log_g
 
     return kernel
 
@@ -765,7 +793,7 @@ def _numba_call(kernel, cfg, n: int, seed: int):
     keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
     tmpl = np.empty((7, I["slots"]), cfg["dtype"])
     ints = [np.empty(n, np.int64) for _ in range(3)]
-    flts = [np.empty(n, cfg["dtype"]) for _ in range(5)]
+    flts = [np.empty(n, cfg["dtype"]) for _ in range(6)]
     kernel(fp, ip, cfg["ctrl"], keys, tmpl, *ints, *flts)
     return ints, flts
 
@@ -790,7 +818,8 @@ def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     call per dtype compiles (see :func:`numba_compile`)."""
     cfg = _prepare(resolved)
     numba_compile(cfg["dtype"])
-    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat) = _numba_call(
-        _kernel(cfg["dtype"]), cfg, int(n_trials), seed)
+    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g) = \
+        _numba_call(_kernel(cfg["dtype"]), cfg, int(n_trials), seed)
     return _finalize_np(cfg["f"], last_out, last_tau, div_step, peak_e, sum_sq, peak_v, peak_w,
-                        tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"])
+                        tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"],
+                        log_g)

@@ -3,6 +3,22 @@
 The samples t_k = k·dt, k = 0 … n − 1 of a run enter the metrics. A trial *diverges* when its
 position error exceeds ``diverge_pos`` or its state stops being finite; from then on its
 metrics stop changing, so one bad trial never spoils its block (trials share no arithmetic).
+
+``growth_rate`` is the exponential rate (1/s) of the estimation error e_k = ‖q̂_k − q_k‖
+(x, y in m and θ in rad together). With m = ⌊n/4⌋ samples per window, the second quarter
+[m, 2m) and the last quarter [n − m, n) of the run, and the same smooth weights
+w_j = u_j²(1 − u_j)², u_j = (j + ½)/m, j = 0 … m − 1, in each window:
+
+    growth_rate = (⟨ln e⟩_last − ⟨ln e⟩_second) / ((n − 2m)·dt),   ⟨ln e⟩ = Σ w_j ln e / Σ w_j,
+
+the log-ratio of the error's weighted geometric means over the two windows, divided by the
+time between the windows' centres. For e_k = A·ρ^k exactly it is ln ρ / dt: the weights are
+symmetric, so a weighted mean of ln e, which is linear in k, is its value at the window's
+centre. A geometric mean (rather than an RMS) follows an oscillating mode A·ρ^k·|cos(ωk + φ)|
+without leaning towards either end of a window, and the smooth weights (zero with their
+slope at both ends) make the left-over partial period count only to O((ω·m·dt)⁻³). It is
++inf for a diverged trial, NaN for runs of fewer than 4 steps; an error that is exactly zero
+counts as the smallest normal number (so an identically zero error has rate 0).
 """
 
 from __future__ import annotations
@@ -13,7 +29,7 @@ import jax.numpy as jnp
 
 # The per-trial outcome, in the order of the HDF5 variables.
 OUTCOME_FIELDS = ("stable", "diverged", "t_conv", "t_tau", "t_div", "rms_error", "peak_error",
-                  "final_tau_hat", "peak_v", "peak_w")
+                  "final_tau_hat", "peak_v", "peak_w", "growth_rate")
 
 
 class Accumulator(NamedTuple):
@@ -25,6 +41,8 @@ class Accumulator(NamedTuple):
     peak_v: jnp.ndarray
     peak_w: jnp.ndarray
     final_tau_hat: jnp.ndarray  # τ̂ after the last step in which the trial was alive
+    log_growth: jnp.ndarray  # Σ w ln e_k² over the last quarter − Σ over the second quarter
+    growth_weight: jnp.ndarray  # Σ w over the last quarter
 
 
 class Outcome(NamedTuple):
@@ -38,6 +56,7 @@ class Outcome(NamedTuple):
     final_tau_hat: jnp.ndarray  # s
     peak_v: jnp.ndarray  # m/s
     peak_w: jnp.ndarray  # rad/s
+    growth_rate: jnp.ndarray  # 1/s, of ‖q̂ − q‖ (module docstring); +inf if diverged
 
 
 def wrap_angle(a):
@@ -49,15 +68,34 @@ def init(shape, tau_hat0, dtype) -> Accumulator:
     minus_one = jnp.full(shape, -1, jnp.int32)
     zero = jnp.zeros(shape, dtype)
     return Accumulator(minus_one, minus_one, minus_one, zero, zero, zero, zero,
-                       jnp.broadcast_to(jnp.asarray(tau_hat0, dtype), shape))
+                       jnp.broadcast_to(jnp.asarray(tau_hat0, dtype), shape), zero, zero)
+
+
+def growth_windows(n):
+    """(m, first step of the second quarter, first step of the last quarter) for n steps."""
+    m = n // 4
+    return m, m, n - m
 
 
 def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
-           rms_from, p) -> Accumulator:
-    """Fold sample k into the accumulator where ``live`` (alive and inside its horizon)."""
+           rms_from, p, est_error_sq=None, n=None) -> Accumulator:
+    """Fold sample k into the accumulator where ``live`` (alive and inside its horizon);
+    ``est_error_sq`` = ‖q̂_k − q_k‖² and ``n`` (the horizon in steps) feed ``growth_rate``."""
     out = (pos_error > p.band_pos) | (jnp.abs(heading_error) > p.band_theta)
     tau_out = tau_error > p.band_tau
     sq = jnp.where(k >= rms_from, pos_error * pos_error, 0)
+    log_growth, growth_weight = acc.log_growth, acc.growth_weight
+    if est_error_sq is not None:
+        dtype = acc.log_growth.dtype
+        m, second, last = growth_windows(n)
+        in_last = k >= last
+        in_second = (k >= second) & (k < second + m)
+        u = ((jnp.where(in_last, k - last, k - second)).astype(dtype) + 0.5) / m.astype(dtype)
+        wt = jnp.square(u * (1 - u))
+        signed = jnp.where(in_last, wt, jnp.where(in_second, -wt, 0))
+        ln = jnp.log(jnp.maximum(est_error_sq, jnp.finfo(dtype).tiny))
+        log_growth = jnp.where(live, log_growth + signed * ln, log_growth)
+        growth_weight = jnp.where(live & in_last, growth_weight + wt, growth_weight)
     return Accumulator(
         last_out=jnp.where(live & out, k, acc.last_out),
         last_tau_out=jnp.where(live & tau_out, k, acc.last_tau_out),
@@ -67,6 +105,8 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         peak_v=jnp.where(live, jnp.maximum(acc.peak_v, jnp.abs(v)), acc.peak_v),
         peak_w=jnp.where(live, jnp.maximum(acc.peak_w, jnp.abs(w)), acc.peak_w),
         final_tau_hat=acc.final_tau_hat,
+        log_growth=log_growth,
+        growth_weight=growth_weight,
     )
 
 
@@ -90,6 +130,10 @@ def finalize(acc: Accumulator, p) -> Outcome:
 
     t_conv = settle(acc.last_out)
     rms = jnp.sqrt(acc.sum_sq / (n - rms_from).astype(tau_hat.dtype))
+    m, second, last = growth_windows(n)
+    # ln e = ln(e²)/2; per-window means; divided by the time between the windows
+    growth = acc.log_growth / (2 * acc.growth_weight * ((last - second) * dt))
+    growth = jnp.where(m > 0, growth, jnp.nan)
     return Outcome(
         stable=~diverged & jnp.isfinite(t_conv),
         diverged=diverged,
@@ -101,4 +145,5 @@ def finalize(acc: Accumulator, p) -> Outcome:
         final_tau_hat=tau_hat,
         peak_v=acc.peak_v,
         peak_w=acc.peak_w,
+        growth_rate=jnp.where(diverged, inf, growth).astype(tau_hat.dtype),
     )
