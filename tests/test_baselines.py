@@ -100,6 +100,9 @@ def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
     np.testing.assert_allclose(got["rms_error"][ok], ref["rms_error"][ok], rtol=0.02, err_msg=name)
     for field in ("peak_v", "peak_w", "peak_error"):
         np.testing.assert_allclose(got[field][ok], ref[field][ok], rtol=1e-3, err_msg=name)
+    # growth_rate: the same windows and weights (rounding differs: f32 sums of logs)
+    np.testing.assert_allclose(got["growth_rate"][ok], ref["growth_rate"][ok], rtol=0.02,
+                               atol=1e-3, err_msg=name)
 
 
 def test_cases_cover_stable_and_diverged():

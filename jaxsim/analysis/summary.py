@@ -46,6 +46,8 @@ def info(path: Path) -> str:
             lines += ["  " + s for s in outcome_table(
                 {k[7:]: f.attrs[k] for k in f.attrs if k.startswith("metric_")}).splitlines()]
             return "\n".join(lines)
+        if kind == "edge":
+            return "\n".join(lines + ["  " + x for x in _edge_lines(f)])
         axes = store.axis_values(f)
         done = f["done"][()]
         lines.append(f"  study {f.attrs['study_name']!r}: {int(np.prod(done.shape))} cells × "
@@ -83,3 +85,38 @@ def sweep_summary(out: Path) -> str:
                 "at every value"
             lines.append(f"  {a}: {msg}")
         return "\n".join(lines)
+
+
+def _edge_lines(f) -> list[str]:
+    a = f.attrs
+    along = a["edge_along"]
+    axes = store.axis_values(f)
+    found, edge = f["found"][()], f["edge"][()]
+    lo, hi, mono = f["edge_lo"][()], f["edge_hi"][()], f["monotone"][()]
+    n = int(np.prod(found.shape))
+    state = "complete" if bool(a.get("complete")) else "incomplete (resume with " \
+        "`jaxsim edge STUDY --resume -o FILE`)"
+    lines = [f"study {a['study_name']!r}: edge of {a['edge_criterion']!r} (level "
+             f"{a['edge_level']:g}) along {along} in [{a['edge_lo']:g}, {a['edge_hi']:g}]"
+             f"{' (log)' if a['edge_log'] else ''}, rtol {a['edge_rtol']:g}, "
+             f"{a['edge_probes']} probes × {a['trials_per_cell']} trials — {state}",
+             f"found in {int(found.sum())} of {n} base cells; {int(f['trials'][()].sum())} "
+             f"trials in {int(f['round_done'][()].sum())} rounds"]
+    names = list(axes)
+    for idx in list(np.ndindex(found.shape))[:20]:
+        where = ", ".join(f"{k} = {fmt(axes[k][i])}" for k, i in zip(names, idx)) or "edge"
+        if found[idx]:
+            flag = "" if mono[idx] else "  (not monotone)"
+            lines.append(f"  {where}: {along} = {edge[idx]:.6g}  [{lo[idx]:.6g}, "
+                         f"{hi[idx]:.6g}]{flag}")
+        else:
+            lines.append(f"  {where}: no change of the criterion in [lo, hi]")
+    if n > 20:
+        lines.append(f"  … {n - 20} more base cells")
+    return lines
+
+
+def edge_summary(out: Path) -> str:
+    """Each base cell's edge and bracket (the first 20)."""
+    with store.open_jaxsim(out, "edge") as f:
+        return "\n".join(_edge_lines(f))

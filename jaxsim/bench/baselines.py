@@ -261,7 +261,7 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
 
 
 def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v, peak_w,
-                 tau_hat, dt, n_k, rms_from, log_growth) -> dict[str, np.ndarray]:
+                 tau_hat, dt, n_k, rms_from, log_growth, growth_weight) -> dict[str, np.ndarray]:
     """metrics.finalize."""
     inf = f(np.inf)
     diverged = div_step >= 0
@@ -273,8 +273,9 @@ def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v
     t_conv = settle(last_out)
     rms = np.sqrt(sum_sq / f(n_k - rms_from))
     m, second, last = _growth_windows(n_k)
-    growth = (log_growth / f(2 * m * (last - second) * dt)).astype(f) if m > 0 else \
-        np.full_like(log_growth, np.nan)
+    with np.errstate(all="ignore"):
+        growth = (log_growth / (f(2) * growth_weight * (f(last - second) * dt))).astype(f) \
+            if m > 0 else np.full_like(log_growth, np.nan)
     return dict(
         stable=~diverged & np.isfinite(t_conv),
         diverged=diverged,
@@ -294,6 +295,12 @@ def _growth_windows(n_k: int) -> tuple[int, int, int]:
     """metrics.growth_windows: (m, start of the second quarter, start of the last quarter)."""
     m = n_k // 4
     return m, m, n_k - m
+
+
+def _growth_weight(j: int, m: int, f):
+    """metrics.update's window weight (u(1 − u))², u = (j + ½)/m, in dtype f."""
+    u = (f(j) + f(0.5)) / f(m)
+    return (u * (f(1) - u)) ** 2
 
 
 # --------------------------------------------------------------------------------------------
@@ -398,7 +405,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     last_tau_out = np.full(n, -1, np.int64)
     div_step = np.full(n, -1, np.int64)
     peak_error, sum_sq, peak_v, peak_w = full(0), full(0), full(0), full(0)
-    log_growth = full(0)
+    log_growth, growth_weight = full(0), full(0)
     g_m, g_second, g_last = _growth_windows(I["n_k"])
     tiny = np.finfo(f).tiny
     ar = np.arange(n)
@@ -468,9 +475,12 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
             peak_w = np.where(live, np.maximum(peak_w, np.abs(w)), peak_w)
             g_sign = 1 if k >= g_last else -1 if g_second <= k < g_second + g_m else 0
             if g_sign:
+                wt = _growth_weight(k - (g_last if g_sign > 0 else g_second), g_m, f)
                 e2 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
-                log_growth = np.where(live, log_growth + f(g_sign) * np.log(np.maximum(e2, tiny)),
-                                      log_growth)
+                ln = np.log(np.maximum(e2, tiny)) - np.log(tiny)
+                log_growth = np.where(live, log_growth + f(g_sign) * wt * ln, log_growth)
+                if g_sign > 0:
+                    growth_weight = np.where(live, growth_weight + wt, growth_weight)
             finite = np.isfinite(qx_n + qy_n + qt_n + qhx_n + qhy_n + qht_n + v_n + tau_hat_new
                                  + zero)  # + d1 (= 0 for the oracle)
             too_far = pos > p["diverge_pos"]
@@ -486,7 +496,8 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
             alive = alive & ~dies
 
         return _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v,
-                            peak_w, tau_hat, dt, I["n_k"], I["rms_from"], log_growth)
+                            peak_w, tau_hat, dt, I["n_k"], I["rms_from"], log_growth,
+                            growth_weight)
 
 
 # --------------------------------------------------------------------------------------------
@@ -647,7 +658,7 @@ def _build_kernel(dtype: np.dtype):
 
     @njit(parallel=True, fastmath=False, cache=False)
     def kernel(fp, ip, P, keys, tmpl, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
-               o_peak_v, o_peak_w, o_tau_hat, o_log_g):
+               o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w):
         n = keys.shape[0]
         n_scan, n_k, rms_from = ip[_P_N_SCAN], ip[_P_N_K], ip[_P_RMS_FROM]
         mask = ip[_P_SLOTS] - 1
@@ -690,7 +701,7 @@ def _build_kernel(dtype: np.dtype):
             v = math.sqrt(rdx * rdx + rdy * rdy)
             last_out, last_tau, div_step = -1, -1, -1
             peak_e, sum_sq, peak_v, peak_w = ZERO, ZERO, ZERO, ZERO
-            log_g = ZERO
+            log_g, g_w = ZERO, ZERO
             for k in range(n_scan):
                 if k >= n_k:
                     break
@@ -760,9 +771,14 @@ def _build_kernel(dtype: np.dtype):
                 if not abs(w) <= peak_w:
                     peak_w = abs(w)
                 if k >= g_last or (k >= g_second and k < g_second + g_m):
+                    u = (f(k - (g_last if k >= g_last else g_second)) + HALF) / f(g_m)
+                    wt = (u * (ONE - u)) ** 2
                     e2 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
-                    ln = math.log(max(e2, tiny))
-                    log_g = log_g + ln if k >= g_last else log_g - ln
+                    ln = (math.log(max(e2, tiny)) - math.log(tiny)) * wt
+                    if k >= g_last:
+                        log_g, g_w = log_g + ln, g_w + wt
+                    else:
+                        log_g = log_g - ln
                 total = ((((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
                          + tau_hat_new) + ZERO)
                 too_far = pos > diverge_pos
@@ -774,7 +790,7 @@ def _build_kernel(dtype: np.dtype):
             o_last_out[i], o_last_tau[i], o_div[i] = last_out, last_tau, div_step
             o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
             o_tau_hat[i] = tau_hat
-            o_log_g[i] = log_g
+            o_log_g[i], o_g_w[i] = log_g, g_w
 
     return kernel
 
@@ -793,7 +809,7 @@ def _numba_call(kernel, cfg, n: int, seed: int):
     keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
     tmpl = np.empty((7, I["slots"]), cfg["dtype"])
     ints = [np.empty(n, np.int64) for _ in range(3)]
-    flts = [np.empty(n, cfg["dtype"]) for _ in range(6)]
+    flts = [np.empty(n, cfg["dtype"]) for _ in range(7)]
     kernel(fp, ip, cfg["ctrl"], keys, tmpl, *ints, *flts)
     return ints, flts
 
@@ -818,8 +834,8 @@ def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     call per dtype compiles (see :func:`numba_compile`)."""
     cfg = _prepare(resolved)
     numba_compile(cfg["dtype"])
-    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g) = \
+    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g, g_w) = \
         _numba_call(_kernel(cfg["dtype"]), cfg, int(n_trials), seed)
     return _finalize_np(cfg["f"], last_out, last_tau, div_step, peak_e, sum_sq, peak_v, peak_w,
                         tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"],
-                        log_g)
+                        log_g, g_w)

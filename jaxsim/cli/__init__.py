@@ -1,4 +1,4 @@
-"""The command line: ``jaxsim simulate | reproduce | sweep | info | plot | bench``.
+"""The command line: ``jaxsim simulate | reproduce | sweep | edge | info | plot | bench``.
 
 Bad input exits with status 2 and one line on stderr; nothing else here raises to the user.
 The commands' modules are imported only after :func:`main` has configured the XLA CPU
@@ -23,7 +23,8 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "build_parser", "main", "parse_
 
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
-            "sweep": ("sweep", "cmd_sweep"), "info": ("files", "cmd_info"),
+            "sweep": ("sweep", "cmd_sweep"), "edge": ("edge", "cmd_edge"),
+            "info": ("files", "cmd_info"),
             "plot": ("files", "cmd_plot"), "bench": ("..bench.throughput", "main")}
 
 
@@ -67,6 +68,26 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tcp://host:8786), or local:N for N local worker processes")
     w.add_argument("--max-trials", type=positive_int, default=None,
                    help="refuse studies with more trials than this (default 1e8)")
+
+    e = sub.add_parser("edge", help="trace a study's stability edge by k-section (its [edge] "
+                       "table) into HDF5")
+    e.add_argument("study", type=Path)
+    e.add_argument("-o", "--output", type=Path, default=None,
+                   help="output file (default: results/<name>.h5)")
+    e.add_argument("--set", **setter)
+    g = e.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="continue an interrupted file")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    e.add_argument("--block", type=positive_int, default=None,
+                   help="trials per device per block (rounded up to a multiple of 16)")
+    e.add_argument("--devices", type=positive_int, default=None,
+                   help="number of local devices to use (default: all)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    e.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run the blocks on a Dask cluster: a scheduler address "
+                   "(tcp://host:8786), or local:N for N local worker processes")
+    e.add_argument("--max-trials", type=positive_int, default=None,
+                   help="refuse edges that may need more trials than this (default 1e8)")
 
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path)

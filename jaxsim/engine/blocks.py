@@ -31,10 +31,19 @@ class BlockInputs(NamedTuple):
     n: int  # the block's real trials; the rest repeat the last one (padding)
 
 
-def inputs(pl: Plan, combo: tuple, trials: np.ndarray, size: int) -> BlockInputs:
-    """The inputs of a block of global trial indices ``trials``, padded to ``size``."""
-    full = np.concatenate([trials, np.full(size - len(trials), trials[-1])])
-    p = block_params(pl, full // pl.study.trials_per_cell)
+def inputs(pl: Plan, combo: tuple, trials: np.ndarray, size: int, cells: np.ndarray | None = None,
+           extra: dict[str, np.ndarray] | None = None) -> BlockInputs:
+    """The inputs of a block of global trial indices ``trials``, padded to ``size``.
+
+    A sweep's trial index tells its cell; an edge's probes give ``cells`` (the flat base cell
+    of each trial) and ``extra`` (the probe value of ``along`` of each trial) explicitly."""
+    def pad(a):
+        return np.concatenate([a, np.full(size - len(a), a[-1])])
+
+    full = pad(trials)
+    cell_of = full // pl.study.trials_per_cell if cells is None else pad(np.asarray(cells))
+    p = block_params(pl, cell_of, None if extra is None else
+                     {k: pad(np.asarray(v, float)) for k, v in extra.items()})
     with devices.x64():
         keys = np.asarray(noise.trial_key(pl.study.seed, np.asarray(full, np.uint32)))
     return BlockInputs(pl.statics[combo], p, keys, len(trials))

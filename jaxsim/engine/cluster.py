@@ -148,6 +148,41 @@ class DaskExecutor:
                     self.client.cancel(list(running.values()))
 
 
+    def run_blocks(self, specs, n_devices: int, bar, interrupt=None):
+        """Run independent blocks (a round of ``jaxsim edge``); their outcomes in the order
+        of ``specs``, or None when interrupted (the blocks in flight are cancelled)."""
+        from distributed import as_completed
+
+        tag = uuid.uuid4().hex[:8]
+        results: list = [None] * len(specs)
+        ac = as_completed(loop=self.client.loop, with_results=True, raise_errors=False)
+        running: dict[int, object] = {}
+        nxt, got = 0, 0
+        try:
+            while got < len(specs):
+                while nxt < len(specs) and len(running) < self._window():
+                    fut = self.client.submit(run_block, specs[nxt], n_devices,
+                                             key=f"jaxsim-edge-{tag}-{nxt}")
+                    running[nxt] = fut
+                    ac.add(fut)
+                    nxt += 1
+                fut, result = next(ac)
+                i = int(fut.key.rsplit("-", 1)[1])
+                if running.pop(i, None) is None:
+                    continue
+                _check(fut, result, i)
+                results[i] = result
+                got += 1
+                bar.update(specs[i].n)
+                if interrupt is not None and interrupt.requested:
+                    return None
+            return results
+        finally:
+            if running:
+                with contextlib.suppress(Exception):
+                    self.client.cancel(list(running.values()))
+
+
 def _check(fut, result, i: int) -> None:
     """Raise what the block raised; a lost cluster or a block that keeps killing its workers
     as one line."""

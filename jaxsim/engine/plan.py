@@ -53,7 +53,10 @@ class Plan:
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
-def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAULT_BLOCK) -> Plan:
+def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAULT_BLOCK,
+         extra: dict[str, np.ndarray] | None = None) -> Plan:
+    """``extra``: values of a parameter that blocks set per trial beyond the axes (an edge's
+    ``along`` over [lo, hi]); their extremes enter the static configuration."""
     if study.n_trials > max_trials:
         raise JaxsimError(f"{study.source}: {study.n_cells} cells × {study.trials_per_cell} "
                           f"trials = {study.n_trials} trials is more than --max-trials "
@@ -66,6 +69,9 @@ def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAUL
         if a not in static_axes:
             for m in P.ALIASES.get(a, (a,)):
                 probe[m] = v.astype(float)
+    for a, v in (extra or {}).items():
+        for m in P.ALIASES.get(a, (a,)):
+            probe[m] = np.asarray(v, float)
     statics = {}
     for combo in itertools.product(*(axes[a] for a in static_axes)):
         statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))})
@@ -80,8 +86,10 @@ def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAUL
     return Plan(study, axes, static_axes, base, statics)
 
 
-def block_params(pl: Plan, cells: np.ndarray) -> P.Params:
-    """The batched parameters of trials in ``cells`` (flat cell indices, one per trial)."""
+def block_params(pl: Plan, cells: np.ndarray,
+                 extra: dict[str, np.ndarray] | None = None) -> P.Params:
+    """The batched parameters of trials in ``cells`` (flat cell indices, one per trial);
+    ``extra`` gives further parameters per trial (an edge's probe values)."""
     values: dict[str, Any] = dict(pl.base)
     index = np.unravel_index(cells, pl.shape) if pl.axes else ()
     for i, (axis, axis_values) in enumerate(pl.axes.items()):
@@ -90,7 +98,12 @@ def block_params(pl: Plan, cells: np.ndarray) -> P.Params:
         v = np.asarray(axis_values, dtype=float)[index[i]]
         for m in P.ALIASES.get(axis, (axis,)):
             values[m] = v
-    P.derive(values, pl.given)
+    given = pl.given
+    for a, v in (extra or {}).items():
+        for m in P.ALIASES.get(a, (a,)):
+            values[m] = np.asarray(v, float)
+            given = given | {a, m}
+    P.derive(values, given)
     dtype = np.dtype(pl.base["dtype"])
     return P.Params(*(np.asarray(values[k], dtype) for k in P.TRACED_KEYS))
 

@@ -86,7 +86,7 @@ def open_jaxsim(path: Path, kind: str | None = None, mode: str = "r") -> h5py.Fi
     if found is None or (kind is not None and found != kind):
         f.close()
         what = "a jaxsim result" if kind is None else f"a jaxsim {kind} file"
-        raise JaxsimError(f"{path}: not {what} (no jaxsim_kind={kind or 'run|sweep'} attribute)")
+        raise JaxsimError(f"{path}: not {what} (no jaxsim_kind={kind or 'run|sweep|edge'} attribute)")
     problem = _damage(f, found)
     if problem:
         f.close()
@@ -100,6 +100,8 @@ def _damage(f: h5py.File, kind: str) -> str | None:
     if kind == "run":
         missing = [k for k in ("t", "x", "y", "theta", "tau_hat") if k not in f]
         return f"no dataset {missing[0]!r}" if missing else None
+    if kind == "edge":
+        return _edge_damage(f)
     for a in ("axes", "trials_per_cell", "seed", "study_name"):
         if a not in f.attrs:
             return f"no attribute {a!r}"
@@ -180,5 +182,82 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
             make(name, shape, dtype, np.nan, dims[:-1])
         make("done", shape, np.bool_, False, dims[:-1])
         write_attrs(f, provenance("sweep"))
+        write_attrs(f, attrs)
+        f.attrs["complete"] = False
+
+
+# --- edge files ---------------------------------------------------------------------------
+# Flat at the root and xarray-readable like a sweep file: one coordinate per base axis, plus
+# `round` and `probe`; the traced edge and its bracket over the base axes; every probe over
+# (*base axes, round, probe). Allocated in full when the file is created (the number of rounds
+# is bounded in advance), so a trace killed at any moment leaves a readable file; `round_done`
+# says which rounds are in it.
+
+EDGE_MAPS = ("edge", "edge_lo", "edge_hi")  # float, NaN where not found
+EDGE_FLAGS = ("found", "monotone")  # bool
+EDGE_COUNTS = ("trials", "rounds")  # int64: trials run and rounds used, per base cell
+# per probe: the value tried, its fraction of counting trials, and the two counts behind it
+# (the hook for per-probe confidence intervals)
+PROBE_FIELDS = ("probe_value", "probe_fraction", "probe_trials", "probe_successes")
+
+
+def _edge_damage(f: h5py.File) -> str | None:
+    for a in ("axes", "trials_per_cell", "seed", "study_name", "edge_along"):
+        if a not in f.attrs:
+            return f"no attribute {a!r}"
+    shape = []
+    for a in axis_names(f):
+        if a not in f or f[a].ndim != 1:
+            return f"no 1-D axis dataset {a!r}"
+        shape.append(f[a].shape[0])
+    for a in ("round", "probe"):
+        if a not in f or f[a].ndim != 1:
+            return f"no 1-D axis dataset {a!r}"
+    probe_shape = tuple(shape) + (f["round"].shape[0], f["probe"].shape[0])
+    for name, shp in ([(k, tuple(shape)) for k in EDGE_MAPS + EDGE_FLAGS + EDGE_COUNTS]
+                      + [(k, probe_shape) for k in PROBE_FIELDS]
+                      + [("round_done", (f["round"].shape[0],))]):
+        if name not in f:
+            return f"no dataset {name!r}"
+        if f[name].shape != shp:
+            return f"dataset {name!r} has shape {f[name].shape}, expected {shp}"
+    return None
+
+
+def create_edge(path: Path, axes: Mapping[str, np.ndarray], rounds: int, probes: int,
+                attrs: Mapping[str, Any]) -> None:
+    """Lay out an edge file with every dataset allocated; no round done."""
+    shape = tuple(len(v) for v in axes.values())
+    with atomic_create(path) as f:
+        scales = {}
+        for name, values in {**axes, "round": np.arange(rounds),
+                             "probe": np.arange(probes)}.items():
+            values = np.asarray(values)
+            if values.dtype.kind == "O":
+                values = values.astype(h5py.string_dtype())
+            scales[name] = f.create_dataset(name, data=values)
+            scales[name].make_scale(name)
+        base_dims = tuple(axes)
+        probe_dims = base_dims + ("round", "probe")
+
+        def make(name, dims, dt, fill):
+            shp = tuple(len(scales[d]) for d in dims)
+            d = f.create_dataset(name, shape=shp, dtype=dt, fillvalue=fill, dcpl=_early(fill))
+            for i, dn in enumerate(dims):
+                d.dims[i].attach_scale(scales[dn])
+            return d
+
+        for name in EDGE_MAPS:
+            make(name, base_dims, np.float64, np.nan)
+        for name in EDGE_FLAGS:
+            make(name, base_dims, np.bool_, False)
+        for name in EDGE_COUNTS:
+            make(name, base_dims, np.int64, 0)
+        make("probe_value", probe_dims, np.float64, np.nan)
+        make("probe_fraction", probe_dims, np.float64, np.nan)
+        make("probe_trials", probe_dims, np.int64, 0)
+        make("probe_successes", probe_dims, np.int64, 0)
+        make("round_done", ("round",), np.bool_, False)
+        write_attrs(f, provenance("edge"))
         write_attrs(f, attrs)
         f.attrs["complete"] = False

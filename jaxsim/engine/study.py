@@ -12,6 +12,19 @@
 Loading checks everything that can be checked without running: unknown keys (with the closest
 known one), types, empty or non-finite axes, a parameter both fixed and swept, the ranges of
 every axis value and the relations between parameters.
+
+An optional ``[edge]`` table makes the study traceable by ``jaxsim edge`` (``jaxsim sweep``
+ignores it): the edge of the criterion along one parameter, for each cell of the other axes::
+
+    [edge]
+    along = "L"          # any numeric parameter; if it is also a [grid] axis, that axis is
+    lo = 1.0             # left out of the edge's base cells (so one file gives map and edge)
+    hi = 30.0
+    log = true           # k-section in log(along); needs lo > 0
+    rtol = 1e-3          # relative width of the final bracket, in (0, 1)
+    criterion = "decaying"   # stable | settled | not_diverged | decaying
+    level = 0.5          # in (0, 1)
+    probes = 8           # values tried per cell per round, at least 2
 """
 
 from __future__ import annotations
@@ -27,8 +40,9 @@ import numpy as np
 
 from ..model import params as P
 from ..errors import JaxsimError
+from . import edge as E
 
-TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid")
+TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid", "edge")
 RANGE_KEYS = ("start", "stop", "num", "log")
 MAX_AXIS = 100_000
 
@@ -44,6 +58,13 @@ class Study:
     text: str = ""
     source: str = "<study>"
     resolved: dict[str, Any] = field(default_factory=dict)  # defaults + params, checked
+    edge: E.EdgeSpec | None = None  # the [edge] table, if any (jaxsim edge)
+
+    @property
+    def base_grid(self) -> dict[str, np.ndarray]:
+        """The axes of an edge's base cells: the grid without ``along``."""
+        along = self.edge.along if self.edge else None
+        return {a: v for a, v in self.grid.items() if a != along}
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -131,8 +152,87 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
             for member in P.ALIASES.get(axis, (axis,)):
                 probe[member] = values.astype(float)
     P.check_relations(probe, f"{source}: [grid]")
+    edge = None
+    if "edge" in doc:
+        edge = _edge(doc["edge"], source, fixed, grid, tpc)
+        for member in P.ALIASES.get(edge.along, (edge.along,)):
+            probe[member] = np.array([edge.lo, edge.hi])
+        P.check_relations(probe, f"{source}: [edge]")
     return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
-                 description=description, text=text, source=source, resolved=resolved)
+                 description=description, text=text, source=source, resolved=resolved,
+                 edge=edge)
+
+
+def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, np.ndarray],
+          tpc: int) -> E.EdgeSpec:
+    """The checked ``[edge]`` table."""
+    where = f"{source}: [edge]"
+    if not isinstance(table, dict):
+        raise JaxsimError(f"{where} must be a table, not {table!r}")
+    for k in table:
+        if k not in E.EDGE_KEYS:
+            raise JaxsimError(f"{where}: unknown key {k!r}{_close(k, E.EDGE_KEYS)} "
+                              f"Allowed: {', '.join(E.EDGE_KEYS)}")
+    for k in ("along", "lo", "hi"):
+        if k not in table:
+            raise JaxsimError(f"{where}: {k} is missing; an edge needs along, lo and hi")
+    along = table["along"]
+    numeric = [k for k in P.known_keys() if k in P.ALIASES or
+               (k in P.SPECS and not P.SPECS[k].is_choice and k not in P.NON_TRACED)]
+    if not isinstance(along, str) or along not in numeric:
+        raise JaxsimError(f"{where}: along={along!r} is not a numeric parameter"
+                          f"{_close(str(along), numeric)} Allowed: any parameter name except "
+                          f"{', '.join(P.NON_TRACED)}")
+    members = P.ALIASES.get(along, (along,))
+    given = set(fixed) | {m for a in fixed for m in P.ALIASES.get(a, ())}
+    for name in (along, *members):
+        if name in given:
+            raise JaxsimError(f"{where}: along={along!r} is also set under [params] "
+                              f"({name}); the edge varies it, so give it in one place")
+    for axis in grid:
+        if axis != along and (axis in members or along in P.ALIASES.get(axis, ())):
+            raise JaxsimError(f"{where}: along={along!r} overlaps the [grid] axis {axis!r}")
+    lo, hi = (_edge_number(table[k], k, where) for k in ("lo", "hi"))
+    for k, v in (("lo", lo), ("hi", hi)):
+        P.check_value(members[0], v, f"{where} {k}")
+    if not lo < hi:
+        raise JaxsimError(f"{where}: lo={lo:g} must be below hi={hi:g}")
+    log = table.get("log", False)
+    if not isinstance(log, bool):
+        raise JaxsimError(f"{where}: log={log!r} must be true or false")
+    if log and lo <= 0:
+        raise JaxsimError(f"{where}: lo={lo:g} with log = true; a log search needs lo > 0")
+    rtol = _edge_number(table.get("rtol", E.DEFAULT_RTOL), "rtol", where)
+    if not 0 < rtol < 1:
+        raise JaxsimError(f"{where}: rtol={rtol:g} must be in (0, 1)")
+    criterion = table.get("criterion", "stable")
+    if criterion not in E.CRITERIA:
+        raise JaxsimError(f"{where}: criterion={criterion!r} is unknown"
+                          f"{_close(str(criterion), E.CRITERIA)} Allowed: "
+                          f"{', '.join(E.CRITERIA)}")
+    level = _edge_number(table.get("level", E.DEFAULT_LEVEL), "level", where)
+    if not 0 < level < 1:
+        raise JaxsimError(f"{where}: level={level:g} must be in (0, 1)")
+    probes = table.get("probes", E.DEFAULT_PROBES)
+    if isinstance(probes, bool) or not isinstance(probes, int) or not 2 <= probes <= E.MAX_PROBES:
+        raise JaxsimError(f"{where}: probes={probes!r} must be an integer in "
+                          f"[2, {E.MAX_PROBES}]")
+    spec = E.EdgeSpec(along=along, lo=lo, hi=hi, log=log, rtol=rtol, criterion=criterion,
+                      level=level, probes=probes)
+    n_base = math.prod(len(v) for a, v in grid.items() if a != along)
+    total = n_base * E.max_rounds(spec) * probes * tpc
+    if total > 2**32:
+        raise JaxsimError(f"{where}: {n_base} base cells × {E.max_rounds(spec)} rounds × "
+                          f"{probes} probes × {tpc} trials is more than 2^32 trials")
+    return spec
+
+
+def _edge_number(value, key, where) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise JaxsimError(f"{where}: {key}={value!r} is not a number")
+    if not math.isfinite(value):
+        raise JaxsimError(f"{where}: {key}={value!r} is not finite")
+    return float(value)
 
 
 def _integer(value, key, source, lo, hi) -> int:

@@ -18,7 +18,10 @@ centre. A geometric mean (rather than an RMS) follows an oscillating mode A·ρ^
 without leaning towards either end of a window, and the smooth weights (zero with their
 slope at both ends) make the left-over partial period count only to O((ω·m·dt)⁻³). It is
 +inf for a diverged trial, NaN for runs of fewer than 4 steps; an error that is exactly zero
-counts as the smallest normal number (so an identically zero error has rate 0).
+counts as the smallest normal number (so an identically zero error has rate 0 exactly). It is
+−inf where the error has decayed past what the arithmetic resolves: every sample of the last
+quarter below √eps (1.5e-8 in float64, 3.5e-4 in float32) times the initial error e_0, where
+rounding noise, not the mode, would set the rate.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ class Accumulator(NamedTuple):
     final_tau_hat: jnp.ndarray  # τ̂ after the last step in which the trial was alive
     log_growth: jnp.ndarray  # Σ w ln e_k² over the last quarter − Σ over the second quarter
     growth_weight: jnp.ndarray  # Σ w over the last quarter
+    error0_sq: jnp.ndarray  # e_0²
+    last_max_sq: jnp.ndarray  # max e² over the last quarter
 
 
 class Outcome(NamedTuple):
@@ -68,7 +73,8 @@ def init(shape, tau_hat0, dtype) -> Accumulator:
     minus_one = jnp.full(shape, -1, jnp.int32)
     zero = jnp.zeros(shape, dtype)
     return Accumulator(minus_one, minus_one, minus_one, zero, zero, zero, zero,
-                       jnp.broadcast_to(jnp.asarray(tau_hat0, dtype), shape), zero, zero)
+                       jnp.broadcast_to(jnp.asarray(tau_hat0, dtype), shape), zero, zero,
+                       zero, zero)
 
 
 def growth_windows(n):
@@ -85,6 +91,7 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
     tau_out = tau_error > p.band_tau
     sq = jnp.where(k >= rms_from, pos_error * pos_error, 0)
     log_growth, growth_weight = acc.log_growth, acc.growth_weight
+    error0_sq, last_max_sq = acc.error0_sq, acc.last_max_sq
     if est_error_sq is not None:
         dtype = acc.log_growth.dtype
         m, second, last = growth_windows(n)
@@ -93,9 +100,13 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         u = ((jnp.where(in_last, k - last, k - second)).astype(dtype) + 0.5) / m.astype(dtype)
         wt = jnp.square(u * (1 - u))
         signed = jnp.where(in_last, wt, jnp.where(in_second, -wt, 0))
-        ln = jnp.log(jnp.maximum(est_error_sq, jnp.finfo(dtype).tiny))
+        tiny = jnp.finfo(dtype).tiny  # ln e² − ln tiny ≥ 0: an all-zero error sums to 0
+        ln = jnp.log(jnp.maximum(est_error_sq, tiny)) - jnp.log(tiny)
         log_growth = jnp.where(live, log_growth + signed * ln, log_growth)
         growth_weight = jnp.where(live & in_last, growth_weight + wt, growth_weight)
+        error0_sq = jnp.where(k == 0, est_error_sq, error0_sq)
+        last_max_sq = jnp.where(live & in_last, jnp.maximum(last_max_sq, est_error_sq),
+                                last_max_sq)
     return Accumulator(
         last_out=jnp.where(live & out, k, acc.last_out),
         last_tau_out=jnp.where(live & tau_out, k, acc.last_tau_out),
@@ -107,6 +118,8 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         final_tau_hat=acc.final_tau_hat,
         log_growth=log_growth,
         growth_weight=growth_weight,
+        error0_sq=error0_sq,
+        last_max_sq=last_max_sq,
     )
 
 
@@ -133,7 +146,8 @@ def finalize(acc: Accumulator, p) -> Outcome:
     m, second, last = growth_windows(n)
     # ln e = ln(e²)/2; per-window means; divided by the time between the windows
     growth = acc.log_growth / (2 * acc.growth_weight * ((last - second) * dt))
-    growth = jnp.where(m > 0, growth, jnp.nan)
+    resolved = acc.last_max_sq >= acc.error0_sq * jnp.finfo(tau_hat.dtype).eps
+    growth = jnp.where(m > 0, jnp.where(resolved, growth, -inf), jnp.nan)
     return Outcome(
         stable=~diverged & jnp.isfinite(t_conv),
         diverged=diverged,
