@@ -132,8 +132,9 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
         values = f["probe_value"][()]
         passed = E.passes(f["probe_successes"][()], f["probe_trials"][()], spec.level)
         b = E.replay(shape, spec, values, passed, first)
-        trials = f["trials"][()]
-        used = f["rounds"][()]
+        counts = f["probe_trials"][()][..., :first, :]  # what the finished rounds ran
+        trials = counts.sum(axis=(-2, -1))
+        used = (counts.sum(axis=-1) > 0).sum(axis=-1)
         for r in range(first, ep.rounds):
             if not b.open.any():
                 break

@@ -1,0 +1,184 @@
+"""jaxsim edge: the k-section, the [edge] table, the file, and the edge against theory."""
+
+import h5py
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from jaxsim import cli
+from jaxsim.analysis import theory
+from jaxsim.engine import edge as E
+from jaxsim.engine import study as S
+from jaxsim.errors import JaxsimError
+
+THEORY = """name = "edge_theory"
+seed = 0
+trials_per_cell = 1
+[params]
+duration = {duration}
+dt = {dt}
+dtype = "float64"
+tau_known = 1
+tau_max = 0.35
+noise_std = 0.0
+eh0_x = 1e-3
+eh0_y = 1e-3
+diverge_pos = 1e9
+[grid]
+tau = [{tau}]
+[edge]
+along = "L"
+lo = {lo}
+hi = {hi}
+criterion = "decaying"
+"""
+
+
+def edge_cli(tmp_path, text, *extra, name="s.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    out = tmp_path / "e.h5"
+    return cli.main(["edge", str(path), "-o", str(out), "--quiet", *map(str, extra)]), out
+
+
+@settings(max_examples=3, deadline=None)
+@given(st.integers(10, 120), st.sampled_from([1e-3, 2e-3]))
+def test_decaying_edge_is_the_euler_boundary(tmp_path_factory, N, dt):
+    """The traced L-edge (τ = N·dt, τ̂ = τ, no noise, ê in x and y) agrees with the exact
+    forward-Euler boundary (Levin–May) to 0.1 %: the final bracket is 0.1 % wide and the
+    sign of growth_rate is right that close to the boundary (runs of 20 s)."""
+    tau = N * dt
+    text = THEORY.format(duration=20.0, dt=dt, tau=tau, lo=1.2 / tau, hi=1.9 / tau)
+    rc, out = edge_cli(tmp_path_factory.mktemp("e"), text, "--overwrite")
+    assert rc == 0
+    with h5py.File(out) as f:
+        edge = float(f["edge"][0])
+        assert bool(f["found"][0]) and bool(f["monotone"][0])
+        assert f["edge_lo"][0] <= edge <= f["edge_hi"][0]
+    exact = float(theory.euler_boundary_L(tau, dt))
+    assert abs(edge / exact - 1) < 1e-3, (edge, exact)
+
+
+def test_ksection_finds_a_step_and_flags_non_monotone():
+    spec = E.EdgeSpec(along="L", lo=0.0, hi=10.0, rtol=1e-4, probes=8)
+    truth = np.array([3.14159, 7.5])  # two cells; criterion: x < edge
+    b = E.start((2,))
+    for r in range(E.max_rounds(spec)):
+        if not b.open.any():
+            break
+        v = E.probe_values(b, r, spec)
+        b = E.update(b, r, v, v < truth[:, None], spec)
+    assert not b.open.any() and b.found.all() and b.monotone.all()
+    assert np.all((b.lo <= truth) & (truth <= b.hi))
+    assert np.all(b.hi - b.lo <= 1e-4 * b.hi * (1 + 1e-9))
+    # a criterion that flips three times across round 0: the first change from lo, flagged
+    v = E.probe_values(E.start(()), 0, spec)
+    b = E.update(E.start(()), 0, v, (v < 2) | ((v > 5) & (v < 7)), spec)
+    assert not b.monotone and b.lo < 2 < b.hi
+    # no change inside [lo, hi]: not found, NaN edge
+    b = E.update(E.start(()), 0, v, np.ones_like(v, bool), spec)
+    assert not b.found and np.isnan(b.edge(spec)) and not b.open
+
+
+def test_log_kscetion_round_bound_is_enough():
+    spec = E.EdgeSpec(along="G", lo=1e-4, hi=1.0, log=True, rtol=1e-3, probes=8)
+    b = E.start(())
+    r = 0
+    while b.open:
+        v = E.probe_values(b, r, spec)
+        b = E.update(b, r, v, v < 0.0317, spec)
+        r += 1
+    assert r <= E.max_rounds(spec) and b.hi / b.lo - 1 <= 1e-3 * (1 + 1e-9)
+
+
+BAD = [
+    ('along = "trajectory"', "along='trajectory' is not a numeric parameter"),
+    ('along = "seed"', "along='seed' is not a numeric parameter"),
+    ('along = "L"\nlo = 5.0\nhi = 5.0', "lo=5 must be below hi=5"),
+    ('along = "e0_x"\nlo = -1.0\nhi = 1.0\nlog = true', "log search needs lo > 0"),
+    ('along = "L"\nrtol = 0.0', "rtol=0 must be in (0, 1)"),
+    ('along = "L"\nrtol = 1.0', "rtol=1 must be in (0, 1)"),
+    ('along = "L"\ncriterion = "stabel"', "criterion='stabel' is unknown"),
+    ('along = "L"\nlevel = 1.0', "level=1 must be in (0, 1)"),
+    ('along = "L"\nlevel = 0.0', "level=0 must be in (0, 1)"),
+    ('along = "duration"', "along='duration' is also set under [params]"),
+    ('along = "L"\nprobes = 1', "probes=1 must be an integer"),
+]
+
+
+@pytest.mark.parametrize("table,message", BAD)
+def test_bad_edge_table_exits_2_and_writes_nothing(tmp_path, capsys, table, message):
+    lines = [ln for ln in table.splitlines()]
+    keys = {ln.split("=")[0].strip() for ln in lines}
+    lines += [x for x in ("lo = 1.0", "hi = 30.0") if x.split("=")[0].strip() not in keys]
+    text = ('name = "bad"\n[params]\nduration = 1.0\n[grid]\ntau = [0.1]\n[edge]\n'
+            + "\n".join(lines) + "\n")
+    rc, out = edge_cli(tmp_path, text)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and not out.exists() and not list(tmp_path.glob("*.h5*"))
+    assert len(err.splitlines()) == 1 and "s.toml: [edge]" in err and message in err, err
+
+
+EASY = """name = "easy"
+seed = 3
+trials_per_cell = 4
+[params]
+duration = 2.0
+tau_known = 1
+tau_max = 0.3
+[grid]
+tau = [0.1, 0.2]
+[edge]
+along = "L"
+lo = 2.0
+hi = 40.0
+log = true
+rtol = 0.01
+criterion = "stable"
+level = 0.5
+probes = 4
+"""
+
+
+def read(path):
+    with h5py.File(path) as f:
+        return {k: f[k][()] for k in f}
+
+
+def test_edge_file_is_independent_of_block_and_resumes_bit_identical(tmp_path):
+    rc, out = edge_cli(tmp_path, EASY)
+    assert rc == 0
+    a = read(out)
+    assert a["round_done"].any() and a["found"].all()
+    np.testing.assert_array_equal(a["probe_fraction"] * a["probe_trials"],
+                                  a["probe_successes"] * (a["probe_trials"] > 0))
+    rc, _ = edge_cli(tmp_path, EASY, "--overwrite", "--block", "16", "--devices", "1")
+    b = read(out)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    # as if killed after round 0: forget the later rounds, then resume
+    with h5py.File(out, "r+") as f:
+        f["round_done"][1:] = False
+        f.attrs["complete"] = False
+    rc, _ = edge_cli(tmp_path, EASY, "--resume")
+    assert rc == 0
+    c = read(out)
+    for k in a:
+        np.testing.assert_array_equal(a[k], c[k], err_msg=k)
+    # xarray reads it with its coordinates
+    xr = pytest.importorskip("xarray")
+    ds = xr.open_dataset(out, engine="h5netcdf", phony_dims="access")
+    assert set(ds["probe_value"].dims) == {"tau", "round", "probe"}
+
+
+def test_study_without_edge_is_refused(tmp_path, capsys):
+    rc, out = edge_cli(tmp_path, 'name = "x"\n[grid]\ntau = [0.1]\n')
+    assert rc == 2 and "no [edge] table" in capsys.readouterr().err
+
+
+def test_along_in_grid_is_left_out_of_the_base():
+    s = S.from_dict({"grid": {"tau": [0.1, 0.2], "L": [1.0, 2.0]},
+                     "edge": {"along": "L", "lo": 1.0, "hi": 3.0}})
+    assert list(s.base_grid) == ["tau"] and list(s.grid) == ["tau", "L"]
+    with pytest.raises(JaxsimError, match="overlaps"):
+        S.from_dict({"grid": {"L1": [1.0]}, "edge": {"along": "L", "lo": 1.0, "hi": 3.0}})
