@@ -695,7 +695,8 @@ SCENARIOS = {  # name → (fixed params, the diverging axis: [healthy value, div
     "non-finite": ({"duration": 1.0, "tau_known": 1, "diverge_pos": 1e30},
                    ("k2", [25, 1e6])),
 }
-MAY_BE_INF = {"t_conv", "t_tau", "t_div", "rms_error"}  # documented: +inf = "never"/"diverged"
+MAY_BE_INF = {"t_conv", "t_tau", "t_div", "rms_error",  # documented: +inf = "never"/"diverged"
+              "growth_rate"}  # +inf diverged, −inf decayed below rounding (docs/edge.md)
 
 
 def _study_text(fixed, axis, values):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..analysis.summary import sweep_summary
 from ..engine import cluster, devices, store, study, workers
-from ..engine.plan import DEFAULT_MAX_TRIALS, block_size, plan
+from ..engine.plan import DEFAULT_MAX_TRIALS, block_size, configurations, plan
 from ..engine.progress import Interrupt
 from ..engine.sweep import execute
 from ..errors import JaxsimError
@@ -61,6 +61,5 @@ def _workers(s: study.Study, args) -> int:
     study worth their start (about 2 s: small studies run in this process)."""
     if args.workers is not None:
         return args.workers
-    steps = max(st.n_steps for st in plan(s, args.max_trials or DEFAULT_MAX_TRIALS
-                                           ).statics.values())
+    steps = max(st.n_steps for st in configurations(s)[2].values())
     return workers.default_workers() if s.n_trials * steps >= workers.MIN_TRIAL_STEPS else 0

@@ -53,22 +53,15 @@ class Plan:
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
-def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAULT_BLOCK) -> Plan:
+def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAULT_BLOCK,
+         extra: dict[str, np.ndarray] | None = None) -> Plan:
+    """``extra``: values of a parameter that blocks set per trial beyond the axes (an edge's
+    ``along`` over [lo, hi]); their extremes enter the static configuration."""
     if study.n_trials > max_trials:
         raise JaxsimError(f"{study.source}: {study.n_cells} cells × {study.trials_per_cell} "
                           f"trials = {study.n_trials} trials is more than --max-trials "
                           f"{max_trials}; shrink the grid or raise --max-trials")
-    base = dict(study.resolved)
-    axes = dict(study.grid)
-    static_axes = tuple(a for a in axes if a in P.STATIC_KEYS)
-    probe = dict(base)
-    for a, v in axes.items():
-        if a not in static_axes:
-            for m in P.ALIASES.get(a, (a,)):
-                probe[m] = v.astype(float)
-    statics = {}
-    for combo in itertools.product(*(axes[a] for a in static_axes)):
-        statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))})
+    axes, static_axes, statics = configurations(study, extra)
     slots = next(iter(statics.values())).slots
     itemsize = max(np.dtype(st.dtype).itemsize for st in statics.values())
     line_bytes = slots * block * 7 * itemsize
@@ -77,11 +70,32 @@ def plan(study: Study, max_trials: int = DEFAULT_MAX_TRIALS, block: int = DEFAUL
                           f"slots, {line_bytes / 2**30:.1f} GiB per block of {block} trials "
                           f"(limit {MAX_LINE_BYTES / 2**30:.0f} GiB); raise dt, lower the "
                           f"delays, or use a smaller --block")
-    return Plan(study, axes, static_axes, base, statics)
+    return Plan(study, axes, static_axes, dict(study.resolved), statics)
 
 
-def block_params(pl: Plan, cells: np.ndarray) -> P.Params:
-    """The batched parameters of trials in ``cells`` (flat cell indices, one per trial)."""
+def configurations(study: Study, extra: dict[str, np.ndarray] | None = None):
+    """(axes, static axes, static combination → Static): the compiled programs a study
+    needs, each sized for the extremes of every axis (and of ``extra``)."""
+    axes = dict(study.grid)
+    static_axes = tuple(a for a in axes if a in P.STATIC_KEYS)
+    probe = dict(study.resolved)
+    for a, v in axes.items():
+        if a not in static_axes:
+            for m in P.ALIASES.get(a, (a,)):
+                probe[m] = v.astype(float)
+    for a, v in (extra or {}).items():
+        for m in P.ALIASES.get(a, (a,)):
+            probe[m] = np.asarray(v, float)
+    statics = {}
+    for combo in itertools.product(*(axes[a] for a in static_axes)):
+        statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))})
+    return axes, static_axes, statics
+
+
+def block_params(pl: Plan, cells: np.ndarray,
+                 extra: dict[str, np.ndarray] | None = None) -> P.Params:
+    """The batched parameters of trials in ``cells`` (flat cell indices, one per trial);
+    ``extra`` gives further parameters per trial (an edge's probe values)."""
     values: dict[str, Any] = dict(pl.base)
     index = np.unravel_index(cells, pl.shape) if pl.axes else ()
     for i, (axis, axis_values) in enumerate(pl.axes.items()):
@@ -90,7 +104,12 @@ def block_params(pl: Plan, cells: np.ndarray) -> P.Params:
         v = np.asarray(axis_values, dtype=float)[index[i]]
         for m in P.ALIASES.get(axis, (axis,)):
             values[m] = v
-    P.derive(values, pl.given)
+    given = pl.given
+    for a, v in (extra or {}).items():
+        for m in P.ALIASES.get(a, (a,)):
+            values[m] = np.asarray(v, float)
+            given = given | {a, m}
+    P.derive(values, given)
     dtype = np.dtype(pl.base["dtype"])
     return P.Params(*(np.asarray(values[k], dtype) for k in P.TRACED_KEYS))
 
