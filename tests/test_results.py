@@ -9,11 +9,13 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim.engine import blocks, plan, store, study
+from jaxsim.engine import blocks, plan, store, study, trace
 from jaxsim.model.metrics import OUTCOME_FIELDS
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = sorted((ROOT / "studies").glob("*.toml"))
+SWEEPS = [p for p in STUDIES if study.load(p).edge is None]
+EDGES = [p for p in STUDIES if study.load(p).edge is not None]
 
 
 def _committed(s):
@@ -22,7 +24,7 @@ def _committed(s):
     return path
 
 
-@pytest.mark.parametrize("path", STUDIES, ids=[p.stem for p in STUDIES])
+@pytest.mark.parametrize("path", SWEEPS, ids=[p.stem for p in SWEEPS])
 def test_committed_result_is_of_this_study_and_complete(path):
     s = study.load(path)
     pl = plan.plan(s)
@@ -33,7 +35,17 @@ def test_committed_result_is_of_this_study_and_complete(path):
         assert bool(f.attrs["complete"]) and f["done"][()].all()
 
 
-@pytest.mark.parametrize("path", STUDIES, ids=[p.stem for p in STUDIES])
+@pytest.mark.parametrize("path", EDGES, ids=[p.stem for p in EDGES])
+def test_committed_edge_is_of_this_study_and_complete(path):
+    s = study.load(path)
+    with store.open_jaxsim(_committed(s), "edge") as f:
+        assert f.attrs["fingerprint"] == trace.edge_plan(s).fingerprint(), (
+            f"results/{s.name}.h5 was made by another version of {path.name}: run "
+            f"benchmarks/make_results.sh")
+        assert bool(f.attrs["complete"])
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=[p.stem for p in SWEEPS])
 def test_committed_result_is_what_the_code_computes_now(path):
     """The first and the last cell, recomputed through the engine's own blocks (one block
     each, the same program a sweep runs; results do not depend on the block size)."""
