@@ -83,3 +83,17 @@ def test_jaxsim_params_lists_what_the_docs_list(capsys):
         assert any(line.split()[0] == key for line in text.splitlines()[1:]), key
     assert cli.main(["params", "--markdown"]) == 0
     assert capsys.readouterr().out.strip() == params.markdown_table()
+
+
+def test_the_tables_of_the_docs_are_the_committed_data():
+    """Every `<!-- table ... -->` block is what jaxsim.analysis.tables makes of the committed
+    file it names (regenerate with `python -m jaxsim.analysis.tables`)."""
+    from jaxsim.analysis import tables
+
+    found = 0
+    for page in PAGES:
+        text = page.read_text(encoding="utf-8")
+        found += len(tables.MARKER.findall(text))
+        assert tables.refresh(text, ROOT) == text, (
+            f"{page.name}: a table differs from the data; run python -m jaxsim.analysis.tables")
+    assert found > 0
