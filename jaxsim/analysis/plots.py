@@ -3,7 +3,9 @@
 :func:`load` reads what to draw (a metric over the axes left after ``--select``) into a
 :class:`MapData`; :func:`figure` draws it and returns the matplotlib Figure (tests inspect it);
 :func:`main` writes the PNG. Colour maps are viridis/cividis (colour-blind safe); cells where no
-trial converged are hatched and labelled "never", unfinished cells are marked "unfinished".
+trial converged are hatched and labelled "never", unfinished cells are marked "unfinished";
+on a stable-fraction map, cells whose interval contains 0.5 (or, for a ``decide`` study, that
+the test left undecided) are hatched "//" as not known to be stable or unstable.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from ..engine import store
 from ..errors import JaxsimError
 from ..model import params as P
+from ..model.maps import INTERVAL_FIELDS
 from ..model.maps import MAP_FIELDS as MAPS
 from ..model.maps import quantile
 from ..model.metrics import OUTCOME_FIELDS
@@ -29,7 +32,8 @@ LOG_METRICS = {"t_conv_median", "t_conv_p90", "t_tau_median", "t_conv", "t_tau",
 LABELS = {"stable_fraction": "stable fraction", "diverged_fraction": "diverged fraction",
           "t_conv_median": "median convergence time t_conv [s]",
           "t_conv_p90": "90th percentile of t_conv [s]",
-          "t_tau_median": "median delay-estimate settling time t_tau [s]"}
+          "t_tau_median": "median delay-estimate settling time t_tau [s]",
+          "n_trials": "trials run per cell"}
 DELAYS = ("tau", "tau_max")
 GAINS = ("L", "L1", "L2", "L3")
 MAX_PANELS = 12
@@ -46,6 +50,9 @@ class MapData:
     done: np.ndarray  # (*axes) bool
     fixed: dict[str, Any] = field(default_factory=dict)  # parameters ≠ default, and selections
     dt: float | None = None
+    uncertain: np.ndarray | None = None  # (*axes) bool: hatched (stable_fraction maps only)
+    uncertain_label: str = ""
+    ci: tuple[np.ndarray, np.ndarray] | None = None  # the map's interval, where the file has it
 
 
 def label(name: str) -> str:
@@ -64,7 +71,8 @@ def load(path: Path, metric: str = "stable_fraction",
     select = dict(select or {})
     with store.open_jaxsim(path, "sweep") as f:
         axes = store.axis_values(f)
-        available = list(MAPS) + [k for k in OUTCOME_FIELDS]
+        available = list(MAPS) + [k for k in OUTCOME_FIELDS] + ["n_trials"] + [
+            k for k in INTERVAL_FIELDS if k in f]
         if metric not in available:
             raise JaxsimError(f"{path}: no metric {metric!r}; available: {', '.join(available)}")
         index: list[Any] = [slice(None)] * len(axes)
@@ -81,8 +89,22 @@ def load(path: Path, metric: str = "stable_fraction",
         done = f["done"][()][key].astype(bool)
         source = metric if metric in OUTCOME_FIELDS else SOURCE.get(metric)
         lo = hi = None
-        if metric in MAPS:
+        ci = uncertain = None
+        uncertain_label = ""
+        if metric == "n_trials":  # a fixed study runs trials_per_cell in every done cell
+            value = (f["n_trials"][()][key] if "n_trials" in f else
+                     np.where(done, int(f.attrs["trials_per_cell"]), 0)).astype(float)
+        elif metric in MAPS or metric in INTERVAL_FIELDS:
             value = f[metric][()][key].astype(float)
+            if f"{metric}_lo" in f:
+                ci = (f[f"{metric}_lo"][()][key].astype(float),
+                      f[f"{metric}_hi"][()][key].astype(float))
+            if metric == "stable_fraction" and "decision" in f:
+                uncertain = done & (f["decision"][()][key] == 0)
+                uncertain_label = "undecided"
+            elif metric == "stable_fraction" and ci is not None:
+                uncertain = done & (ci[0] <= 0.5) & (ci[1] >= 0.5)
+                uncertain_label = f"{100 * float(f.attrs['confidence']):g} % interval holds 0.5"
         else:
             trials = f[metric][()][key].astype(float)
             value = quantile(trials, 0.5)
@@ -93,7 +115,8 @@ def load(path: Path, metric: str = "stable_fraction",
         name = str(f.attrs.get("study_name", Path(path).stem))
     left = {a: v for i, (a, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     value = np.where(done, value, np.nan)
-    return MapData(name, metric, left, value, lo, hi, done, fixed, dt)
+    return MapData(name, metric, left, value, lo, hi, done, fixed, dt, uncertain,
+                   uncertain_label, ci)
 
 
 def _position(path, name: str, text: str, values: np.ndarray) -> int:
@@ -230,6 +253,14 @@ def _heat(ax, d: MapData, sub: tuple):
         ax.pcolor(xe, ye, np.ma.masked_where(done, np.ones_like(z)), hatch="..",
                   cmap=mcolors.ListedColormap(["white"]), edgecolor="0.3", lw=0, shading="flat")
         extra.append(Patch(facecolor="white", hatch="..", edgecolor="0.3", label="unfinished"))
+    if d.uncertain is not None:
+        unsure = d.uncertain[(slice(None), slice(None)) + sub]
+        if unsure.any():
+            ax.pcolor(xe, ye, np.ma.masked_where(~unsure, np.ones_like(z)), hatch="//",
+                      facecolor="none", edgecolor="0.15", lw=0, shading="flat", alpha=None,
+                      cmap=mcolors.ListedColormap([(0, 0, 0, 0)]))
+            extra.append(Patch(facecolor="none", hatch="//", edgecolor="0.15",
+                               label=d.uncertain_label))
     for axis, vals, setter, scale in ((ax.xaxis, xv, ax.set_xticks, "x"),
                                       (ax.yaxis, yv, ax.set_yticks, "y")):
         if vals.dtype.kind == "O":
@@ -282,6 +313,13 @@ def _line(ax, d: MapData) -> None:
     finite = np.isfinite(y)
     ax.plot(x[finite], y[finite], "o-", color="#0072B2", label="median over trials"
             if d.metric not in MAPS or d.lo is not None else d.metric)
+    if d.ci is not None:  # the map's confidence interval, where both ends are finite
+        ok = finite & np.isfinite(d.ci[0]) & np.isfinite(d.ci[1])
+        ax.errorbar(x[ok], y[ok], yerr=[y[ok] - d.ci[0][ok], d.ci[1][ok] - y[ok]], fmt="none",
+                    ecolor="#0072B2", capsize=3, lw=1, label="confidence interval")
+    if d.uncertain is not None and d.uncertain.any():
+        ax.plot(x[d.uncertain], y[d.uncertain], "o", mfc="white", mec="#D55E00", ms=8,
+                label=d.uncertain_label)
     if d.lo is not None:  # the band is drawn where both ends are finite
         ok = np.isfinite(d.lo) & np.isfinite(d.hi)
         ax.fill_between(x, np.where(ok, d.lo, np.nan), np.where(ok, d.hi, np.nan),

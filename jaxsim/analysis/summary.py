@@ -72,8 +72,9 @@ def info(path: Path) -> str:
             return "\n".join(lines + ["  " + x for x in _edge_lines(f)])
         axes = store.axis_values(f)
         done = f["done"][()]
+        upto = "up to " if f.attrs.get("adaptive") else ""
         lines.append(f"  study {f.attrs['study_name']!r}: {int(np.prod(done.shape))} cells × "
-                     f"{f.attrs['trials_per_cell']} trials, seed {f.attrs['seed']}")
+                     f"{upto}{f.attrs['trials_per_cell']} trials, seed {f.attrs['seed']}")
         if f.attrs.get("study_description"):
             lines.append(f"  {f.attrs['study_description']}")
         changed = [f"{k}={fmt_value(f.attrs[k])}" for k in P.SPECS
@@ -93,7 +94,48 @@ def info(path: Path) -> str:
         if n_done:
             sf = f["stable_fraction"][()][done.astype(bool)]
             lines.append(f"  stable fraction over done cells: {np.mean(sf):.3f}")
+        lines += ["  " + s for s in certainty(f)]
         return "\n".join(lines)
+
+
+def certainty(f) -> list[str]:
+    """How sure the maps of an open sweep file are: the widest stable-fraction interval over
+    the done cells, and where an adaptive study spent its trials."""
+    if "stable_fraction_lo" not in f:
+        return ["no confidence intervals (written by a jaxsim from before they were added)"]
+    done = f["done"][()].astype(bool)
+    axes = store.axis_values(f)
+    conf = float(f.attrs["confidence"])
+    cell_conf = float(f.attrs.get("cell_confidence", conf))
+    lines = []
+    adaptive = f.attrs.get("adaptive")
+    n = f["n_trials"][()] if adaptive else np.where(done, int(f.attrs["trials_per_cell"]), 0)
+    if adaptive:
+        rule = (f"half_width {f.attrs['adaptive_half_width']:g}" if adaptive == "half_width"
+                else f"decide {f.attrs['adaptive_decide']:g} ± "
+                f"{f.attrs['adaptive_indifference']:g}, alpha {f.attrs['adaptive_alpha']:g}, "
+                f"beta {f.attrs['adaptive_beta']:g}")
+        ran = n[n > 0]
+        lines.append(f"adaptive ({rule}; rounds of {f.attrs['adaptive_round']}, at most "
+                     f"{f.attrs['trials_per_cell']} per cell): {int(n.sum())} trials run, "
+                     + (f"{ran.min()}–{ran.max()} per cell" if ran.size else "none yet"))
+        if adaptive == "decide":
+            d = f["decision"][()][done]
+            lines.append(f"decisions: {int((d > 0).sum())} above, {int((d < 0).sum())} below, "
+                         f"{int((d == 0).sum())} undecided (of {int(done.sum())} done cells)")
+    if not done.any():
+        return lines
+    lo, hi = f["stable_fraction_lo"][()], f["stable_fraction_hi"][()]
+    width = np.where(done, hi - lo, -np.inf)
+    i = np.unravel_index(int(np.argmax(width)), width.shape) if width.ndim else ()
+    where = ", ".join(f"{a} = {v[k] if v.dtype.kind == 'O' else f'{v[k]:g}'}"
+                      for (a, v), k in zip(axes.items(), i))
+    joint = (f" (Bonferroni: each cell at {100 * cell_conf:.4g} %, so all hold together)"
+             if bool(f.attrs.get("bonferroni")) else "")
+    lines.append(f"widest {100 * conf:g} % interval{joint}: stable fraction "
+                 f"{f['stable_fraction'][()][i]:.3f} in [{lo[i]:.3f}, {hi[i]:.3f}]"
+                 + (f" at {where}" if where else "") + f" ({int(n[i])} trials)")
+    return lines
 
 
 def sweep_summary(out: Path) -> str:
@@ -103,8 +145,9 @@ def sweep_summary(out: Path) -> str:
         sf = f["stable_fraction"][()]
         done = f["done"][()].astype(bool)
         axes = store.axis_values(f)
+        sure = certainty(f)
     lines = [f"stable fraction overall: {np.nanmean(np.where(done, sf, np.nan)):.3f} "
-             f"({int(done.sum())} of {done.size} cells done)"]
+             f"({int(done.sum())} of {done.size} cells done)", *sure]
     if not axes:
         return "\n".join(lines)
     names = list(axes)

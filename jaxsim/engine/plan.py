@@ -1,7 +1,8 @@
 """A study's plan: its axes, the compiled configurations it needs, and its work in blocks.
 
 Every trial is identified by its global index g = cell · trials_per_cell + j, cells in C
-order over the grid. A block is a list of global indices; its batched :class:`Params` hold a
+order over the grid (in an adaptive study trials_per_cell is its max_trials_per_cell, so
+trial j of a cell has the same index, and noise, whatever round runs it). A block is a list of global indices; its batched :class:`Params` hold a
 scalar leaf for every fixed parameter and a [B] leaf for every axis.
 """
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from ..errors import JaxsimError
 from ..model import params as P
+from ..model.confidence import cell_confidence
 from ..model.loop import padded
 from .study import Study
 
@@ -43,10 +45,19 @@ class Plan:
         names = set(self.study.params) | set(self.axes)
         return names | {m for a in names for m in P.ALIASES.get(a, ())}
 
+    @property
+    def cell_confidence(self) -> float:
+        """The confidence of each cell's intervals (Bonferroni-corrected if asked)."""
+        s = self.study
+        return cell_confidence(s.confidence, s.n_cells, s.bonferroni)
+
     def fingerprint(self) -> str:
         """Identifies the study's numbers; a file resumes only under the same fingerprint."""
+        s = self.study
         doc = {"name": self.study.name, "seed": self.study.seed,
                "trials_per_cell": self.study.trials_per_cell,
+               "confidence": s.confidence, "bonferroni": s.bonferroni,
+               "adaptive": s.adaptive.as_dict() if s.adaptive else None,
                "base": {k: v for k, v in sorted(self.base.items()) if k not in self.axes},
                "axes": {k: [str(x) if isinstance(x, str) else float(x) for x in v]
                         for k, v in self.axes.items()}}
@@ -123,7 +134,12 @@ def study_attrs(pl: Plan) -> dict[str, Any]:
     attrs.update(study_name=s.name, study_description=s.description, study_text=s.text,
                  study_overrides=" ".join(f"{k}={v}" for k, v in s.overrides.items()),
                  seed=s.seed, trials_per_cell=s.trials_per_cell, axes=",".join(pl.axes),
-                 fingerprint=pl.fingerprint())
+                 fingerprint=pl.fingerprint(), confidence=s.confidence,
+                 bonferroni=s.bonferroni, cell_confidence=pl.cell_confidence)
+    if s.adaptive:  # `adaptive` names the rule; trials_per_cell is then the maximum
+        attrs.update({"adaptive": s.adaptive.rule,
+                      **{f"adaptive_{k}": v for k, v in s.adaptive.as_dict().items()
+                         if k != "rule"}})
     return attrs
 
 
@@ -152,6 +168,22 @@ def blocks(cells: np.ndarray, tpc: int, size: int) -> Iterator[np.ndarray]:
     for start in range(0, total, size):
         pos = np.arange(start, min(start + size, total))
         yield cells[pos // tpc] * tpc + pos % tpc
+
+
+def round_trials(cells: np.ndarray, n_run: np.ndarray, target: np.ndarray,
+                 tpc: int) -> np.ndarray:
+    """Global indices of the trials n_run[c] … target[c] − 1 of each cell c, cells in order:
+    one round of an adaptive study."""
+    counts = target[cells] - n_run[cells]
+    first = np.repeat(cells * tpc + n_run[cells], counts)
+    offset = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    return (first + offset).astype(np.int64)
+
+
+def chunks(trials: np.ndarray, size: int) -> Iterator[np.ndarray]:
+    """Trial indices in chunks of ``size``."""
+    for start in range(0, len(trials), size):
+        yield trials[start:start + size]
 
 
 def block_size(n_trials: int, n_devices: int, block: int | None = None) -> int:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import JaxsimError
 from ..model import params as P
-from ..model.maps import MAP_FIELDS, MAP_META
+from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, MAP_META
 from ..model.metrics import OUTCOME_FIELDS, OUTCOME_META
 from ..version import __version__
 
@@ -154,7 +154,8 @@ def _damage(f: h5py.File, kind: str) -> str | None:
             return f"no 1-D axis dataset {a!r}"
         shape.append(f[a].shape[0])
     trials = int(f.attrs["trials_per_cell"])
-    for name, shp in ([("done", tuple(shape))] + [(m, tuple(shape)) for m in MAP_FIELDS]
+    maps = list(MAP_FIELDS) + map_extras(f.attrs)
+    for name, shp in ([("done", tuple(shape))] + [(m, tuple(shape)) for m in maps]
                       + [(k, tuple(shape) + (trials,)) for k in OUTCOME_FIELDS]):
         if name not in f:
             return f"no dataset {name!r}"
@@ -171,6 +172,20 @@ def _damage(f: h5py.File, kind: str) -> str | None:
 # the file's structure: a sweep killed at any moment leaves a readable file.
 
 PER_TRIAL_BOOL = ("stable", "diverged")
+# An adaptive sweep's per-cell state: trials run (the first n_trials of the trial axis; the
+# rest stay NaN, and False for the booleans) and, for the decide rule, the SPRT's answer.
+ADAPTIVE_FIELDS = {"n_trials": np.int32, "decision": np.int8}
+
+
+def map_extras(attrs: Mapping[str, Any]) -> list[str]:
+    """The per-cell datasets a sweep file has beyond MAP_FIELDS and ``done``, from its
+    attributes: intervals when it has a ``confidence`` (files written before intervals have
+    none), ``n_trials`` (and ``decision``) when it is adaptive."""
+    extras = list(INTERVAL_FIELDS) if "confidence" in attrs else []
+    rule = attrs.get("adaptive")
+    if rule:
+        extras += ["n_trials"] + (["decision"] if rule == "decide" else [])
+    return extras
 
 
 def axis_names(f: h5py.File) -> list[str]:
@@ -222,6 +237,11 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
                  False if boolean else np.nan, dims)
         for name in MAP_FIELDS:
             make(name, shape, dtype, np.nan, dims[:-1])
+        for name in map_extras(attrs):
+            if name in ADAPTIVE_FIELDS:
+                make(name, shape, ADAPTIVE_FIELDS[name], 0, dims[:-1])
+            else:
+                make(name, shape, dtype, np.nan, dims[:-1])
         make("done", shape, np.bool_, False, dims[:-1])
         describe(f)
         write_attrs(f, provenance("sweep"))

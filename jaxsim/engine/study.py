@@ -9,6 +9,10 @@
     tau = { start = 0.02, stop = 0.3, num = 29 }     # optionally log = true
     L   = [2, 5, 8, 10, 12, 15, 20]
 
+Optionally ``confidence`` (of every interval, default 0.95), ``bonferroni`` (intervals that
+hold jointly over a map's cells) and an ``[adaptive]`` table (trials per cell until a rule is
+met, see :class:`Adaptive`).
+
 Loading checks everything that can be checked without running: unknown keys (with the closest
 known one), types, empty or non-finite axes, a parameter both fixed and swept, the ranges of
 every axis value and the relations between parameters.
@@ -39,12 +43,42 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..model import params as P
+from ..model.confidence import (cell_confidence, trials_for_half_width,
+                                trials_for_half_width_estimate)
+from ..model.maps import DEFAULT_CONFIDENCE
 from ..errors import JaxsimError
 from . import edge as E
 
-TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid", "edge")
+TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid", "edge",
+            "confidence", "bonferroni", "adaptive")
 RANGE_KEYS = ("start", "stop", "num", "log")
+ADAPTIVE_KEYS = ("half_width", "decide", "indifference", "alpha", "beta", "round",
+                 "max_trials_per_cell")
 MAX_AXIS = 100_000
+MAX_TRIALS_PER_CELL = 10**7
+
+
+@dataclass(frozen=True)
+class Adaptive:
+    """Trials per cell in rounds until a rule is met (the ``[adaptive]`` table).
+
+    ``rule`` "half_width": a cell closes when its stable-fraction interval lies within
+    ``half_width`` of the estimate on each side; "decide": Wald's SPRT of
+    P(stable) ≥ decide + indifference against ≤ decide − indifference, errors ``alpha`` and
+    ``beta``. Every open cell gets ``round`` more trials per round, at most
+    ``max_trials_per_cell`` in all."""
+
+    rule: str
+    round: int
+    max_trials_per_cell: int
+    half_width: float | None = None
+    decide: float | None = None
+    indifference: float | None = None
+    alpha: float | None = None
+    beta: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if v is not None}
 
 
 @dataclass(frozen=True)
@@ -59,6 +93,9 @@ class Study:
     source: str = "<study>"
     resolved: dict[str, Any] = field(default_factory=dict)  # defaults + params, checked
     overrides: dict[str, Any] = field(default_factory=dict)  # what --set replaced or added
+    confidence: float = DEFAULT_CONFIDENCE  # of every interval in the file
+    bonferroni: bool = False  # intervals hold jointly over each map's cells
+    adaptive: Adaptive | None = None  # trials_per_cell is then its max_trials_per_cell
     edge: E.EdgeSpec | None = None  # the [edge] table, if any (jaxsim edge)
 
     @property
@@ -114,7 +151,13 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     if not isinstance(description, str):
         raise JaxsimError(f"{source}: description must be a string, not {description!r}")
     seed = _integer(doc.get("seed", 0), "seed", source, 0, 2**32 - 1)
-    tpc = _integer(doc.get("trials_per_cell", 1), "trials_per_cell", source, 1, 10**7)
+    tpc = _integer(doc.get("trials_per_cell", 1), "trials_per_cell", source, 1,
+                   MAX_TRIALS_PER_CELL)
+    confidence = _fraction(doc.get("confidence", DEFAULT_CONFIDENCE), "confidence", source,
+                           0.0, 1.0)
+    bonferroni = doc.get("bonferroni", False)
+    if not isinstance(bonferroni, bool):
+        raise JaxsimError(f"{source}: bonferroni={bonferroni!r} must be true or false")
     fixed = doc.get("params", {})
     grid_doc = doc.get("grid", {})
     for key, table in (("params", fixed), ("grid", grid_doc)):
@@ -144,6 +187,12 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                 raise JaxsimError(f"{source}: axes {axis!r} and {other_axis!r} overlap "
                                   f"({axis} sets {', '.join(members)})")
     n_cells = math.prod(len(v) for v in grid.values())  # Python ints: no overflow
+    adaptive = None
+    if "adaptive" in doc:
+        explicit = doc["trials_per_cell"] if "trials_per_cell" in doc else None
+        adaptive = _adaptive(doc["adaptive"], explicit, source,
+                             cell_confidence(confidence, n_cells, bonferroni))
+        tpc = adaptive.max_trials_per_cell
     if n_cells * tpc > 2**32:
         raise JaxsimError(f"{source}: {n_cells} cells × {tpc} trials is more than 2^32 trials")
     resolved = P.resolve(fixed, where=f"{source}: [params]")
@@ -154,6 +203,9 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                 probe[member] = values.astype(float)
     P.check_relations(probe, f"{source}: [grid]")
     edge = None
+    if "edge" in doc and adaptive is not None:
+        raise JaxsimError(f"{source}: [edge] and [adaptive] together: an edge search places "
+                          f"its own probes; give one of them")
     if "edge" in doc:
         edge = _edge(doc["edge"], source, fixed, grid, tpc)
         for member in P.ALIASES.get(edge.along, (edge.along,)):
@@ -161,7 +213,8 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         P.check_relations(probe, f"{source}: [edge]")
     return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
                  description=description, text=text, source=source, resolved=resolved,
-                 overrides=dict(overrides or {}), edge=edge)
+                 overrides=dict(overrides or {}), edge=edge,
+                 confidence=confidence, bonferroni=bonferroni, adaptive=adaptive)
 
 
 def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, np.ndarray],
@@ -233,6 +286,70 @@ def _edge_number(value, key, where) -> float:
         raise JaxsimError(f"{where}: {key}={value!r} is not a number")
     if not math.isfinite(value):
         raise JaxsimError(f"{where}: {key}={value!r} is not finite")
+    return float(value)
+
+
+def _adaptive(table: Any, trials_per_cell: int | None, source: str,
+              confidence: float) -> Adaptive:
+    """The ``[adaptive]`` table, checked; ``trials_per_cell`` is the study's explicit value,
+    if any (it must then be the maximum); ``confidence`` the per-cell one."""
+    where = f"{source}: [adaptive]"
+    if not isinstance(table, dict):
+        raise JaxsimError(f"{source}: [adaptive] must be a table, not {table!r}")
+    for k in table:
+        if k not in ADAPTIVE_KEYS:
+            raise JaxsimError(f"{where}: unknown key {k!r}{_close(k, ADAPTIVE_KEYS)} "
+                              f"Allowed: {', '.join(ADAPTIVE_KEYS)}")
+    if ("half_width" in table) == ("decide" in table):
+        raise JaxsimError(f"{where}: give exactly one rule: half_width = H, or decide = P "
+                          f"with indifference (and optionally alpha, beta)")
+    rnd = _integer(table.get("round", 16), "[adaptive] round", source, 1, 10**7)
+    if "half_width" in table:
+        for k in ("indifference", "alpha", "beta"):
+            if k in table:
+                raise JaxsimError(f"{where}: {k} belongs to the decide rule, not to "
+                                  f"half_width")
+        h = _fraction(table["half_width"], "[adaptive] half_width", source, 0.0, 0.5)
+        rule = dict(rule="half_width", half_width=h)
+        if trials_for_half_width_estimate(confidence, h) > MAX_TRIALS_PER_CELL:
+            raise JaxsimError(f"{where}: half_width={h:g} would need about "
+                              f"{trials_for_half_width_estimate(confidence, h):.3g} trials "
+                              f"per cell, more than {MAX_TRIALS_PER_CELL:.0e}")
+    else:
+        d = _fraction(table["decide"], "[adaptive] decide", source, 0.0, 1.0)
+        if "indifference" not in table:
+            raise JaxsimError(f"{where}: decide needs an indifference (the half-width of the "
+                              f"band around decide = {d:g} where either answer is acceptable)")
+        ind = _fraction(table["indifference"], "[adaptive] indifference", source, 0.0, 1.0)
+        if not (0 < d - ind and d + ind < 1):
+            raise JaxsimError(f"{where}: decide ± indifference = [{d - ind:g}, {d + ind:g}] "
+                              f"must lie inside (0, 1)")
+        a = _fraction(table.get("alpha", 0.05), "[adaptive] alpha", source, 0.0, 0.5)
+        b = _fraction(table.get("beta", 0.05), "[adaptive] beta", source, 0.0, 0.5)
+        rule = dict(rule="decide", decide=d, indifference=ind, alpha=a, beta=b)
+    if "max_trials_per_cell" in table:
+        top = _integer(table["max_trials_per_cell"], "[adaptive] max_trials_per_cell", source,
+                       1, MAX_TRIALS_PER_CELL)
+        if trials_per_cell is not None and trials_per_cell != top:
+            raise JaxsimError(f"{source}: trials_per_cell={trials_per_cell} contradicts "
+                              f"[adaptive] max_trials_per_cell={top}; an adaptive study "
+                              f"gives only the maximum (drop trials_per_cell)")
+    elif trials_per_cell is not None:
+        top = trials_per_cell  # the explicit trials_per_cell is the maximum
+    elif rule["rule"] == "half_width":  # whole rounds that guarantee it whatever the outcome
+        top = trials_for_half_width(confidence, rule["half_width"], rnd)
+    else:
+        raise JaxsimError(f"{where}: decide needs max_trials_per_cell (the SPRT has no "
+                          f"bound of its own on the trials it may need)")
+    if top < rnd:
+        raise JaxsimError(f"{where}: max_trials_per_cell={top} must be at least round={rnd}")
+    return Adaptive(round=rnd, max_trials_per_cell=top, **rule)
+
+
+def _fraction(value, key, source, lo, hi) -> float:
+    """A number strictly inside (lo, hi)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo < value < hi:
+        raise JaxsimError(f"{source}: {key}={value!r} must be a number in ({lo:g}, {hi:g})")
     return float(value)
 
 

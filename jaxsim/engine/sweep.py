@@ -7,6 +7,11 @@ Data path: study → :mod:`plan` (resolved parameters, work list, blocks) → :m
 trial index) alone and every compiled block is a multiple of the lane width, so results do
 not depend on the block size, the number of devices, or on which blocks a resumed run
 recomputes.
+
+An adaptive study (``[adaptive]``) runs in rounds instead (:func:`rounds`): every open cell
+gets ``round`` more trials, then each cell's rule is checked and the cells that meet it close.
+Trial j of a cell keeps its global index g = cell · max_trials_per_cell + j, so which round
+runs it changes nothing.
 """
 
 from __future__ import annotations
@@ -17,11 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxsimError
-from ..model.maps import cell_maps
+from ..model import confidence as C
+from ..model.loop import LANES
+from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, cell_maps
 from ..model.metrics import OUTCOME_FIELDS
 from . import blocks as B
 from . import store
-from .plan import Plan, blocks, study_attrs, work
+from .plan import Plan, blocks, chunks, round_trials, study_attrs, work
 from .progress import Interrupt, Progress
 
 
@@ -35,6 +42,9 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
     s = pl.study
     tpc = s.trials_per_cell
     dtype = np.dtype(pl.base["dtype"])
+    if s.adaptive is not None and executor is not None:
+        raise JaxsimError(f"{s.source}: an [adaptive] study runs on the local devices only; "
+                          f"drop --dask")
     if not resume:
         store.create_sweep(out, pl.axes, tpc, dtype, study_attrs(pl))
     f = store.open_jaxsim(out, "sweep", mode="r+")
@@ -43,6 +53,8 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
             raise JaxsimError(f"{out}: made by another study or other parameters (study "
                               f"{f.attrs.get('study_name')!r}); refusing to resume it with "
                               f"{s.source}. Use --overwrite or another -o")
+        if s.adaptive is not None:
+            return rounds(f, pl, per_device, n_devices, progress, interrupt)
         done = f["done"][()].astype(bool)
         todo = work(pl, done)
         bar = Progress(int(sum(len(c) for _, c in todo)) * tpc, progress)
@@ -85,27 +97,147 @@ def write(f, pl: Plan, trials: np.ndarray, result) -> None:
     back from the file: the blocks of one cell must be written in order (the local loop and
     the Dask executor both keep that order)."""
     tpc = pl.study.trials_per_cell
-    n = len(trials)
-    outcome = {k: np.asarray(getattr(result, k))[:n] for k in OUTCOME_FIELDS}
-    cells, j = trials // tpc, trials % tpc
-    starts = np.flatnonzero(np.r_[True, cells[1:] != cells[:-1]])
-    ends = np.r_[starts[1:], n]
-    completed = []
-    for a, b in zip(starts, ends):
-        idx = np.unravel_index(cells[a], pl.shape) if pl.axes else ()
-        sl = tuple(int(i) for i in idx) + (slice(int(j[a]), int(j[b - 1]) + 1),)
-        for k in OUTCOME_FIELDS:
-            f[k][sl] = outcome[k][a:b]
-        if j[b - 1] == tpc - 1:
-            completed.append((idx, a, b, j[a] == 0))
+    outcome, segments = write_trials(f, pl, trials, result)
+    completed = [(idx, a, b, j0 == 0) for idx, a, b, j0, j1 in segments if j1 == tpc - 1]
     f.flush()
     for idx, a, b, whole in completed:
         key = tuple(int(i) for i in idx)
         cell = ({k: outcome[k][a:b] for k in ("stable", "diverged", "t_conv", "t_tau")} if whole
                 else {k: f[k][key] for k in ("stable", "diverged", "t_conv", "t_tau")})
-        for k, v in cell_maps(cell).items():
+        for k, v in cell_maps(cell, pl.cell_confidence).items():
             f[k][key] = v
     f.flush()
     for idx, *_ in completed:
         f["done"][tuple(int(i) for i in idx)] = True
+    f.flush()
+
+
+def write_trials(f, pl: Plan, trials: np.ndarray, result):
+    """Write a block's per-trial data (not flushed); returns its outcome as NumPy arrays and
+    its segments (cell index, first and end position in the block, first and last trial)."""
+    tpc = pl.study.trials_per_cell
+    n = len(trials)
+    outcome = {k: np.asarray(getattr(result, k))[:n] for k in OUTCOME_FIELDS}
+    cells, j = trials // tpc, trials % tpc
+    starts = np.flatnonzero(np.r_[True, cells[1:] != cells[:-1]])
+    ends = np.r_[starts[1:], n]
+    segments = []
+    for a, b in zip(starts, ends):
+        idx = np.unravel_index(cells[a], pl.shape) if pl.axes else ()
+        sl = tuple(int(i) for i in idx) + (slice(int(j[a]), int(j[b - 1]) + 1),)
+        for k in OUTCOME_FIELDS:
+            f[k][sl] = outcome[k][a:b]
+        segments.append((idx, a, b, j[a], j[b - 1]))
+    return outcome, segments
+
+
+# --- adaptive studies ---------------------------------------------------------------------
+
+def rounds(f, pl: Plan, per_device: int, n_devices: int, progress: bool,
+           interrupt: Interrupt | None = None) -> bool:
+    """Run an adaptive study in rounds into the open file ``f``; True when every cell closed.
+
+    A round writes its blocks' per-trial data, then ``n_trials``, then the cells' maps and
+    decisions, then ``done`` (a cell that met its rule or reached max_trials_per_cell), each
+    flushed before the next. The per-cell state therefore never claims unwritten trials; a run
+    killed mid-round resumes by running that round again (the same trials, the same keys), and
+    one killed between ``n_trials`` and ``done`` by settling its cells again from the file."""
+    ad = pl.study.adaptive
+    tpc = pl.study.trials_per_cell  # the study's max_trials_per_cell
+    n_run = f["n_trials"][()].reshape(-1).astype(np.int64)
+    done = f["done"][()].reshape(-1).astype(bool)
+    stale = np.flatnonzero(~done & (n_run > 0))
+    if stale.size:
+        settle(f, pl, stale, n_run)
+        done = f["done"][()].reshape(-1).astype(bool)
+    bar = Progress(int((tpc - n_run[~done]).sum()), progress)  # at most: cells close early
+    finished = True
+    while finished and not done.all():
+        target = np.where(done, n_run, np.minimum(n_run + ad.round, tpc))
+        for combo, cells in work(pl, done.reshape(pl.shape)):
+            trials = round_trials(cells, n_run, target, tpc)
+            size = round_block(len(trials), per_device, n_devices) * n_devices
+            finished = _stream(f, pl, combo, trials, size, n_devices, bar, interrupt)
+            if not finished:
+                break
+        else:
+            f.flush()
+            opened = np.flatnonzero(~done)
+            n_run = target
+            f["n_trials"][...] = n_run.reshape(pl.shape).astype(np.int32)
+            f.flush()
+            settle(f, pl, opened, n_run)
+            done = f["done"][()].reshape(-1).astype(bool)
+    bar.close()
+    complete = bool(done.all())
+    f.attrs["complete"] = complete
+    f.flush()
+    return complete
+
+
+def round_block(n_trials: int, per_device: int, n_devices: int) -> int:
+    """Trials per device per block for a round of ``n_trials``: ``per_device``, halved while
+    half still holds the round, so that the last rounds of a few open cells are not padded to
+    a full block (at most log2(per_device / LANES) extra compilations; results do not depend
+    on it)."""
+    per = per_device
+    while per % (2 * LANES) == 0 and (per // 2) * n_devices >= n_trials:
+        per //= 2
+    return per
+
+
+def _stream(f, pl: Plan, combo, trials: np.ndarray, size: int, n_devices: int, bar,
+            interrupt) -> bool:
+    """Run and write ``trials`` in blocks, dispatching the next block before writing the
+    previous one; False when interrupted (after the block in flight is written)."""
+    pending = None
+    for chunk in itertools.chain(chunks(trials, size), [None]):
+        nxt = None if chunk is None else (
+            chunk, B.dispatch(B.inputs(pl, combo, chunk, size), n_devices))
+        if pending is not None:
+            write_trials(f, pl, *pending)
+            bar.update(len(pending[0]))
+            if interrupt is not None and interrupt.requested:
+                if nxt is not None:
+                    write_trials(f, pl, *nxt)
+                    bar.update(len(nxt[0]))
+                f.flush()
+                return False
+        pending = nxt
+    return True
+
+
+def settle(f, pl: Plan, cells: np.ndarray, n_run: np.ndarray) -> None:
+    """Maps, intervals, decision and ``done`` of the flat ``cells`` from their first
+    ``n_run[c]`` trials in the file, written and flushed in that order."""
+    s = pl.study
+    ad = s.adaptive
+    tpc = s.trials_per_cell
+    confidence = pl.cell_confidence
+    names = MAP_FIELDS + INTERVAL_FIELDS
+    maps = {k: f[k][()].reshape(-1) for k in names}
+    done = f["done"][()].reshape(-1)
+    decision = f["decision"][()].reshape(-1) if ad.rule == "decide" else None
+    for m in np.unique(n_run[cells]):
+        sel = cells[n_run[cells] == m]
+        data = {k: f[k][(Ellipsis, slice(0, int(m)))].reshape(-1, int(m))[sel]
+                for k in ("stable", "diverged", "t_conv", "t_tau")}
+        for k, v in cell_maps(data, confidence).items():
+            maps[k][sel] = v
+        k_stable = data["stable"].sum(axis=-1)
+        if ad.rule == "half_width":
+            met = C.half_width_met(k_stable, m, confidence, ad.half_width)
+        else:  # Bonferroni spreads the error rates over the cells, as it does the intervals
+            split = s.n_cells if s.bonferroni else 1
+            decision[sel] = C.sprt(k_stable, m, ad.decide, ad.indifference, ad.alpha / split,
+                                   ad.beta / split)
+            met = decision[sel] != 0
+        done[sel] = met | (m >= tpc)
+    for k in names:
+        f[k][...] = maps[k].reshape(pl.shape)
+    f.flush()
+    if decision is not None:
+        f["decision"][...] = decision.reshape(pl.shape)
+        f.flush()
+    f["done"][...] = done.reshape(pl.shape)
     f.flush()

@@ -10,9 +10,17 @@ from typing import Mapping
 
 import numpy as np
 
+from .confidence import clopper_pearson, median_interval
+
 # Map datasets of a sweep file, over the grid's axes.
 MAP_FIELDS = ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90",
               "t_tau_median")
+# How sure each map is: the ends of its interval at the study's confidence (exact
+# Clopper–Pearson for the fractions, order statistics for the medians), over the grid's axes.
+INTERVAL_FIELDS = ("stable_fraction_lo", "stable_fraction_hi", "diverged_fraction_lo",
+                   "diverged_fraction_hi", "t_conv_median_lo", "t_conv_median_hi",
+                   "t_tau_median_lo", "t_tau_median_hi")
+DEFAULT_CONFIDENCE = 0.95
 
 # (units, long name) of each map, as the files label them
 MAP_META = {
@@ -22,7 +30,15 @@ MAP_META = {
     "t_conv_p90": ("s", "90th percentile of t_conv"),
     "t_tau_median": ("s", "median settling time of the delay estimate t_tau"),
     "done": ("1", "cell finished"),
+    "n_trials": ("1", "trials run in the cell (adaptive study; later trials not run)"),
+    "decision": ("1", "sequential test: +1 P(stable) above, -1 below, 0 undecided"),
 }
+for _name, _how in (("stable_fraction", "Clopper-Pearson"), ("diverged_fraction",
+                    "Clopper-Pearson"), ("t_conv_median", "order statistics"),
+                    ("t_tau_median", "order statistics")):
+    for _end, _which in (("lo", "lower"), ("hi", "upper")):
+        MAP_META[f"{_name}_{_end}"] = (MAP_META[_name][0], f"{_which} end of the confidence "
+                                       f"interval of {_name} ({_how})")
 
 
 def quantile(x: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
@@ -35,12 +51,22 @@ def quantile(x: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
         return np.nanquantile(x, q, axis=axis, method="inverted_cdf")
 
 
-def cell_maps(outcome: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The per-cell maps from per-trial outcomes with trials on the last axis."""
-    return {
+def cell_maps(outcome: Mapping[str, np.ndarray],
+              confidence: float = DEFAULT_CONFIDENCE) -> dict[str, np.ndarray]:
+    """The per-cell maps and their intervals from per-trial outcomes with trials on the last
+    axis (every trial run: cells of an adaptive sweep are passed their first n_trials)."""
+    maps = {
         "stable_fraction": np.mean(outcome["stable"], axis=-1),
         "diverged_fraction": np.mean(outcome["diverged"], axis=-1),
         "t_conv_median": quantile(outcome["t_conv"], 0.5),
         "t_conv_p90": quantile(outcome["t_conv"], 0.9),
         "t_tau_median": quantile(outcome["t_tau"], 0.5),
     }
+    for name in ("stable", "diverged"):
+        x = np.asarray(outcome[name])
+        lo, hi = clopper_pearson(np.sum(x, axis=-1), x.shape[-1], confidence)
+        maps[f"{name}_fraction_lo"], maps[f"{name}_fraction_hi"] = lo, hi
+    for name in ("t_conv", "t_tau"):
+        lo, hi = median_interval(outcome[name], confidence)
+        maps[f"{name}_median_lo"], maps[f"{name}_median_hi"] = lo, hi
+    return maps
