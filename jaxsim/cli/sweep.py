@@ -61,5 +61,7 @@ def _workers(s: study.Study, args) -> int:
     study worth their start (about 2 s: small studies run in this process)."""
     if args.workers is not None:
         return args.workers
+    if s.adaptive is not None:  # rounds run on the local devices (engine.sweep.rounds)
+        return 0
     steps = max(st.n_steps for st in configurations(s)[2].values())
     return workers.default_workers() if s.n_trials * steps >= workers.MIN_TRIAL_STEPS else 0

@@ -44,7 +44,7 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
     dtype = np.dtype(pl.base["dtype"])
     if s.adaptive is not None and executor is not None:
         raise JaxsimError(f"{s.source}: an [adaptive] study runs on the local devices only; "
-                          f"drop --dask")
+                          f"drop --dask / --workers")
     if not resume:
         store.create_sweep(out, pl.axes, tpc, dtype, study_attrs(pl))
     f = store.open_jaxsim(out, "sweep", mode="r+")

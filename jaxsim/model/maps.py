@@ -33,12 +33,13 @@ MAP_META = {
     "n_trials": ("1", "trials run in the cell (adaptive study; later trials not run)"),
     "decision": ("1", "sequential test: +1 P(stable) above, -1 below, 0 undecided"),
 }
-for _name, _how in (("stable_fraction", "Clopper-Pearson"), ("diverged_fraction",
-                    "Clopper-Pearson"), ("t_conv_median", "order statistics"),
-                    ("t_tau_median", "order statistics")):
-    for _end, _which in (("lo", "lower"), ("hi", "upper")):
-        MAP_META[f"{_name}_{_end}"] = (MAP_META[_name][0], f"{_which} end of the confidence "
-                                       f"interval of {_name} ({_how})")
+MAP_META.update({
+    f"{name}_{end}": (MAP_META[name][0], f"{which} end of the confidence interval of {name} "
+                                         f"({how})")
+    for name, how in (("stable_fraction", "Clopper-Pearson"),
+                      ("diverged_fraction", "Clopper-Pearson"),
+                      ("t_conv_median", "order statistics"), ("t_tau_median", "order statistics"))
+    for end, which in (("lo", "lower"), ("hi", "upper"))})
 
 
 def quantile(x: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
