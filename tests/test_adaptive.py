@@ -199,6 +199,12 @@ def test_fixed_sweep_files_carry_intervals_and_old_files_still_read(files, tmp_p
         del f.attrs["confidence"]
     assert "no confidence intervals" in summary.info(out)
     assert plots.load(out).uncertain is None
+    assert cli.main(["plot", str(out), "-o", str(tmp_path / "old.png")]) == 0
+    before = out.read_bytes()
+    assert run(p, "-o", out, "--resume") == 2  # refused in one line, the file untouched
+    err = capsys.readouterr().err
+    assert "from before confidence intervals" in err and len(err.strip().splitlines()) == 1
+    assert out.read_bytes() == before
 
 
 def test_bonferroni_widens_every_interval_to_hold_jointly(files, tmp_path):
@@ -304,7 +310,13 @@ def test_the_rule_enters_the_fingerprint(files):
     c = plan.plan(study.load(files(BASE.replace("seed = 7", "seed = 7\nconfidence = 0.9\n"
                                                 "trials_per_cell = 16"))))
     d = plan.plan(study.load(files(BASE.replace("seed = 7", "seed = 7\ntrials_per_cell = 16"))))
-    assert len({a.fingerprint(), b.fingerprint(), c.fingerprint(), d.fingerprint()}) == 4
+    e = plan.plan(study.load(files(BASE.replace("seed = 7", "seed = 7\nbonferroni = true\n"
+                                                "trials_per_cell = 16"))))
+    assert len({x.fingerprint() for x in (a, b, c, d, e)}) == 5
+    # the defaults leave a study's fingerprint as it was before intervals existed
+    explicit = plan.plan(study.load(files(BASE.replace(
+        "seed = 7", "seed = 7\nconfidence = 0.95\nbonferroni = false\ntrials_per_cell = 16"))))
+    assert explicit.fingerprint() == d.fingerprint()
 
 
 def test_dask_refuses_an_adaptive_study_before_writing(files, tmp_path):

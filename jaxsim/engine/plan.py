@@ -20,6 +20,7 @@ from ..errors import JaxsimError
 from ..model import params as P
 from ..model.confidence import cell_confidence
 from ..model.loop import padded
+from ..model.maps import DEFAULT_CONFIDENCE
 from .study import Study
 
 DEFAULT_BLOCK = 1024  # trials per device per block: the fastest on this machine (docs)
@@ -56,11 +57,17 @@ class Plan:
         s = self.study
         doc = {"name": self.study.name, "seed": self.study.seed,
                "trials_per_cell": self.study.trials_per_cell,
-               "confidence": s.confidence, "bonferroni": s.bonferroni,
-               "adaptive": s.adaptive.as_dict() if s.adaptive else None,
                "base": {k: v for k, v in sorted(self.base.items()) if k not in self.axes},
                "axes": {k: [str(x) if isinstance(x, str) else float(x) for x in v]
                         for k, v in self.axes.items()}}
+        # the interval settings enter only where they differ from the defaults, so that a
+        # study's fingerprint is the one it had before intervals existed
+        if s.confidence != DEFAULT_CONFIDENCE:
+            doc["confidence"] = s.confidence
+        if s.bonferroni:
+            doc["bonferroni"] = True
+        if s.adaptive is not None:
+            doc["adaptive"] = s.adaptive.as_dict()
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 

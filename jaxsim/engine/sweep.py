@@ -53,6 +53,9 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
             raise JaxsimError(f"{out}: made by another study or other parameters (study "
                               f"{f.attrs.get('study_name')!r}); refusing to resume it with "
                               f"{s.source}. Use --overwrite or another -o")
+        if "confidence" not in f.attrs:
+            raise JaxsimError(f"{out}: written by a jaxsim from before confidence intervals; "
+                              f"it cannot be resumed. Use --overwrite or another -o")
         if s.adaptive is not None:
             return rounds(f, pl, per_device, n_devices, progress, interrupt)
         done = f["done"][()].astype(bool)
