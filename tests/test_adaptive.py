@@ -325,3 +325,40 @@ def test_dask_refuses_an_adaptive_study_before_writing(files, tmp_path):
     with pytest.raises(Exception, match="local devices only"):
         sweep.execute(pl, out, False, 16, 1, False, None, executor=object())
     assert not out.exists()
+
+
+EDGE = """name = "edge_ci"
+seed = 3
+trials_per_cell = 8
+[params]
+duration = 1.0
+tau_known = 1
+tau_max = 0.3
+[grid]
+tau = [0.1, 0.2]
+[edge]
+along = "L"
+lo = 2.0
+hi = 30.0
+probes = 3
+rtol = 0.2
+"""
+
+
+def test_edge_files_carry_each_probes_intervals(files, tmp_path):
+    out = tmp_path / "e.h5"
+    assert cli.main(["edge", str(files(EDGE, "edge")), "-o", str(out), "--quiet"]) == 0
+    with h5py.File(out) as f:
+        n, k = f["probe_trials"][()], f["probe_successes"][()]
+        lo, hi = f["stable_fraction_lo"][()], f["stable_fraction_hi"][()]
+        ran = n > 0
+        assert ran.any() and (n[ran] == 8).all()
+        # the criterion is "stable": the probe's successes are its stable trials
+        want_lo, want_hi = C.clopper_pearson(k[ran], n[ran], 0.95)
+        np.testing.assert_allclose(lo[ran], want_lo, rtol=1e-12)
+        np.testing.assert_allclose(hi[ran], want_hi, rtol=1e-12)
+        assert np.isnan(lo[~ran]).all()
+        for name in INTERVAL_FIELDS:
+            assert f[name].shape == n.shape, name
+        assert (f["t_conv_median_lo"][()][ran] <= f["t_conv_median_hi"][()][ran]).all()
+    store.open_jaxsim(out, "edge").close()  # and the damage check knows them

@@ -277,8 +277,9 @@ def _edge_damage(f: h5py.File) -> str | None:
         if a not in f or f[a].ndim != 1:
             return f"no 1-D axis dataset {a!r}"
     probe_shape = tuple(shape) + (f["round"].shape[0], f["probe"].shape[0])
+    intervals = list(INTERVAL_FIELDS) if "confidence" in f.attrs else []  # (older: none)
     for name, shp in ([(k, tuple(shape)) for k in EDGE_MAPS + EDGE_FLAGS + EDGE_COUNTS]
-                      + [(k, probe_shape) for k in PROBE_FIELDS]
+                      + [(k, probe_shape) for k in PROBE_FIELDS + tuple(intervals)]
                       + [("round_done", (f["round"].shape[0],))]):
         if name not in f:
             return f"no dataset {name!r}"
@@ -333,6 +334,9 @@ def create_edge(path: Path, axes: Mapping[str, np.ndarray], rounds: int, probes:
         make("probe_fraction", probe_dims, np.float64, np.nan)
         make("probe_trials", probe_dims, np.int64, 0)
         make("probe_successes", probe_dims, np.int64, 0)
+        if "confidence" in attrs:  # each probe's intervals, as a sweep file's cells have
+            for name in INTERVAL_FIELDS:
+                make(name, probe_dims, np.float64, np.nan)
         make("round_done", ("round",), np.bool_, False)
         describe(f)
         along = meta(str(attrs.get("edge_along", "")))

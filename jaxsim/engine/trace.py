@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import JaxsimError
+from ..model.maps import INTERVAL_FIELDS, cell_maps
 from . import blocks as B
 from . import edge as E
 from . import store
@@ -161,6 +162,8 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
                                                   for k in res._fields})
                 np.add.at(succ, (cc, pp), ok.astype(np.int64))
                 np.add.at(count, (cc, pp), 1)
+            if "stable_fraction_lo" in f:
+                _write_intervals(f, ep, r, where, results)
             vals = E.probe_values(b, r, spec)
             succ, count = succ.reshape(shape + (-1,)), count.reshape(shape + (-1,))
             opened = b.open
@@ -185,6 +188,24 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
         f.attrs["complete"] = True
         f.flush()
         return True
+
+
+def _write_intervals(f, ep: EdgePlan, r: int, where, results) -> None:
+    """Each probe's intervals of round ``r`` (the maps' intervals of a sweep file, over the
+    probe's trials; written, not flushed, with the round's other probe data)."""
+    probes = ep.spec.probes
+    key = np.concatenate([cc * probes + pp for cc, pp in where])
+    order = np.argsort(key, kind="stable")
+    groups, n = np.unique(key[order], return_counts=True)
+    if not len(groups) or not (n == n[0]).all():  # every probe of a round has tpc trials
+        return
+    data = {k: np.concatenate([np.asarray(getattr(res, k)) for res in results])[order]
+            .reshape(len(groups), n[0]) for k in ("stable", "diverged", "t_conv", "t_tau")}
+    maps = cell_maps(data, ep.plan.cell_confidence)
+    for name in INTERVAL_FIELDS:
+        full = f[name][(Ellipsis, r, slice(None))].reshape(-1)
+        full[groups] = maps[name]
+        f[name][(Ellipsis, r, slice(None))] = full.reshape(ep.shape + (probes,))
 
 
 def _write_brackets(f, b: E.Brackets, spec: E.EdgeSpec, trials, used) -> None:
