@@ -15,7 +15,7 @@ from typing import Sequence
 
 from ..engine.devices import configure_cpu_devices
 from ..errors import JaxsimError
-from ..model.maps import MAP_FIELDS
+from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS
 from ..model.metrics import OUTCOME_FIELDS
 from ..version import __version__
 from .args import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, key_value, nonnegative_int, parse_sets,
@@ -101,9 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=None,
                    help="figure file (default: beside the input, FILE.png or FILE_METRIC.png)")
     p.add_argument("--metric", default="stable_fraction",
-                   help="what to draw: a map (" + ", ".join(MAP_FIELDS) + ") or a per-trial "
-                   "outcome, drawn as its median over trials (" + ", ".join(OUTCOME_FIELDS)
-                   + "); default stable_fraction")
+                   help="what to draw: a map (" + ", ".join(MAP_FIELDS) + "), an end of its "
+                   "confidence interval (" + ", ".join(INTERVAL_FIELDS) + "), n_trials (adaptive "
+                   "studies), or a per-trial outcome, drawn as its median over trials ("
+                   + ", ".join(OUTCOME_FIELDS) + "); default stable_fraction")
     p.add_argument("--select", action="append", type=key_value, default=[], metavar="AXIS=VALUE",
                    help="fix an axis at one of its values (repeatable), to draw the others")
 

@@ -46,6 +46,8 @@ OUTCOME_META = {
     "final_tau_hat": ("s", "final delay estimate"),
     "peak_v": ("m/s", "peak |v|"),
     "peak_w": ("rad/s", "peak |w|"),
+    "growth_rate": ("1/s", "exponential rate of the estimation error ‖q̂ − q‖ (+inf diverged, "
+                    "−inf decayed below rounding)"),
 }
 
 
