@@ -15,8 +15,20 @@ line does), call :func:`configure_cpu_devices` before JAX's first computation.
 
 from .engine.devices import configure_cpu_devices
 from .errors import JaxsimError
-from .model.params import Params, Static, resolve
 from .version import __version__
+
+# Params, Static and resolve load on first use (PEP 562): `import jaxsim` then costs only the
+# standard library, so the command line has its signal handling in place before NumPy and
+# JAX are imported.
+_LAZY = {"Params", "Static", "resolve"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        from .model import params
+
+        return getattr(params, name)
+    raise AttributeError(f"module 'jaxsim' has no attribute {name!r}")
 
 __all__ = ["JaxsimError", "Params", "Static", "configure_cpu_devices", "resolve",
            "__version__"]

@@ -6,3 +6,8 @@ class JaxsimError(ValueError):
 
     The message names the file or key, the value, and what is allowed.
     """
+
+
+class ResourceFailure(JaxsimError):
+    """The system refused a write (disk full, file-size limit, quota, I/O error): one line, and
+    the CLI exits with status 1. A sweep's file keeps every finished cell for ``--resume``."""

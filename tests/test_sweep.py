@@ -177,10 +177,14 @@ def test_resume_refuses_a_file_of_another_study(study_file, tmp_path, capsys):
     assert run(study_file, "-o", out, "--resume", "--set", "G=0.02") == 2  # other parameters
 
 
-def test_overwrite_replaces(study_file, tmp_path):
+def test_overwrite_replaces_a_sweep_file_only(study_file, tmp_path):
     out = tmp_path / "x.h5"
-    out.write_bytes(b"old")
-    assert run(study_file, "-o", out, "--overwrite") == 0
+    out.write_bytes(b"old")  # not a jaxsim sweep file: --overwrite refuses to replace it
+    assert run(study_file, "-o", out, "--overwrite") == 2
+    assert out.read_bytes() == b"old"
+    out.unlink()
+    assert run(study_file, "-o", out, "--set", "G=0.02") == 0
+    assert run(study_file, "-o", out, "--overwrite") == 0  # a sweep file is replaced
     assert datasets(out)["done"].all()
 
 

@@ -1,27 +1,32 @@
 """The command line: ``jaxsim simulate | reproduce | sweep | edge | info | plot | bench | params``.
 
-Bad input exits with status 2 and one line on stderr; nothing else here raises to the user.
-The commands' modules are imported only after :func:`main` has configured the XLA CPU
-devices, because JAX reads that configuration once, when it starts.
+Every error path prints one line on stderr and exits with a documented status (see
+``docs/failures.md``): 2 bad input, 1 the system refused a write, 130 SIGINT, 143 SIGTERM,
+141 stdout closed by its reader. :func:`run` is the program (``jaxsim``, ``python -m jaxsim``):
+it installs the signal handling of :mod:`guard` before anything heavy is imported and ends
+the process itself; :func:`main` is the same commands in-process, for library code and tests.
+The commands' modules are imported only after the XLA CPU devices are configured, because
+JAX reads that configuration once, when it starts.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import sys
+import os
 from pathlib import Path
 from typing import Sequence
 
+from ..engine import outputs
 from ..engine.devices import configure_cpu_devices
-from ..errors import JaxsimError
-from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS
-from ..model.metrics import OUTCOME_FIELDS
+from ..errors import JaxsimError, ResourceFailure
 from ..version import __version__
-from .args import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, key_value, nonnegative_int, parse_sets,
-                   positive_int)
+from . import guard
+from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED,
+                   EXIT_TERMINATED, key_value, nonnegative_int, parse_sets, positive_int)
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "build_parser", "main", "parse_sets"]
+__all__ = ["EXIT_BAD_INPUT", "EXIT_BROKEN_PIPE", "EXIT_FAILED", "EXIT_INTERRUPTED",
+           "EXIT_TERMINATED", "build_parser", "main", "parse_sets", "run"]
 
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
@@ -30,8 +35,23 @@ COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_repro
             "bench": ("..bench.throughput", "main"), "params": ("files", "cmd_params")}
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (``jaxsim sweep: error: ...``), status 2."""
+
+    def error(self, message: str):
+        guard.say(f"{self.prog}: error: {message}")
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+# commands that start JAX (their start-up failures become one line before any work)
+USES_JAX = {"simulate", "reproduce", "sweep", "edge", "bench"}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="jaxsim", description=__doc__.splitlines()[0])
+    from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS  # here, not at the top: importing the command line
+    from ..model.metrics import OUTCOME_FIELDS  # stays cheap until the signals are taken
+
+    ap = _Parser(prog="jaxsim", description=__doc__.splitlines()[0])
     ap.add_argument("-V", "--version", action="version", version=f"jaxsim {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     setter = dict(action="append", type=key_value, default=[], metavar="KEY=VALUE",
@@ -44,11 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output file (default: results/simulate.h5)")
     s.add_argument("--every", type=positive_int, default=None,
                    help="record every N steps (default: every 10 ms)")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing run file")
 
     r = sub.add_parser("reproduce", help="the paper's scenario: data, figures, outcomes")
     r.add_argument("-o", "--output", type=Path, default=Path("results/paper"),
                    help="output directory (default: results/paper)")
     r.add_argument("--set", **setter)
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the existing paper.h5 and figures")
 
     w = sub.add_parser("sweep", help="run a study: many trials across a grid, maps to HDF5")
     w.add_argument("study", type=Path, help="study file (TOML)")
@@ -107,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
                    + ", ".join(OUTCOME_FIELDS) + "); default stable_fraction")
     p.add_argument("--select", action="append", type=key_value, default=[], metavar="AXIS=VALUE",
                    help="fix an axis at one of its values (repeatable), to draw the others")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing figure")
 
     b = sub.add_parser("bench", help="throughput against NumPy and Numba baselines")
     b.add_argument("--trials", type=positive_int, default=4096, help="trials (default 4096)")
@@ -126,16 +150,49 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    configure_cpu_devices()  # one XLA CPU device per core, before JAX starts
-    module, name = COMMANDS[args.command]
+    """Run one command in this process; returns its exit status."""
     try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help, --version, or a usage error (already one line)
+        return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
+    guard.name(args.command)
+    try:
+        configure_cpu_devices()  # one XLA CPU device per core, before JAX starts
+        if args.command in USES_JAX:
+            from ..engine.devices import start
+
+            start()
+        module, name = COMMANDS[args.command]
         command = getattr(importlib.import_module(f".{module}" if not module.startswith(".")
                                                   else module, __name__), name)
         return int(command(args) or 0)
+    except ResourceFailure as e:
+        guard.say(f"jaxsim {args.command}: error: {e}")
+        return EXIT_FAILED
     except JaxsimError as e:
-        print(f"jaxsim {args.command}: error: {e}", file=sys.stderr)
+        guard.say(f"jaxsim {args.command}: error: {e}")
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print(f"jaxsim {args.command}: interrupted", file=sys.stderr)
+        guard.say(f"jaxsim {args.command}: interrupted")
         return EXIT_INTERRUPTED
+
+
+def run() -> None:
+    """The program: ``jaxsim ARGS`` / ``python -m jaxsim ARGS``. Never returns.
+
+    Output into a closed pipe ends quietly (status 141); anything unforeseen still ends in
+    one line (status 1; ``JAXSIM_DEBUG=1`` shows the traceback instead)."""
+    guard.install()
+    guard.on_exit(outputs.release_all)  # a signal's stop removes temporaries, frees locks
+    try:
+        code = main()
+    except BrokenPipeError:
+        guard.quiet_stdout()
+        code = EXIT_BROKEN_PIPE
+    except Exception as e:
+        if os.environ.get("JAXSIM_DEBUG"):
+            raise
+        guard.say(f"jaxsim: error: unexpected {type(e).__name__}: {e} (JAXSIM_DEBUG=1 shows "
+                  f"where; please report it)".replace("\n", " "))
+        code = EXIT_FAILED
+    guard.finish(code)

@@ -1,14 +1,18 @@
-"""What every command shares: exit statuses and the parsing of ``--set KEY=VALUE``."""
+"""What every command shares: exit statuses and the parsing of ``--set KEY=VALUE``.
+
+Importing this module is cheap (the standard library only): the command line installs its
+signal handlers before anything heavy is imported."""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any, Sequence
 
-from ..model import params
-
+EXIT_FAILED = 1  # the system refused: disk full, file-size limit, quota, I/O error
 EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
+EXIT_INTERRUPTED = 130  # SIGINT (Ctrl-C): 128 + 2
+EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`): 128 + SIGPIPE, like `cat`
+EXIT_TERMINATED = 143  # SIGTERM (kill, systemd, SLURM): 128 + 15
 
 
 def key_value(text: str) -> tuple[str, str]:
@@ -20,6 +24,8 @@ def key_value(text: str) -> tuple[str, str]:
 
 def parse_sets(pairs: Sequence[tuple[str, str]]) -> dict[str, Any]:
     """``--set`` pairs as typed parameter values (range checks come with the study)."""
+    from ..model import params
+
     return {key: params.parse_value(key, text, where="--set") for key, text in pairs}
 
 

@@ -1,19 +1,67 @@
 """``jaxsim info``, ``jaxsim plot`` and ``jaxsim params``: reading result files and the
-parameter namespace."""
+parameter namespace.
+
+Readers never lock: a file that a sweep is writing is read as it stands (its ``done`` flags are
+written last) and said to be in progress. A damaged file is one line (status 2)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ..analysis import plots, summary
+from ..engine import outputs, store
+from ..errors import JaxsimError
 from ..model import params
+from . import guard
+
+
+def _in_progress(path: Path) -> None:
+    pid = outputs.writer(path)
+    if pid is not None:
+        guard.say(f"note: {path} is in progress: a sweep (pid {pid or '?'}) is writing it; "
+                  f"this shows what it holds now")
 
 
 def cmd_info(args) -> int:
-    print(summary.info(args.file))
+    with store.reading(args.file):
+        text = summary.info(args.file)
+    _in_progress(args.file)
+    print(text)
     return 0
 
 
+def figure_format(path: Path) -> str:
+    """The figure format named by ``path``'s extension, or a one-line refusal listing the
+    formats matplotlib can write."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    supported = FigureCanvasAgg(Figure()).get_supported_filetypes()
+    fmt = Path(path).suffix[1:].lower()
+    if fmt not in supported:
+        what = f"format {fmt!r}" if fmt else "no extension"
+        raise JaxsimError(f"{path}: {what}; give a figure file ending in one of: "
+                          f"{', '.join('.' + k for k in sorted(supported))}")
+    return fmt
+
+
 def cmd_plot(args) -> int:
-    out = plots.main(args.file, args.output, args.metric, dict(args.select))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(args.output) if args.output else plots.default_output(args.file, args.metric)
+    fmt = figure_format(out)
+    with store.reading(args.file):
+        data = plots.load(args.file, args.metric, dict(args.select))
+        fig = plots.figure(data)
+    try:
+        outputs.check_output(out, fmt, args.overwrite)
+        outputs.atomic_write(out, lambda tmp: fig.savefig(tmp, format=fmt, dpi=110))
+    finally:
+        plt.close(fig)
+    _in_progress(args.file)
     print(f"wrote {out}")
     return 0
 

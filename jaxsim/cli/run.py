@@ -7,7 +7,8 @@ from pathlib import Path
 from typing import Any
 
 from ..analysis import paper, summary
-from ..engine import record, store, study
+from ..engine import outputs, record, store, study
+from ..errors import JaxsimError
 from ..model import params
 from .args import parse_sets
 
@@ -22,9 +23,16 @@ def cmd_simulate(args) -> int:
                   file=sys.stderr)
     given.update(parse_sets(args.set))
     resolved = params.resolve(given)
+    n_steps = params.static_for(resolved).n_steps
+    if args.every is not None and args.every > n_steps:
+        raise JaxsimError(f"--every {args.every}: more than the run's {n_steps} steps; choose "
+                          f"1 to {n_steps}")
     every = args.every or max(1, round(0.01 / resolved["dt"]))
-    outcome, series = record.simulate(resolved, every)
-    store.write_run(args.output, series, resolved, outcome, every)
+    outputs.check_output(args.output, "run", args.overwrite)
+    with outputs.WriterLock(args.output):
+        outputs.check_output(args.output, "run", args.overwrite)  # as it is now, locked
+        outcome, series = record.simulate(resolved, every)
+        store.write_run(args.output, series, resolved, outcome, every)
     print(summary.outcome_table(outcome))
     print(f"wrote {args.output}")
     return 0
@@ -38,16 +46,25 @@ def cmd_reproduce(args) -> int:
 
     resolved = params.resolve(parse_sets(args.set))
     every = max(1, round(0.002 / resolved["dt"]))  # 2 ms: fine enough for the 1 s zoom
-    outcome, series = record.simulate(resolved, every)
     out_dir = Path(args.output)
-    store.write_run(out_dir / "paper.h5", series, resolved, outcome, every)
-    written = [out_dir / "paper.h5"]
-    for name, draw in paper.FIGURES.items():
-        fig = draw(series, resolved)
-        path = out_dir / f"{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise JaxsimError(f"{out_dir}: is not a directory; -o names the directory of "
+                          f"paper.h5 and the figures")
+    data = out_dir / "paper.h5"
+    figures = {out_dir / f"{name}.png": draw for name, draw in paper.FIGURES.items()}
+    for path, kind in [(data, "run")] + [(p, "png") for p in figures]:
+        outputs.check_output(path, kind, args.overwrite)  # all refused before any work
+    with outputs.WriterLock(data):
+        outcome, series = record.simulate(resolved, every)
+        store.write_run(data, series, resolved, outcome, every)
+        written = [data]
+        for path, draw in figures.items():
+            fig = draw(series, resolved)
+            try:
+                outputs.atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+            finally:
+                plt.close(fig)
+            written.append(path)
     print(paper.report(outcome, resolved))
     for p in written:
         print(f"wrote {p}")

@@ -33,10 +33,33 @@ def configure_cpu_devices(n: int | None = None) -> None:
     environment; has no effect once JAX's backend is initialised."""
     flags = os.environ.get("XLA_FLAGS", "")
     if _FLAG in flags and n is None:
+        asked = re.findall(_FLAG + r"=(\S*)", flags)
+        bad = [a for a in asked if not (a.isdigit() and int(a) >= 1)]
+        if bad or not asked:
+            raise JaxsimError(f"XLA_FLAGS asks for {_FLAG}={bad[0] if bad else ''}: the count "
+                              f"of host devices must be a whole number ≥ 1; fix XLA_FLAGS or "
+                              f"unset it (jaxsim then uses one device per core)")
         return
     n = usable_cores() if n is None else max(int(n), 1)
     flags = re.sub(_FLAG + r"=\d+", "", flags).strip()
     os.environ["XLA_FLAGS"] = f"{flags} {_FLAG}={n}".strip()
+
+
+def start() -> None:
+    """Start JAX's backend now, so that an environment it cannot start in (``JAX_PLATFORMS``
+    naming a platform this machine lacks, an XLA flag it refuses) is one line before any
+    work, naming what the environment asked for."""
+    env = {k: os.environ[k] for k in ("JAX_PLATFORMS", "JAX_PLATFORM_NAME", "XLA_FLAGS")
+           if os.environ.get(k)}
+    asked = ", ".join(f"{k}={v!r}" for k, v in env.items()) or "the default platform"
+    try:
+        import jax
+
+        jax.devices()
+    except Exception as e:  # RuntimeError, or an AssertionError from a failed plugin
+        why = " ".join(str(e).split()) or "no platform it was asked for could start here"
+        raise JaxsimError(f"JAX cannot start with {asked}: {why[:300]}; unset or fix these "
+                          f"(JAX_PLATFORMS=cpu always works)") from None
 
 
 def x64():

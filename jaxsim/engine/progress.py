@@ -1,5 +1,5 @@
-"""What a long run shows and hears: a progress bar on stderr, and Ctrl-C as a request to stop
-after the block in flight."""
+"""What a long run shows and hears: a progress bar on stderr, and Ctrl-C (SIGINT) or SIGTERM
+as a request to stop after the block in flight."""
 
 from __future__ import annotations
 
@@ -10,22 +10,35 @@ import time
 
 
 class Interrupt:
-    """Ctrl-C sets a flag; the sweep stops after the block in flight."""
+    """A request to stop after the block in flight, and the signal that made it.
+
+    :meth:`request` is what a signal calls (the command line's signal handling calls it from
+    its own thread). Used as a context manager in-process, it takes SIGINT and SIGTERM itself:
+    the first sets the flag, a second raises KeyboardInterrupt (stop now; the file stays
+    valid)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.requested = False
+        self.signum: int | None = None
 
-    def __enter__(self):
-        self._old = signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, *_):
-        if self.requested:  # a second Ctrl-C: stop now (the file stays valid)
-            raise KeyboardInterrupt
+    def request(self, signum: int = signal.SIGINT) -> None:
+        self.signum = self.signum or signum
         self.requested = True
 
+    def __enter__(self):
+        self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def _handle(self, signum, _frame):
+        if self.requested:  # a second signal: stop now (the file stays valid)
+            raise KeyboardInterrupt
+        self.request(signum)
+
     def __exit__(self, *exc):
-        signal.signal(signal.SIGINT, self._old)
+        for s, old in self._old.items():
+            signal.signal(s, old)
 
 
 class Progress:

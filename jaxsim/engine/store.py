@@ -8,6 +8,7 @@ which jaxsim recognises its own files. No creation time: the same run gives the 
 from __future__ import annotations
 
 import os
+import stat
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Mapping
@@ -20,6 +21,7 @@ from ..model import params as P
 from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, MAP_META
 from ..model.metrics import OUTCOME_FIELDS, OUTCOME_META
 from ..version import __version__
+from . import outputs
 
 
 def provenance(kind: str) -> dict[str, Any]:
@@ -73,27 +75,20 @@ def write_attrs(obj, values: Mapping[str, Any]) -> None:
 
 @contextmanager
 def atomic_create(path: Path) -> Iterator[h5py.File]:
-    """Write a new HDF5 file under a temporary name and move it into place only when
-    complete, so that no half-written file is ever left at ``path``."""
+    """Write a new HDF5 file under a hidden temporary name and move it into place only when
+    complete, so that no half-written file is ever left at ``path``. The caller has applied
+    the output rule (:func:`jaxsim.engine.outputs.check_output`)."""
     path = Path(path)
+    outputs.check_name(path)
     if path.is_dir():
         raise JaxsimError(f"{path}: is a directory; give a file name")
-    tmp = path.with_name(path.name + ".part")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        f = h5py.File(tmp, "w")
-    except OSError as e:
-        raise JaxsimError(f"{path}: cannot write here ({e.strerror or e})") from None
-    try:
-        with f:
+    with outputs.temporary(path) as tmp:
+        with outputs.refusals(path):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            f = h5py.File(tmp, "w")
+        with outputs.refusals(path), f:
             yield f
-        try:
-            os.replace(tmp, path)
-        except OSError as e:
-            raise JaxsimError(f"{path}: cannot write here ({e.strerror or e})") from None
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        outputs.place(tmp, path)
 
 
 def write_run(path: Path, series: Mapping[str, np.ndarray], resolved: Mapping[str, Any],
@@ -114,53 +109,219 @@ def write_run(path: Path, series: Mapping[str, np.ndarray], resolved: Mapping[st
 
 
 def open_jaxsim(path: Path, kind: str | None = None, mode: str = "r") -> h5py.File:
-    """Open a file that jaxsim wrote, or raise a one-line JaxsimError saying why not."""
+    """Open a file that jaxsim wrote, or raise a one-line JaxsimError saying why not.
+
+    Read-only opens take no HDF5 file lock, so a file that a sweep is writing can be read (its
+    ``done`` flags are written last); everything a reader reads is checked first
+    (:func:`_damage`): structure, shapes, dtypes, attribute types, and that every cell marked
+    done holds data. Any other failure of HDF5 on a damaged file is the same one line."""
     path = Path(path)
-    if not path.exists():
-        raise JaxsimError(f"{path}: no such file")
-    if not h5py.is_hdf5(path):
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise JaxsimError(f"{path}: no such file") from None
+    except OSError as e:
+        raise outputs.os_error(path, e, "cannot read it") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise JaxsimError(f"{path}: is a directory, not an HDF5 file")
+    if not stat.S_ISREG(st.st_mode):
+        raise JaxsimError(f"{path}: is not a regular file (a FIFO, device or socket)")
+    if not os.access(path, os.R_OK):
+        raise JaxsimError(f"{path}: cannot read it (permission denied)")
+    try:
+        with open(path, "rb") as fh:
+            magic = fh.read(8)
+    except OSError as e:
+        raise outputs.os_error(path, e, "cannot read it") from None
+    if magic != b"\x89HDF\r\n\x1a\n" and not h5py.is_hdf5(path):
         raise JaxsimError(f"{path}: not an HDF5 file")
     try:
-        f = h5py.File(path, mode)
+        f = h5py.File(path, mode, locking=False) if mode == "r" else h5py.File(path, mode)
     except OSError as e:
-        raise JaxsimError(f"{path}: cannot open the HDF5 file ({e})") from None
-    found = f.attrs.get("jaxsim_kind")
-    if found is None or (kind is not None and found != kind):
+        raise JaxsimError(f"{path}: cannot open the HDF5 file "
+                          f"({' '.join(str(e).split())[:200]})") from None
+    except Exception as e:
+        raise JaxsimError(f"{path}: damaged HDF5 file ({type(e).__name__}: "
+                          f"{' '.join(str(e).split())[:200]})") from None
+    try:
+        try:
+            odd = _odd_types(f)
+            if odd:
+                raise JaxsimError(f"{path}: damaged HDF5 file ({odd})")
+            found = _text_attr(f, "jaxsim_kind")
+        except JaxsimError:
+            raise
+        except Exception as e:  # HDF5 failing on damaged metadata, in whatever way
+            found = None
+            problem = f"{type(e).__name__}: {' '.join(str(e).split())[:200]}"
+            raise JaxsimError(f"{path}: damaged HDF5 file ({problem})") from None
+        if found not in ("run", "sweep", "edge") or (kind is not None and found != kind):
+            what = "a jaxsim result" if kind is None else f"a jaxsim {kind} file"
+            raise JaxsimError(f"{path}: not {what} (no jaxsim_kind={kind or 'run|sweep|edge'} "
+                              f"attribute)")
+        try:
+            problem = _damage(f, found)
+        except Exception as e:  # HDF5 failing on damaged metadata, in whatever way
+            problem = f"{type(e).__name__}: {' '.join(str(e).split())[:200]}"
+        if problem:
+            raise JaxsimError(f"{path}: damaged jaxsim {found} file: {problem}; rerun it with "
+                              f"--overwrite")
+    except BaseException:
         f.close()
-        what = "a jaxsim result" if kind is None else f"a jaxsim {kind} file"
-        raise JaxsimError(f"{path}: not {what} (no jaxsim_kind={kind or 'run|sweep|edge'} attribute)")
-    problem = _damage(f, found)
-    if problem:
-        f.close()
-        raise JaxsimError(f"{path}: damaged jaxsim {found} file: {problem}; rerun it with "
-                          f"--overwrite")
+        raise
     return f
 
 
+@contextmanager
+def reading(path: Path) -> Iterator[None]:
+    """Around code that reads a validated file: what HDF5 raises on damage that the checks
+    could not see (a data block that cannot be read) becomes the one-line JaxsimError."""
+    try:
+        yield
+    except JaxsimError:
+        raise
+    except (OSError, RuntimeError, KeyError, TypeError, ValueError, IndexError) as e:
+        raise JaxsimError(f"{path}: damaged file ({type(e).__name__}: "
+                          f"{' '.join(str(e).split())[:200]})") from None
+
+
+# the HDF5 type classes jaxsim writes: reading another class (a damaged type message can turn a
+# string into a variable-length sequence) can crash HDF5's conversion code, so it is refused
+# from the type alone, before any value is read
+_CLASSES = {h5py.h5t.INTEGER, h5py.h5t.FLOAT, h5py.h5t.STRING, h5py.h5t.ENUM}
+
+
+def _odd_types(f: h5py.File) -> str | None:
+    for name in f.attrs:
+        aid = h5py.h5a.open(f.id, name.encode())
+        if aid.get_type().get_class() not in _CLASSES:
+            return f"attribute {name!r} has an HDF5 type jaxsim never writes"
+    for name in f:
+        if f.get(name, getclass=True) is not h5py.Dataset:
+            continue  # each kind's checks say which groups it has
+        if f[name].id.get_type().get_class() not in _CLASSES:
+            return f"dataset {name!r} has an HDF5 type jaxsim never writes"
+    return None
+
+
+def _text_attr(f: h5py.File, name: str) -> str | None:
+    v = f.attrs.get(name)
+    return v if isinstance(v, str) else None
+
+
+# attribute → the Python/NumPy types jaxsim writes (another tool saving the file back may
+# change them, and a reader must not have to guess)
+_SWEEP_ATTRS = {"axes": (str,), "study_name": (str,), "fingerprint": (str,),
+                "trials_per_cell": (int, np.integer), "seed": (int, np.integer),
+                "complete": (bool, np.bool_)}
+_RUN_ATTRS = {"every": (int, np.integer), "trajectory": (str,)}
+_RUN_SERIES = ("t", "x", "y", "theta", "tau_hat")
+
+
+def _attr_problem(f: h5py.File, name: str, types: tuple) -> str | None:
+    if name not in f.attrs:
+        return f"no attribute {name!r}"
+    v = f.attrs[name]
+    if not isinstance(v, types) or (types[0] is int and isinstance(v, (bool, np.bool_))):
+        return (f"attribute {name!r} is {type(v).__name__} {v!r:.40}, expected "
+                f"{types[0].__name__} (was the file saved by another tool?)")
+    return None
+
+
+def _param_problems(f: h5py.File) -> str | None:
+    """Parameter attributes: a choice is text, anything else a real number."""
+    from ..model import params as P
+
+    for k, spec in P.SPECS.items():
+        if k not in f.attrs:
+            continue
+        v = f.attrs[k]
+        ok = (isinstance(v, str) if spec.is_choice else
+              isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool))
+        if not ok:
+            return f"attribute {k!r} is {type(v).__name__} {v!r:.40}"
+    return None
+
+
 def _damage(f: h5py.File, kind: str) -> str | None:
-    """What is missing or misshapen in a file that says jaxsim wrote it (None: intact)."""
+    """What is missing, misshapen or of the wrong type in a file that says jaxsim wrote it, or
+    what a cell marked done lacks (None: intact)."""
     if kind == "run":
-        missing = [k for k in ("t", "x", "y", "theta", "tau_hat") if k not in f]
-        return f"no dataset {missing[0]!r}" if missing else None
+        missing = [k for k in _RUN_SERIES if k not in f]
+        if missing:
+            return f"no dataset {missing[0]!r}"
+        n = None
+        for k in f:
+            d = f[k]
+            if not isinstance(d, h5py.Dataset) or d.ndim != 1 or d.dtype.kind not in "fiub":
+                return f"{k!r} is not a 1-D numeric dataset"
+            n = d.shape[0] if n is None else n
+            if d.shape[0] != n:
+                return f"dataset {k!r} has {d.shape[0]} samples, expected {n}"
+        if not n:
+            return "no samples"
+        for name, types in _RUN_ATTRS.items():
+            problem = _attr_problem(f, name, types)
+            if problem:
+                return problem
+        for k in f.attrs:
+            if k.startswith("metric_") and not isinstance(
+                    f.attrs[k], (bool, int, float, np.bool_, np.integer, np.floating)):
+                return f"attribute {k!r} is not a number"
+        return _param_problems(f)
     if kind == "edge":
         return _edge_damage(f)
-    for a in ("axes", "trials_per_cell", "seed", "study_name"):
-        if a not in f.attrs:
-            return f"no attribute {a!r}"
+    for name, types in _SWEEP_ATTRS.items():
+        if name == "fingerprint" and name not in f.attrs:
+            continue  # the resume check names a missing fingerprint itself
+        problem = _attr_problem(f, name, types)
+        if problem:
+            return problem
+    problem = _param_problems(f)
+    if problem:
+        return problem
     axes = axis_names(f)
+    if len(set(axes)) != len(axes):
+        return f"attribute 'axes' repeats an axis: {f.attrs['axes']!r}"
+    trials = int(f.attrs["trials_per_cell"])
+    if trials < 1:
+        return f"attribute 'trials_per_cell' is {trials}"
     shape = []
     for a in axes:
-        if a not in f or f[a].ndim != 1:
+        if a not in f or not isinstance(f[a], h5py.Dataset) or f[a].ndim != 1:
             return f"no 1-D axis dataset {a!r}"
+        if f[a].dtype.kind not in "fiuOS" or f[a].shape[0] < 1:
+            return f"axis dataset {a!r} is empty or not numbers or text"
+        if f[a].dtype.kind in "fiu" and not np.all(np.isfinite(f[a][()])):
+            return f"axis dataset {a!r} holds a value that is not finite"
         shape.append(f[a].shape[0])
-    trials = int(f.attrs["trials_per_cell"])
-    maps = list(MAP_FIELDS) + map_extras(f.attrs)
-    for name, shp in ([("done", tuple(shape))] + [(m, tuple(shape)) for m in maps]
-                      + [(k, tuple(shape) + (trials,)) for k in OUTCOME_FIELDS]):
-        if name not in f:
+    shape = tuple(shape)
+    extras = map_extras(f.attrs)
+    for name, shp in ([("done", shape)] + [(m, shape) for m in list(MAP_FIELDS) + extras]
+                      + [(k, shape + (trials,)) for k in OUTCOME_FIELDS]):
+        if name not in f or not isinstance(f[name], h5py.Dataset):
             return f"no dataset {name!r}"
         if f[name].shape != shp:
             return f"dataset {name!r} has shape {f[name].shape}, expected {shp}"
+        want = "b" if name == "done" or name in PER_TRIAL_BOOL else "f"
+        if name not in extras and f[name].dtype.kind != want:
+            return f"dataset {name!r} has dtype {f[name].dtype}, expected " \
+                   f"{'bool' if want == 'b' else 'floats'}"
+    done = f["done"][()]
+    if bool(f.attrs["complete"]) and not done.all():
+        return "attribute 'complete' is true but not every cell is done"
+    if done.any():  # a done cell holds its maps, and its first and last trial
+        for m in ("stable_fraction", "diverged_fraction"):
+            v = f[m][()][done] if m in f else None
+            if v is not None and not np.all((v >= 0) & (v <= 1)):
+                return f"a cell marked done has no {m} (dataset {m!r} not written)"
+        ends = [0, trials - 1]
+        for k in OUTCOME_FIELDS:
+            if k in PER_TRIAL_BOOL:
+                continue
+            v = f[k][..., ends] if trials > 1 else f[k][..., :1]
+            if np.isnan(v[done]).any():
+                return f"a cell marked done has no per-trial data (dataset {k!r} not written)"
     return None
 
 
@@ -190,7 +351,10 @@ def map_extras(attrs: Mapping[str, Any]) -> list[str]:
 
 def axis_names(f: h5py.File) -> list[str]:
     """The grid's axes of a sweep file, in order (the one reader of the ``axes`` attribute)."""
-    return [a for a in str(f.attrs["axes"]).split(",") if a]
+    axes = f.attrs["axes"]
+    if isinstance(axes, bytes):
+        axes = axes.decode(errors="replace")
+    return [a for a in str(axes).split(",") if a]
 
 
 def axis_values(f: h5py.File) -> dict[str, np.ndarray]:

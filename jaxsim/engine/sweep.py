@@ -27,7 +27,7 @@ from ..model.loop import LANES
 from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, cell_maps
 from ..model.metrics import OUTCOME_FIELDS
 from . import blocks as B
-from . import store
+from . import outputs, store
 from .plan import Plan, blocks, chunks, round_trials, study_attrs, work
 from .progress import Interrupt, Progress
 
@@ -47,12 +47,10 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
                           f"drop --dask / --workers")
     if not resume:
         store.create_sweep(out, pl.axes, tpc, dtype, study_attrs(pl))
+    else:  # every check read-only: a file that is refused keeps every byte
+        check_resumable(out, pl)
     f = store.open_jaxsim(out, "sweep", mode="r+")
-    with f:
-        if f.attrs.get("fingerprint") != pl.fingerprint():
-            raise JaxsimError(f"{out}: made by another study or other parameters (study "
-                              f"{f.attrs.get('study_name')!r}); refusing to resume it with "
-                              f"{s.source}. Use --overwrite or another -o")
+    with outputs.refusals(out, "cannot write the results"), f:
         if "confidence" not in f.attrs:
             raise JaxsimError(f"{out}: written by a jaxsim from before confidence intervals; "
                               f"it cannot be resumed. Use --overwrite or another -o")
@@ -90,6 +88,16 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
         f.attrs["complete"] = complete
         f.flush()
         return complete
+
+
+def check_resumable(out: Path, pl: Plan) -> None:
+    """Refuse (one line) to resume a file that is damaged or was made by another study or
+    other parameters; opens it read-only."""
+    with store.open_jaxsim(out, "sweep") as f:
+        if f.attrs.get("fingerprint") != pl.fingerprint():
+            raise JaxsimError(f"{out}: made by another study or other parameters (study "
+                              f"{f.attrs.get('study_name')!r}); refusing to resume it with "
+                              f"{pl.study.source}. Use --overwrite or another -o")
 
 
 def write(f, pl: Plan, trials: np.ndarray, result) -> None:

@@ -1,0 +1,189 @@
+"""The process around a command: signals, a closed stdout, and how the process ends.
+
+Python's default SIGINT handler raises KeyboardInterrupt wherever the main thread happens to be,
+while XLA may be running a computation on its own threads; the interpreter's teardown that
+follows can then crash ("Segmentation fault"), and a second Ctrl-C can land in an atexit
+callback. So the command line (:func:`jaxsim.cli.run`, not :func:`jaxsim.cli.main`, which
+library code and tests call in-process) takes over before anything heavy is imported:
+
+- SIGINT and SIGTERM are noted at C level (``signal.set_wakeup_fd``) and acted on by a watcher
+  thread, so a signal is heard at once even while the main thread waits in XLA;
+- outside a sweep a signal ends the process at once: one line, temporaries removed, status 130
+  (SIGINT) or 143 (SIGTERM); during a sweep (:func:`soft`) the first signal asks the sweep to
+  stop after the block in flight, a second ends it at once (the file stays valid);
+- the process always ends through :func:`finish`, ``os._exit`` after flushing, so no atexit
+  callback or library destructor runs while XLA threads are alive;
+- errors Python cannot raise (``sys.unraisablehook``: h5py objects released after a failed
+  write, which Cython reports through ``sys.excepthook``) are not printed: the failure
+  itself is the command's one line (``JAXSIM_DEBUG=1`` shows them);
+- SIGXFSZ is ignored, so that a file-size limit (``ulimit -f``) makes a write fail with EFBIG
+  (one line) instead of killing the process.
+
+Only the standard library is imported here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import sys
+import threading
+from typing import Callable
+
+from .args import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED
+
+STATUS = {signal.SIGINT: EXIT_INTERRUPTED, signal.SIGTERM: EXIT_TERMINATED}
+WORD = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
+
+
+class _State:
+    installed = False
+    command = "jaxsim"
+    soft: Callable[[int], None] | None = None  # first signal of a sweep: ask it to stop
+    message: Callable[[], str] | None = None  # what a hard stop during a sweep says
+    heard: int | None = None
+    cleanups: list[Callable[[], None]] = []
+    lock = threading.Lock()
+
+
+def install(command: str = "jaxsim") -> None:
+    """Take over SIGINT, SIGTERM and SIGXFSZ for the rest of the process (main thread only)."""
+    _State.command = command
+    if _State.installed:
+        return
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    for sig in STATUS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:  # ignored by our parent (nohup, `&`
+            signal.signal(sig, _noted)  # in a script): stays ignored. A Python handler must
+            # be set for the wakeup fd to fire.
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    if not os.environ.get("JAXSIM_DEBUG"):
+        sys.unraisablehook = _unraisable
+        sys.excepthook = _unraisable  # Cython prints its unraisable errors through this
+    threading.Thread(target=_watch, args=(r,), name="jaxsim-signals", daemon=True).start()
+    _State.installed = True
+
+
+def _unraisable(*info) -> None:
+    """Errors Python can only report, not raise (h5py closing objects of a file whose write
+    failed, a callback interrupted at exit): the command reports its own failure in one line,
+    so these stay quiet instead of printing a traceback each."""
+
+
+def active() -> bool:
+    return _State.installed
+
+
+def name(command: str) -> None:
+    """The command the one-line messages name (``jaxsim sweep: interrupted``)."""
+    _State.command = command
+
+
+def _noted(signum, frame) -> None:
+    """The main thread's handler: nothing to do, the watcher thread has acted already."""
+
+
+def _watch(fd: int) -> None:
+    while True:
+        try:
+            data = os.read(fd, 64)
+        except OSError:
+            return
+        for signum in data:
+            if signum in STATUS:
+                _heard(signum)
+
+
+def _heard(signum: int) -> None:
+    with _State.lock:
+        first = _State.heard is None
+        _State.heard = _State.heard or signum
+        soft = _State.soft
+    if soft is not None and first:
+        soft(signum)
+        return
+    stop_now(_State.heard)
+
+
+def heard() -> int | None:
+    """The first signal heard (SIGINT or SIGTERM), or None."""
+    return _State.heard
+
+
+def status(signum: int) -> int:
+    return STATUS.get(signum, EXIT_INTERRUPTED)
+
+
+def stop_now(signum: int) -> None:
+    """End the process now: one line, cleanups, status 130 or 143."""
+    line = f"jaxsim {_State.command}: {WORD.get(signum, 'interrupted')}"
+    if _State.message is not None:
+        with contextlib.suppress(Exception):
+            line = f"{line}: {_State.message()}"
+    for fn in reversed(_State.cleanups):
+        with contextlib.suppress(Exception):
+            fn()
+    say(line)
+    finish(status(signum))
+
+
+@contextlib.contextmanager
+def soft(request: Callable[[int], None], message: Callable[[], str]):
+    """During a sweep: the first signal calls ``request(signum)``; a second stops at once
+    with ``message()`` (how to resume). A signal heard before entering is passed on."""
+    with _State.lock:
+        _State.soft, _State.message = request, message
+        early = _State.heard
+    if early is not None:
+        request(early)
+    try:
+        yield
+    finally:
+        with _State.lock:
+            _State.soft = _State.message = None
+
+
+def on_exit(fn: Callable[[], None]) -> Callable[[], None]:
+    """Run ``fn`` if a signal ends the process (remove a temporary, release a lock)."""
+    _State.cleanups.append(fn)
+    return fn
+
+
+def forget(fn: Callable[[], None]) -> None:
+    with contextlib.suppress(ValueError):
+        _State.cleanups.remove(fn)
+
+
+def say(line: str) -> None:
+    """One line on stderr; a closed stderr is not an error."""
+    with contextlib.suppress(Exception):
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def quiet_stdout() -> None:
+    """After a reader closed our stdout (`| head -1`): send what is left to /dev/null, so that
+    neither our output nor the interpreter's last flush raise BrokenPipeError again."""
+    with contextlib.suppress(Exception):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
+def finish(code: int) -> None:
+    """Flush stdout and stderr and end the process with ``code``, skipping interpreter
+    teardown (see the module docstring). A closed stdout turns status 0 into 141."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        quiet_stdout()
+        code = code or EXIT_BROKEN_PIPE
+    except Exception:
+        pass
+    with contextlib.suppress(Exception):
+        sys.stderr.flush()
+    os._exit(code)
