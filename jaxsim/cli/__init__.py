@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import sys
 from pathlib import Path
 from typing import Sequence
 
@@ -182,7 +183,7 @@ def run() -> None:
 
     Output into a closed pipe ends quietly (status 141); anything unforeseen still ends in
     one line (status 1; ``JAXSIM_DEBUG=1`` shows the traceback instead)."""
-    guard.install()
+    guard.install(next((a for a in sys.argv[1:2] if a in COMMANDS), "jaxsim"))
     guard.on_exit(outputs.release_all)  # a signal's stop removes temporaries, frees locks
     try:
         code = main()

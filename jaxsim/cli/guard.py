@@ -120,7 +120,8 @@ def status(signum: int) -> int:
 
 def stop_now(signum: int) -> None:
     """End the process now: one line, cleanups, status 130 or 143."""
-    line = f"jaxsim {_State.command}: {WORD.get(signum, 'interrupted')}"
+    who = "jaxsim" if _State.command == "jaxsim" else f"jaxsim {_State.command}"
+    line = f"{who}: {WORD.get(signum, 'interrupted')}"
     if _State.message is not None:
         with contextlib.suppress(Exception):
             line = f"{line}: {_State.message()}"
