@@ -7,8 +7,9 @@ Bit-equality is not asked (other libm, other operation fusion). Tolerances:
   G·|w'|·dt ≈ 1e-5 s; rounding shifts the chattering phase; 1e-4 is 2 % of band_tau); rms_error
   within 2 % and peak_v / peak_w within 0.1 % (the circle, w' ≈ 0, is the least
   well-conditioned: there the estimator's sign decisions amplify last-bit differences).
-  The unstable observer case (L = 25, Lτ = 2.5 > π/2) is chaotic: only stable / diverged /
-  t_conv (= +inf) are compared.
+  The unstable observer case (L = 25, Lτ = 2.5 > π/2) is chaotic: only stable / diverged and
+  whether t_conv, t_div are finite are compared (with the implicit sign step both engines
+  diverge, 10 steps apart, at 2.6 s).
 - noise on (paper noise, same stream): the sliding-mode estimator is chaotic with noise, so trials may differ, so ensemble statistics:
   stable fraction equal; median t_conv within 5·dt (the spread q90 − q50 is ≈ 20 ms); median
   final τ̂ within 0.5 ms (a tenth of band_tau; its spread across trials is ≈ 0.25 ms).
@@ -90,6 +91,8 @@ def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
         a, b = got[field].astype(float), ref[field].astype(float)
         assert np.array_equal(np.isinf(a), np.isinf(b)), (name, field, a, b)
         fin = np.isfinite(b)
+        if name in CHAOTIC:  # when an exponential growth crosses 10 m is chaotic: 1e-2 s apart
+            continue
         steps = np.abs(np.rint(a[fin] / dt) - np.rint(b[fin] / dt))  # k·dt is rounded in f32
         assert np.all(steps <= STEPS_TOL.get(name, 1)), (name, field, a, b)
     if name in CHAOTIC:

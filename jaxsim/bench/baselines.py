@@ -1,13 +1,15 @@
 """Hand-written reference implementations of the closed loop of :mod:`jaxsim.model.loop`, for
 benchmarks and cross-checks: what a careful NumPy user and a typical Numba user would write.
 
-Both compute exactly the model of :func:`jaxsim.model.loop.run` for ``w_source = "oracle"`` and scalar
-parameters (one value of every parameter for the whole ensemble; trials differ only by their
-noise stream): the same step order, forward Euler, ring-buffer delay lines read by linear
-interpolation with the constant pre-start histories, the same delay estimator (hold_until,
-dw_hold, projection onto [0, tau_max], dw_filter), the flatness controller with its v_min
-guard, and the metrics of :mod:`jaxsim.model.metrics` (divergence freezes a trial). The noise is the
-counter hash of :mod:`jaxsim.model.noise` (bit-identical uniforms; the inverse-CDF normal uses XLA's
+Both compute exactly the model of :func:`jaxsim.model.loop.run` for ``w_source = "oracle"``,
+no camera frames, jitter or actuator limits, and scalar parameters (one value of every
+parameter for the whole ensemble; trials differ only by their noise stream): the same step
+order, forward Euler, ring-buffer delay lines read by linear interpolation with the constant
+pre-start histories, the same delay estimator (hold_until, dw_hold, projection onto
+[0, tau_max], dw_filter, both ``sign_step`` and both ``dw_scheme`` discretisations, the held
+noise of ``noise_rate``), the flatness controller with its v_min guard, and the metrics of
+:mod:`jaxsim.model.metrics` (divergence freezes a trial). The noise is the counter hash of
+:mod:`jaxsim.model.noise` (bit-identical uniforms; the inverse-CDF normal uses XLA's
 erf_inv polynomials, so normals agree to a few ulps). Results are not bit-identical to the
 JAX engine (other libm, other operation fusion), but with noise off they agree on ``stable``
 for every trial and on ``t_conv`` within one step (``tests/test_baselines.py``).
@@ -176,11 +178,12 @@ _FP = ("dt", "tau", "tau_max", "tau_hat0", "tau_known", "G", "hold_until", "dw_h
        "dw_filter", "L1", "L2", "L3", "k1", "k2", "v_min", "noise_std", "noise_bound",
        "e0_x", "e0_y", "e0_theta_deg", "eh0_x", "eh0_y", "eh0_theta_deg",
        "eight_A", "eight_omega", "circle_R", "circle_omega",
-       "band_pos", "band_theta", "band_tau", "diverge_pos",
+       "band_pos", "band_theta", "band_tau", "diverge_pos", "noise_rate",
        # derived, in the dtype:
        "tau_frac", "alpha")
 _I = {k: i for i, k in enumerate(_FP)}
-_IP = ("n_scan", "n_k", "rms_from", "slots", "tau_whole", "traj", "noise_on")
+_IP = ("n_scan", "n_k", "rms_from", "slots", "tau_whole", "traj", "noise_on", "implicit",
+       "central")
 _J = {k: i for i, k in enumerate(_IP)}
 # indices as module constants (Numba freezes globals; it cannot type a dict)
 _F_G = _I["G"]
@@ -209,6 +212,7 @@ _F_K1 = _I["k1"]
 _F_K2 = _I["k2"]
 _F_NOISE_BOUND = _I["noise_bound"]
 _F_NOISE_STD = _I["noise_std"]
+_F_NOISE_RATE = _I["noise_rate"]
 _F_TAU = _I["tau"]
 _F_TAU_FRAC = _I["tau_frac"]
 _F_TAU_HAT0 = _I["tau_hat0"]
@@ -218,6 +222,8 @@ _F_V_MIN = _I["v_min"]
 _P_N_K = _J["n_k"]
 _P_N_SCAN = _J["n_scan"]
 _P_NOISE_ON = _J["noise_on"]
+_P_IMPLICIT = _J["implicit"]
+_P_CENTRAL = _J["central"]
 _P_RMS_FROM = _J["rms_from"]
 _P_SLOTS = _J["slots"]
 _P_TAU_WHOLE = _J["tau_whole"]
@@ -232,6 +238,10 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
                              f"{np.shape(v)}")
     if resolved["w_source"] != "oracle":
         raise NotImplementedError("baselines implement w_source='oracle' only")
+    for k, off in (("frame_rate", 0.0), ("tau_jitter", 0.0), ("v_max", math.inf),
+                   ("w_max", math.inf)):
+        if resolved.get(k, off) != off:
+            raise NotImplementedError(f"baselines do not implement {k} (only {k}={off})")
     traj = resolved["trajectory"]
     if traj not in TRAJECTORIES:
         raise ValueError(f"unknown trajectory {traj!r}")
@@ -255,7 +265,9 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
     p["tau_frac"] = f(d - fl)
     p["alpha"] = f(p["dt"] / (p["dw_filter"] + p["dt"])) if p["dw_filter"] > 0 else f(1.0)
     ints = dict(n_scan=n_scan, n_k=n_k, rms_from=rms_from, slots=slots, tau_whole=int(fl),
-                traj=TRAJECTORIES.index(traj), noise_on=int(p["noise_std"] != 0))
+                traj=TRAJECTORIES.index(traj), noise_on=int(p["noise_std"] != 0),
+                implicit=int(resolved["sign_step"] == "implicit"),
+                central=int(resolved["dw_scheme"] == "central"))
     return dict(f=f, dtype=dtype, p=p, ints=ints, trajectory=traj,
                 ctrl=np.asarray(BEZIER_CONTROL_POINTS, dtype))
 
@@ -378,10 +390,13 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     std, bound = p["noise_std"], p["noise_bound"]
     deg = f(np.pi / 180)
 
+    per_period = float(p["dt"] * p["noise_rate"])  # noise.sample_index, in float64
+
     def noise(k):
         if not noise_on:
             return (f(0),) * 3
-        return tuple(clipped_normal(keys, k, c, std, bound, f) for c in range(CHANNELS))
+        i = int(np.floor((k + 0.5) * per_period)) if per_period > 0 else k
+        return tuple(clipped_normal(keys, i, c, std, bound, f) for c in range(CHANNELS))
 
     # init (loop.init)
     rx, rdx, rddx, ry, rdy, rddy = _reference_np(cfg, f(0))
@@ -442,11 +457,22 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
             ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
             w_a, w_b, w_c = lines[6, ja, ar], lines[6, jb, ar], lines[6, jc, ar]
             w_hat = w_a + hf * (w_b - w_a)
-            dw = (w_hat - (w_b + hf * (w_c - w_b))) / dt
+            w_before = w_b + hf * (w_c - w_b)
+            if I["central"]:
+                w_up = lines[6, (k - np.maximum(hw - 1, 0)) & mask, ar]
+                dw = ((w_up + hf * (w_a - w_up)) - w_before) / (f(2) * dt)
+            else:
+                dw = (w_hat - w_before) / dt
             dw_f_new = dw_f + alpha * (dw - dw_f)
             wa, wb = lines[6, ia], lines[6, ib]
             w_m = wa + tf * (wb - wa)
-            rate = ((-G) * dw_f_new) * np.sign(w_m - w_hat)
+            if I["implicit"]:
+                reach = ((dt * G) * dw_f_new) * dw_f_new
+                safe = np.where(reach > 0, reach, f(1))
+                sat = np.minimum(np.maximum((w_m - w_hat) / safe, f(-1)), f(1))
+                rate = np.where(reach > 0, ((-G) * dw_f_new) * sat, zero)
+            else:
+                rate = ((-G) * dw_f_new) * np.sign(w_m - w_hat)
             held = (t < p["hold_until"]) | (np.abs(dw_f_new) < p["dw_hold"]) | (p["tau_known"] != 0)
             tau_hat_new = np.where(held, tau_hat,
                                    np.minimum(np.maximum(tau_hat + dt * rate, zero), tau_max))
@@ -663,6 +689,8 @@ def _build_kernel(dtype: np.dtype):
         n_scan, n_k, rms_from = ip[_P_N_SCAN], ip[_P_N_K], ip[_P_RMS_FROM]
         mask = ip[_P_SLOTS] - 1
         tw, traj, noise_on = ip[_P_TAU_WHOLE], ip[_P_TRAJ], ip[_P_NOISE_ON] != 0
+        implicit, central = ip[_P_IMPLICIT] != 0, ip[_P_CENTRAL] != 0
+        per_period = np.float64(fp[_F_DT] * fp[_F_NOISE_RATE])
         slots = ip[_P_SLOTS]
         dt, tf = fp[_F_DT], fp[_F_TAU_FRAC]
         tau, tau_max = fp[_F_TAU], fp[_F_TAU_MAX]
@@ -715,9 +743,12 @@ def _build_kernel(dtype: np.dtype):
                 zy = buf[1, ia] + tf * (buf[1, ib] - buf[1, ia])
                 zt = buf[2, ia] + tf * (buf[2, ib] - buf[2, ia])
                 if noise_on:
-                    zx = zx + normal(key, k, 0, std, bound)
-                    zy = zy + normal(key, k, 1, std, bound)
-                    zt = zt + normal(key, k, 2, std, bound)
+                    ni = k
+                    if per_period > 0:
+                        ni = int(math.floor((k + 0.5) * per_period))
+                    zx = zx + normal(key, ni, 0, std, bound)
+                    zy = zy + normal(key, ni, 1, std, bound)
+                    zt = zt + normal(key, ni, 2, std, bound)
                 # 2. controller
                 buf[3, j], buf[4, j], buf[5, j] = qhx, qhy, qht
                 ch, sh = math.cos(qht), math.sin(qht)
@@ -737,10 +768,22 @@ def _build_kernel(dtype: np.dtype):
                 ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
                 w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
                 w_hat = w_a + hf * (w_b - w_a)
-                dw = (w_hat - (w_b + hf * (w_c - w_b))) / dt
+                w_before = w_b + hf * (w_c - w_b)
+                if central:
+                    w_up = buf[6, (k - max(hw - 1, 0)) & mask]
+                    dw = ((w_up + hf * (w_a - w_up)) - w_before) / (TWO * dt)
+                else:
+                    dw = (w_hat - w_before) / dt
                 dw_f_new = dw_f + alpha * (dw - dw_f)
                 w_m = buf[6, ia] + tf * (buf[6, ib] - buf[6, ia])
-                rate = ((-G) * dw_f_new) * sign(w_m - w_hat)
+                if implicit:
+                    reach = ((dt * G) * dw_f_new) * dw_f_new
+                    rate = ZERO
+                    if reach > ZERO:
+                        sat = min(max((w_m - w_hat) / reach, -ONE), ONE)
+                        rate = ((-G) * dw_f_new) * sat
+                else:
+                    rate = ((-G) * dw_f_new) * sign(w_m - w_hat)
                 tau_hat_new = tau_hat
                 if not (t < hold_until or abs(dw_f_new) < dw_hold or tau_known):
                     tau_hat_new = min(max(tau_hat + dt * rate, ZERO), tau_max)

@@ -8,6 +8,21 @@ so σσ' ≤ (2ρ2 − Gρ1²)|σ| < 0 for G > 2ρ2/ρ1² (Lemma 1).
 
 τ̂ is held while t < hold_until (σ compares against the pre-start history and carries no
 information) and while |w'(t − τ̂)| < dw_hold (Remark 4), and is kept in [0, τ_max].
+
+Discretising sign(σ). The paper's law, stepped literally (``sign_step = "explicit"``), moves τ̂
+by dt·G·|w'| every step whatever σ is. With measurement noise |w'| is noise-dominated (tens of
+rad/s², against about 0.5 rad/s² of the path's own w'), so each step is 0.3–0.5 ms at
+G = 0.01, dt = 1 ms: a large fraction of the step on which w is stored. τ̂ then chatters across
+the interpolation cells of the w history, and whether the chatter stays near τ depends on where
+τ sits between two samples (docs/estimator.md: with τ on the grid it does, a fraction of a
+step off it τ̂ is lost). The implicit step of Acary & Brogliato (Syst. Control Lett. 59, 2010;
+"Implicit Euler numerical scheme and chattering-free implementation of sliding mode
+systems") takes the sign at the *end* of the step, τ̂⁺ = τ̂ − dt·G·w'·Sgn(σ⁺), with the
+set-valued Sgn and σ⁺ = σ + w'·(τ̂⁺ − τ̂) to first order (∂σ/∂τ̂ = w'(t − τ̂)). Its unique
+solution is the projection :func:`implicit_sliding_mode_rate`: the same step as the explicit
+law while |σ| > dt·G·w'², and otherwise the step that lands on σ⁺ = 0. It never steps over
+the sliding surface, so it does not chatter, and it is the explicit law wherever that one is
+not overshooting.
 """
 
 from __future__ import annotations
@@ -32,6 +47,16 @@ def sliding_mode_rate(w_m_delayed, w_at_tau_hat, dw_at_tau_hat, G):
     """τ̂' of (10)."""
     sigma = w_m_delayed - w_at_tau_hat
     return -G * dw_at_tau_hat * jnp.sign(sigma)
+
+
+def implicit_sliding_mode_rate(w_m_delayed, w_at_tau_hat, dw_at_tau_hat, G, dt):
+    """τ̂' of (10), discretised implicitly (Acary & Brogliato): −G·w'·sat(σ / (dt·G·w'²)).
+
+    sat is the projection onto [−1, 1]; where w' = 0 the rate is 0, as the explicit law's."""
+    sigma = w_m_delayed - w_at_tau_hat
+    reach = dt * G * dw_at_tau_hat * dw_at_tau_hat  # |σ| that one full step can cancel
+    safe = jnp.where(reach > 0, reach, 1)
+    return jnp.where(reach > 0, -G * dw_at_tau_hat * jnp.clip(sigma / safe, -1, 1), 0)
 
 
 def super_twisting(d0, d1, f, lipschitz, dt):

@@ -9,7 +9,7 @@ place where trials are vectorised; it replaces ``vmap``, which would turn the ri
 writes into per-trial scatters (2.6–5× slower, measured).
 
 Order of one step at t_k = k·dt (forward Euler throughout):
-  1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n_k (held between frames)   (7)
+  1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n(t_k) (held between frames) (7)
   2. the estimate q̂_k enters its line; the controller gives v', w_k from q̂_k, v_k      (19)
   3. w_{k−1} enters the w line, w_k stands in for sample k; σ and w'(t_k − τ̂) update τ̂
                                                                                   (8), (10)
@@ -26,7 +26,8 @@ from jax import lax
 
 from . import delay_line, metrics, noise, paths
 from .controller import flatness_controller
-from .delay_estimator import EstimatorState, sliding_mode_rate, super_twisting, update_tau_hat
+from .delay_estimator import (EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate,
+                              super_twisting, update_tau_hat)
 from .observer import predictor_observer
 from .params import Params, Static
 from .plant import Pose, euler, unicycle
@@ -61,6 +62,7 @@ class State(NamedTuple):
     w_prev: jnp.ndarray  # w of the previous step, not yet in the w line
     frame: jnp.ndarray  # index of the last camera frame (frame_rate > 0 or jitter only)
     z_held: Pose  # the measurement of that frame, held until the next
+    age: jnp.ndarray  # steps since that frame arrived (int32)
     w_m_held: jnp.ndarray  # the oracle's w(t − τ) of that frame
     est: EstimatorState
     lines: Lines
@@ -90,7 +92,7 @@ def init(static: Static, p: Params, keys) -> State:
     q = Pose(full(ref.x + p.e0_x), full(ref.y + p.e0_y),
              full(theta_r + jnp.deg2rad(p.e0_theta_deg)))
     # z(0) = q(−τ) + n_0 = q(0) + n_0 (constant history); q̂(0) = z(0) + ê
-    n0 = _noise(keys, 0, p, dtype)
+    n0 = _noise(keys, 0, p, dtype, static.noise_held)
     qh = Pose(q.x + n0.x + p.eh0_x, q.y + n0.y + p.eh0_y,
               q.theta + n0.theta + jnp.deg2rad(p.eh0_theta_deg))
     slots = static.slots
@@ -102,7 +104,8 @@ def init(static: Static, p: Params, keys) -> State:
     v0 = full(paths.speed(ref))
     if static.saturated:
         v0 = jnp.clip(v0, -p.v_max, p.v_max)
-    return State(jnp.zeros((), jnp.int32), q, qh, v0, full(0), full(-1), Pose(*qh), full(0),
+    return State(jnp.zeros((), jnp.int32), q, qh, v0, full(0), full(-1), Pose(*qh),
+                 jnp.zeros(shape, jnp.int32), full(0),
                  est, lines, jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype))
 
 
@@ -111,9 +114,11 @@ def _per_channel(whole):
     return whole if jnp.ndim(whole) == 0 else whole[None]
 
 
-def _noise(keys, k, p: Params, dtype) -> Pose:
+def _noise(keys, k, p: Params, dtype, held: bool) -> Pose:
+    """n at step k: sample k, or the held sample of the noise period at t_k (noise_rate)."""
     t = dtype.type
-    return Pose(*(noise.clipped_normal(keys, k, c, p.noise_std, p.noise_bound, t)
+    i = noise.sample_index(k, p.dt, p.noise_rate) if held else k
+    return Pose(*(noise.clipped_normal(keys, i, c, p.noise_std, p.noise_bound, t)
                   for c in range(noise.CHANNELS)))
 
 
@@ -126,7 +131,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
 
     # 1. delayed, noisy measurement (7)
     lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
-    n = _noise(keys, k, p, dtype)
+    n = _noise(keys, k, p, dtype, static.noise_held)
     if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
         frame = jnp.broadcast_to(jnp.where(p.frame_rate > 0, jnp.floor(t * p.frame_rate),
                                            k.astype(dtype)), s.frame.shape)
@@ -140,8 +145,9 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
         tau_whole, tau_frac = delay_line.split_delay(delay / dt)
         zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
         z = Pose(*(jnp.where(new_frame, zq[c] + n[c], s.z_held[c]) for c in range(3)))
+        age = jnp.where(new_frame, 0, s.age + 1)
     else:
-        frame, new_frame = s.frame, True
+        frame, new_frame, age = s.frame, True, s.age
         tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
         zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
         z = Pose(*(zq[c] + n[c] for c in range(3)))
@@ -161,11 +167,25 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     lw = delay_line.write(s.lines.w, k - 1, s.w_prev)
     est = s.est
     hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
+    if (static.framed or static.jittered) and static.frame_age == "compensated":
+        # a held frame was captured `age` steps before the current one would have been: the
+        # estimator and the observer compare it with their history at that capture time, so
+        # the delay they estimate is τ itself, not τ plus the frame's age
+        hat_whole = hat_whole + age
     w_a = delay_line.tap(lw, k, hat_whole, w)
     w_b = delay_line.read_at(lw, k - hat_whole - 1)
     w_c = delay_line.read_at(lw, k - hat_whole - 2)
     w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
-    dw = (w_hat - (w_b + hat_frac * (w_c - w_b))) / dt  # w'(t − τ̂), one-step difference
+    w_before = w_b + hat_frac * (w_c - w_b)  # w(t − τ̂ − dt)
+    if static.dw_scheme == "central":  # w'(t − τ̂) over [t − τ̂ − dt, t − τ̂ + dt]
+        # the backward difference shares w(t − τ̂) with σ: noise in that sample then moves σ
+        # and w' together and biases τ̂' upwards (docs/estimator.md). Within a step of the
+        # present the later tap is the present sample (a one-sided difference there).
+        w_up = delay_line.tap(lw, k, jnp.maximum(hat_whole - 1, 0), w)
+        w_after = w_up + hat_frac * (w_a - w_up)  # w(t − τ̂ + dt)
+        dw = (w_after - w_before) / (2 * dt)
+    else:
+        dw = (w_hat - w_before) / dt  # w'(t − τ̂), one-step backward difference
     alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
     dw_f = est.dw_f + alpha * (dw - est.dw_f)
     if static.w_source == "oracle":
@@ -175,7 +195,10 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     else:  # Remark 3: differentiate the noisy delayed heading
         d0, d1 = super_twisting(est.d0, est.d1, z.theta, p.diff_lipschitz, dt)
         w_m = d1  # the estimate of z_θ' = w(t − τ) that includes z_θ(t_k)
-    rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
+    if static.sign_step == "implicit":  # chattering-free (Acary & Brogliato)
+        rate = implicit_sliding_mode_rate(w_m, w_hat, dw_f, p.G, dt)
+    else:  # (10) stepped literally
+        rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
     tau_hat = update_tau_hat(est.tau_hat, rate, dw_f, t, p)
 
     # 4. predictor observer (16), plant (2), compensator
@@ -208,7 +231,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
-        k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z,
+        k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z, age=age,
         w_m_held=w_m if static.w_source == "oracle" else s.w_m_held,
         est=EstimatorState(tau_hat, dw_f, d0, d1),
         lines=Lines(lq, lqh, lw), alive=s.alive & ~dies, acc=acc,

@@ -51,9 +51,16 @@ def _fmt(x: float) -> str:
 
 PAPER_NOISE_STD = math.sqrt(0.001)  # sigma^2 = 0.001 in the paper (Section 4)
 
-# The default G: chosen from `jaxsim reproduce` measurements on the default path with the
-# paper's noise (docs/studies.md, "Choosing G"); the paper does not publish its value.
-DEFAULT_G = 1e-2
+# The default G: chosen by measurement with τ off the 1 ms grid, the implicit sign step and the
+# central w' (docs/estimator.md, "What changed, and the defaults"); the paper does not publish its value.
+# G = 0.02 settles τ̂ in 0.24 s (median), as the paper's Figs. 9-10 (about 0.25 s); G = 0.05
+# already loses trials with small delays under strong noise.
+DEFAULT_G = 2e-2
+
+# The default noise rate: one noise sample per millisecond, held. The paper gives σ² and a bound,
+# not a bandwidth; 1 kHz is what jaxsim's noise was at its default dt = 1 ms (so the default
+# noise stream is unchanged there), and it no longer changes when dt does.
+DEFAULT_NOISE_RATE = 1000.0
 
 SPECS: dict[str, Spec] = {
     # --- integration and horizon
@@ -72,6 +79,14 @@ SPECS: dict[str, Spec] = {
     "dw_hold": Spec(1e-3, "rad/s²", "τ̂ is held while |w'(t − τ̂)| < dw_hold (Remark 4)", lo=0.0),
     "dw_filter": Spec(0.0, "s", "time constant of an optional low-pass on w'(t − τ̂); 0 = none",
                       lo=0.0),
+    "sign_step": Spec("implicit", "-", "discretisation of sign(σ) in (10): `implicit` "
+                      "(Acary & Brogliato: τ̂ stops where σ = 0 instead of stepping over it) or "
+                      "`explicit` (the paper's τ̂ += −dt·G·w'·sign(σ), literally)",
+                      choices=("implicit", "explicit")),
+    "dw_scheme": Spec("central", "-", "difference for w'(t − τ̂): `central` over "
+                      "[t − τ̂ − dt, t − τ̂ + dt], or `backward` over [t − τ̂ − dt, t − τ̂] (shares "
+                      "the sample w(t − τ̂) with σ, which biases τ̂ upwards under noise)",
+                      choices=("central", "backward")),
     "w_source": Spec("oracle", "-", "where w_m(t − τ) comes from: the true delayed w, or a "
                      "super-twisting differentiator of the noisy z_θ (Remark 3)",
                      choices=("oracle", "differentiator")),
@@ -89,7 +104,12 @@ SPECS: dict[str, Spec] = {
     "noise_std": Spec(PAPER_NOISE_STD, "m, rad", "standard deviation σ of the measurement noise",
                       lo=0.0, hi=10.0),
     "noise_bound": Spec(0.02, "m, rad", "noise is clipped to [−noise_bound, noise_bound]; inf = "
-                        "no clipping", lo=0.0, allow_inf=True),
+                        "no clipping. The paper's σ = 0.0316 clipped at 0.02 = 0.63σ puts 52.7 % "
+                        "of the samples on the bound: effective variance 2.7e-4 (27 % of σ²)",
+                        lo=0.0, allow_inf=True),
+    "noise_rate": Spec(DEFAULT_NOISE_RATE, "Hz", "one noise sample per 1/noise_rate seconds, "
+                       "held in between (independent of dt); 0 = a new sample every step dt",
+                       lo=0.0, hi=1e5),
     "seed": Spec(0, "-", "seed of the noise stream", lo=0, hi=2**32 - 1, integer=True),
     # --- initial conditions
     "e0_x": Spec(0.2, "m", "initial pose error x(0) − x_r(0)", lo=-100.0, hi=100.0),
@@ -109,6 +129,10 @@ SPECS: dict[str, Spec] = {
     # --- beyond the paper's assumptions (docs/model.md, "Beyond the paper")
     "frame_rate": Spec(0.0, "Hz", "camera frame rate: z is sampled at frames and held between "
                        "them; 0 = continuous measurement", lo=0.0, hi=1e4),
+    "frame_age": Spec("compensated", "-", "held frames: `compensated`, each frame is compared "
+                      "with the estimate at its own capture time (the loop knows how long ago "
+                      "the frame arrived); `ignored`, compared with the live x̂(t − τ̂), so the "
+                      "age of the frame adds to the delay", choices=("compensated", "ignored")),
     "tau_jitter": Spec(0.0, "s", "each frame's delay is τ + U(−tau_jitter, tau_jitter), clipped "
                        "to ≥ 0", lo=0.0, hi=10.0),
     "v_max": Spec(math.inf, "m/s", "actuator limit |v| ≤ v_max; inf = none", lo=0.0,
@@ -130,7 +154,7 @@ SPECS: dict[str, Spec] = {
 
 ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
 DERIVED = {"hold_until": "tau_max"}  # a parameter left unset takes another's value
-STATIC_KEYS = ("trajectory", "w_source", "dtype")
+STATIC_KEYS = ("trajectory", "w_source", "dtype", "sign_step", "dw_scheme", "frame_age")
 NON_TRACED = STATIC_KEYS + ("seed",)
 
 
@@ -160,6 +184,7 @@ class Params(NamedTuple):
     v_min: Any
     noise_std: Any
     noise_bound: Any
+    noise_rate: Any
     e0_x: Any
     e0_y: Any
     e0_theta_deg: Any
@@ -196,6 +221,10 @@ class Static(NamedTuple):
     framed: bool = False  # some trial samples z at a frame rate (frame_rate > 0)
     jittered: bool = False  # some trial has a per-frame random delay (tau_jitter > 0)
     saturated: bool = False  # some trial has a finite v_max or w_max
+    noise_held: bool = False  # some trial holds its noise samples (noise_rate > 0)
+    sign_step: str = "implicit"
+    dw_scheme: str = "central"
+    frame_age: str = "compensated"
 
 
 def known_keys() -> list[str]:
@@ -340,8 +369,13 @@ def static_for(p: Mapping[str, Any]) -> Static:
     dt = float(np.min(np.asarray(p["dt"], float)))
     duration = float(np.max(np.asarray(p["duration"], float)))
     jitter = float(np.max(np.asarray(p.get("tau_jitter", 0.0), float)))
+    frame_age = p.get("frame_age", "compensated")
+    rates = np.asarray(p.get("frame_rate", 0.0), float)
+    # a compensated frame is read up to one frame period (plus a step) further back
+    age = (1.0 / float(np.min(rates[rates > 0])) + dt
+           if frame_age == "compensated" and (rates > 0).any() else 0.0)
     longest = max(float(np.max(np.asarray(p["tau"], float))) + jitter,
-                  float(np.max(np.asarray(p["tau_max"], float))))
+                  float(np.max(np.asarray(p["tau_max"], float)))) + age
     return Static(
         trajectory=p["trajectory"], w_source=p["w_source"], dtype=p["dtype"],
         n_steps=int(n_steps(duration, dt, p["dtype"])),
@@ -350,6 +384,10 @@ def static_for(p: Mapping[str, Any]) -> Static:
         jittered=jitter > 0,
         saturated=bool(np.isfinite(np.asarray(p.get("v_max", math.inf), float)).any()
                        or np.isfinite(np.asarray(p.get("w_max", math.inf), float)).any()),
+        noise_held=bool(np.max(np.asarray(p.get("noise_rate", 0.0), float)) > 0),
+        sign_step=p.get("sign_step", "implicit"),
+        dw_scheme=p.get("dw_scheme", "central"),
+        frame_age=frame_age,
     )
 
 
