@@ -106,10 +106,10 @@ def test_huge_gains_and_v_through_zero_diverge_or_survive_without_nan():
 
 
 def test_simulate_is_trial_zero_of_a_block():
-    """The recorded run is trial 0 of a sweep with the same seed. It is compiled as another
-    program (a scan of scans), where XLA may contract a multiply-add differently: the
-    accumulated floats agree to rounding (float32: 1e-6 relative), the discrete outcomes
-    exactly."""
+    """The recorded run is trial 0 of a block with the same seed. ``loop.run`` jitted whole is
+    another XLA program than the engine's (tests/test_record.py asks bit-identity of those),
+    where XLA may contract a multiply-add differently: the accumulated floats agree to
+    rounding (float32: 1e-6 relative), the discrete outcomes exactly."""
     r = params.resolve({"duration": 2.0})
     outcome, _ = simulate.simulate(r)
     block = run_block(16, duration=2.0)

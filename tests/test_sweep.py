@@ -174,7 +174,7 @@ def test_resume_refuses_a_file_of_another_study(study_file, tmp_path, capsys):
     assert run(other, "-o", out, "--resume") == 2
     assert "another study" in capsys.readouterr().err
     assert out.read_bytes() == before
-    assert run(study_file, "-o", out, "--resume", "--set", "G=0.02") == 2  # other parameters
+    assert run(study_file, "-o", out, "--resume", "--set", "G=0.03") == 2  # other parameters
 
 
 def test_overwrite_replaces(study_file, tmp_path):

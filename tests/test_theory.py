@@ -61,7 +61,7 @@ _CACHE_BEFORE: list[int] = []  # compiled recorders before this module's first r
 
 
 def _recorder_cache() -> int:
-    return record._record._cache_size()
+    return record.compiled_count()
 
 
 def run_block(fixed: dict, per_trial: dict, every: int = 1, seed: int = 0):

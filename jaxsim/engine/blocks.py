@@ -9,8 +9,8 @@ trial index) alone.
 
 from __future__ import annotations
 
-from functools import lru_cache
-from typing import NamedTuple
+from functools import lru_cache, partial
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -49,26 +49,62 @@ def inputs(pl: Plan, combo: tuple, trials: np.ndarray, size: int, cells: np.ndar
     return BlockInputs(pl.statics[combo], p, keys, len(trials))
 
 
+class Program(NamedTuple):
+    """A block's closed loop as three jitted, device-sharded programs: the initial state, a
+    traced number of steps, and the outcome of a state. A sweep's block runs
+    ``outcome(p, advance(p, keys, start(p, keys), n_steps))``; a recorded run calls the same
+    ``advance`` in chunks and reads the carried state in between, so it is the same program
+    and its states are the sweep's, bit for bit, whatever the chunk length."""
+
+    start: Any  # (p, keys) -> State
+    advance: Any  # (p, keys, State, n) -> State
+    outcome: Any  # (p, State) -> Outcome
+    n_steps: int
+
+    def __call__(self, p, keys):
+        s = self.advance(p, keys, self.start(p, keys), np.int32(self.n_steps))
+        return self.outcome(p, s)
+
+
+def _trailing(a) -> Any:
+    """The partition of a state leaf: trials on its last axis (none for the step counter)."""
+    from jax.sharding import PartitionSpec as PS
+
+    return PS(*([None] * (a.ndim - 1)), "trials") if a.ndim else PS()
+
+
 @lru_cache(maxsize=None)
-def compiled(static: P.Static, n_devices: int, shared: tuple[bool, ...]):
-    """The jitted block function for one static configuration, sharded over devices."""
+def compiled(static: P.Static, n_devices: int, shared: tuple[bool, ...]) -> Program:
+    """The block programs for one static configuration, sharded over devices."""
     import jax
     from jax.sharding import Mesh, PartitionSpec as PS
 
     mesh = Mesh(np.array(devices.local(n_devices)), ("trials",))
     spec = P.Params(*(PS() if s else PS("trials") for s in shared))
+    with devices.x64():  # the structure of a state (leaf ranks do not depend on the sizes)
+        dummy = P.Params(*(np.zeros((), static.dtype) for _ in P.TRACED_KEYS))
+        shape = jax.eval_shape(partial(loop.start, static), dummy,
+                               np.zeros(loop.LANES, np.uint32))
+    state = jax.tree.map(_trailing, shape)
 
-    def run(p, keys):
+    def advance(p, keys, s, n):
         TRACES["count"] += 1
-        return loop.run(static, p, keys)
+        return loop.advance(static, p, keys, s, n)
 
-    sharded = jax.shard_map(run, mesh=mesh, in_specs=(spec, PS("trials")),
-                            out_specs=PS("trials"), check_vma=False)
-    return jax.jit(sharded)
+    def shard(f, in_specs, out_specs):
+        return jax.jit(jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
+                                     check_vma=False))
+
+    return Program(
+        start=shard(partial(loop.start, static), (spec, PS("trials")), state),
+        advance=shard(advance, (spec, PS("trials"), state, PS()), state),
+        outcome=shard(partial(loop.outcome, static), (spec, state), PS("trials")),
+        n_steps=static.n_steps,
+    )
 
 
-def function(b: BlockInputs, n_devices: int):
-    """The compiled function that runs ``b`` on ``n_devices`` local devices."""
+def function(b: BlockInputs, n_devices: int) -> Program:
+    """The compiled programs that run ``b`` on ``n_devices`` local devices."""
     return compiled(b.static, n_devices, tuple(np.ndim(leaf) == 0 for leaf in b.params))
 
 

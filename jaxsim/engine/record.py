@@ -1,10 +1,14 @@
 """Recorded runs: a block's state every N steps, behind ``jaxsim simulate`` and ``reproduce``.
 
-:func:`record` is the one recorder (the tests of the theory use it too). :func:`simulate`
-runs one trial in a block of :data:`~jaxsim.model.loop.LANES` lanes (lane 0 is the trial;
-the other lanes are trials 1 … 15 of the same seed, discarded), so that it is trial 0 of a
-sweep with the same parameters and seed: exactly in its discrete outcomes, to rounding in its
-floats.
+:func:`record` is the one recorder (the tests of the theory use it too). It runs the sweep's
+own compiled block programs (:class:`jaxsim.engine.blocks.Program`): ``advance`` in chunks,
+with the carried state read in between. So a recorded run is not another program that rounds
+differently: its states at common sample times are equal, bit for bit, for every ``every``,
+and equal to those of a sweep's block with the same parameters, seed and block shape.
+:func:`simulate` runs one trial in a block of :data:`~jaxsim.model.loop.LANES` lanes (lane 0
+is the trial; the other lanes are trials 1 … 15 of the same seed, discarded): it is trial 0 of
+a sweep block of 16 trials with the same parameters and seed, on one device, and its outcome
+is that trial's outcome exactly.
 """
 
 from __future__ import annotations
@@ -15,11 +19,10 @@ from typing import Any, Mapping, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 
 from ..model import loop, metrics, noise, paths
 from ..model.params import TRACED_KEYS, Params, Static, static_for
-from . import devices
+from . import blocks, devices
 
 # time series written by `jaxsim simulate`, in this order (SI units, angles unwrapped)
 SERIES = ("t", "x", "y", "theta", "x_ref", "y_ref", "theta_ref", "x_hat", "y_hat", "theta_hat",
@@ -29,12 +32,12 @@ SERIES = ("t", "x", "y", "theta", "x_ref", "y_ref", "theta_ref", "x_hat", "y_hat
 class Sample(NamedTuple):
     """What the recorder keeps of step k (state before the step, and what the step saw)."""
 
-    k: jnp.ndarray
+    k: Any
     q: Any  # Pose
     qh: Any  # Pose
-    v: jnp.ndarray
-    tau_hat: jnp.ndarray
-    alive: jnp.ndarray
+    v: Any
+    tau_hat: Any
+    alive: Any
     obs: loop.Observation
 
 
@@ -42,31 +45,63 @@ def params_of(resolved: Mapping[str, Any]) -> Params:
     return Params(*(resolved[k] for k in TRACED_KEYS))
 
 
-@partial(jax.jit, static_argnums=(0, 1))
-def _record(static: Static, every: int, p: Params, keys):
-    p = loop.cast(p, static.dtype)
-    s0 = loop.init(static, p, keys)
-    n_samples = -(-static.n_steps // every)
-
-    def inner(s, _):
-        return loop.step(static, p, keys, s)[0], None
-
-    def outer(s, _):
-        s1, obs = loop.step(static, p, keys, s)
-        snap = Sample(s.k, s.q, s.qh, s.v, s.est.tau_hat, s.alive, obs)
-        if every > 1:
-            s1, _ = lax.scan(inner, s1, None, length=every - 1)
-        return s1, snap
-
-    s, rec = lax.scan(outer, s0, None, length=n_samples)
-    return metrics.finalize(s.acc, p), rec
-
-
 def record(static: Static, every: int, p: Params, keys) -> tuple[metrics.Outcome, Sample]:
     """Run a block for ``static.n_steps`` steps, keeping every ``every``-th step's
-    :class:`Sample` (leaves [n_samples, B]); compiled once per (static, every)."""
+    :class:`Sample` (leaves [n_samples, B]; the reference path [n_samples]).
+
+    Step k's pose, estimate, v and τ̂ are read from the state before the step; what it saw
+    (z_k, w_k) from the state after it, which carries them. One compiled program per static
+    configuration and parameter layout, whatever ``every`` is."""
+    every = max(1, int(every))
+    # the parameters as a sweep block passes them (arrays in the dtype), so that the
+    # program is the sweep's; on the device once, not at every chunk
+    p = Params(*(np.asarray(leaf, static.dtype) for leaf in p))
+    prog = blocks.compiled(static, 1, tuple(np.ndim(leaf) == 0 for leaf in p))
+    n = static.n_steps
+    kept = []
     with devices.x64():
-        return _record(static, every, p, keys)
+        p, keys = jax.device_put((p, np.asarray(keys, np.uint32)))
+        one, chunk = jax.device_put((np.int32(1), np.int32(every - 1)))
+        s = prog.start(p, keys)
+        for k in range(0, n, every):
+            before = (s.k, s.q, s.qh, s.v, s.est.tau_hat, s.alive)
+            s = prog.advance(p, keys, s, one)
+            kept.append((before, s.z_held, s.w_prev))
+            rest = min(every, n - k) - 1
+            if rest > 0:
+                s = prog.advance(p, keys, s, chunk if rest == every - 1 else np.int32(rest))
+        out = prog.outcome(p, s)
+        kept = jax.device_get(kept)  # one transfer, not one per sample and leaf
+        (k, q, qh, v, tau_hat, alive), z, w = jax.tree.map(lambda *xs: np.stack(xs), *kept)
+        ref = _reference(static, jax.device_get(p), k)
+    return out, Sample(k, q, qh, v, tau_hat, alive, loop.Observation(ref, z, w))
+
+
+@partial(jax.jit, static_argnums=0)
+def _path_at(static: Static, p: Params, k):
+    """Leaves [n] for a block that shares its parameters, else [n, B] (lanes vmapped)."""
+    pc = loop.cast(p, static.dtype)
+
+    def at(q):
+        return paths.reference(static.trajectory, q, k.astype(static.dtype) * q.dt)
+
+    if all(jnp.ndim(leaf) == 0 for leaf in pc):
+        return at(pc)
+    axes = Params(*(0 if jnp.ndim(leaf) else None for leaf in pc))
+    return jax.tree.map(lambda a: a.T, jax.vmap(at, in_axes=(axes,))(pc))
+
+
+def _reference(static: Static, p: Params, k: np.ndarray):
+    """The reference path at steps k, as the step computes it (t = k·dt in the dtype); k is
+    padded to a power of two so that few lengths are ever compiled."""
+    size = 1 << max(int(len(k)) - 1, 0).bit_length()
+    ks = np.concatenate([k, np.full(size - len(k), k[-1])]).astype(np.int32)
+    return jax.tree.map(lambda a: np.asarray(a)[:len(k)], _path_at(static, p, ks))
+
+
+def compiled_count() -> int:
+    """How many block programs are compiled (the recorder's and the sweep's are the same)."""
+    return blocks.compiled.cache_info().currsize
 
 
 def simulate(resolved: Mapping[str, Any], every: int = 10) -> tuple[dict, dict]:

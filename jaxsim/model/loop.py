@@ -239,13 +239,25 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     return new, Observation(ref, z, w)
 
 
+def advance(static: Static, p: Params, keys, s: State, n) -> State:
+    """``n`` steps from ``s``. ``n`` is traced: one compiled program serves every n, so a run
+    cut into chunks of any length goes through the very same loop body as a run in one piece
+    and gives the same state to the last bit (recorded runs are made this way)."""
+    p = cast(p, static.dtype)
+    return lax.fori_loop(0, jnp.asarray(n, jnp.int32),
+                         lambda _, s: step(static, p, keys, s)[0], s)
+
+
+def outcome(static: Static, p: Params, s: State) -> metrics.Outcome:
+    """The per-trial outcome of a run that has reached state ``s``."""
+    return metrics.finalize(s.acc, cast(p, static.dtype))
+
+
+def start(static: Static, p: Params, keys) -> State:
+    """The initial state, from uncast parameters (as :func:`advance` takes them)."""
+    return init(static, cast(p, static.dtype), keys)
+
+
 def run(static: Static, p: Params, keys) -> metrics.Outcome:
     """Run a block for static.n_steps steps; returns the per-trial outcome."""
-    p = cast(p, static.dtype)
-    s0 = init(static, p, keys)
-
-    def body(s, _):
-        return step(static, p, keys, s)[0], None
-
-    s, _ = lax.scan(body, s0, None, length=static.n_steps)
-    return metrics.finalize(s.acc, p)
+    return outcome(static, p, advance(static, p, keys, start(static, p, keys), static.n_steps))
