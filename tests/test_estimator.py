@@ -120,3 +120,57 @@ def test_the_outcome_converges_as_dt_shrinks():
     for r in runs[1:]:
         pv = p_values(runs[0], r)
         assert pv["settled"] > ALPHA and pv["stable"] > ALPHA, pv
+
+
+def test_a_map_that_cannot_excite_the_observer_is_flagged():
+    """L·τ = 4 ≫ π/2 with τ known and no noise: the observer error is exactly zero and the
+    loop reports "stable"; the check says so. With the paper's noise the same cell diverges,
+    and the check does not flag it."""
+    from jaxsim.model.observer import excited
+
+    quiet = {"L": 40.0, "tau_known": 1, "noise_std": 0.0, "duration": 2.0}
+    r = params.resolve(quiet)
+    assert not excited(r)
+    out = ensemble(np.full(16, 0.1), quiet)
+    assert out["stable"].all()  # what the map would wrongly report
+    noisy = {**quiet, "noise_std": params.PAPER_NOISE_STD}
+    assert excited(params.resolve(noisy))
+    assert ensemble(np.full(16, 0.1), noisy)["diverged"].all()
+    for over, flagged in (({"eh0_x": 0.01}, False), ({"tau_known": 0, "tau_hat0": 0.04}, False),
+                          ({"tau_known": 0, "tau_hat0": 0.1}, True),
+                          ({"tau_known": 0, "tau_hat0": 0.1, "w_source": "differentiator"},
+                           False),
+                          ({"frame_rate": 60.0}, True),
+                          ({"frame_rate": 60.0, "frame_age": "ignored"}, False),
+                          ({"tau_jitter": 1e-3, "frame_rate": 250.0}, False)):
+        assert excited(params.resolve({**quiet, **over})) == (not flagged), over
+
+
+def test_every_shipped_study_excites_the_observer(repo_root):
+    from jaxsim.engine import study
+
+    for path in sorted((repo_root / "studies").glob("*.toml")):
+        cells = study.unexcited_cells(study.load(path))
+        assert not cells.any(), (path.name, int(cells.sum()))
+
+
+@pytest.mark.parametrize("frame_age", ["compensated", "ignored"])
+def test_held_frames_are_compared_at_their_capture_time(frame_age):
+    """Noise off, frames at 30 and 120 Hz, τ off the grid. A held frame compared with the live
+    x̂(t − τ̂) shows a delay of τ plus its age, which saws between 0 and 1/f − dt: τ̂ settles
+    late, by about the mean age (1/f − dt)/2 and never more than 1/f (measured at G = 0.02:
+    20.3 ms at 30 Hz where the mean age is 16.2, 3.7 ms at 120 Hz; at G = 0.005 16.1 ms at
+    30 Hz). Compared at its capture time, τ̂ settles on τ itself (tolerance 0.1 ms)."""
+    rates = np.repeat([30.0, 120.0], 8)
+    r = params.resolve({**BASE, "noise_std": 0.0, "frame_age": frame_age, "duration": 6.0})
+    arr = {**r, "tau": np.full(16, 0.1003), "frame_rate": rates}
+    static = params.static_for(arr)
+    p = params.Params(*(np.broadcast_to(np.asarray(arr[k], r["dtype"]), (16,))
+                        for k in params.TRACED_KEYS))
+    out = _run(static)(p, noise.trial_key(0, jnp.arange(16, dtype=jnp.uint32)))
+    bias = np.asarray(out.final_tau_hat) - 0.1003
+    if frame_age == "ignored":
+        mean_age = (1 / rates - DT) / 2
+        assert np.all((bias > 0.9 * mean_age) & (bias < 1 / rates)), bias
+    else:
+        np.testing.assert_allclose(bias, 0, atol=1e-4)

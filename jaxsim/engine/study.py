@@ -414,3 +414,17 @@ def _number(value, key, source) -> float:
     if not finite:
         raise JaxsimError(f"{source}: [grid] {key}={value!r} is not finite")
     return float(value)
+
+
+def unexcited_cells(s: Study) -> np.ndarray:
+    """Cells (a boolean array of the grid's shape) where the observer error stays exactly
+    zero, so that a stability map there says nothing (:func:`jaxsim.model.observer.excited`).
+    The summary and ``jaxsim info`` warn when any cell is."""
+    from ..model.observer import excited
+
+    values: dict[str, Any] = dict(s.resolved)
+    mesh = np.meshgrid(*s.grid.values(), indexing="ij") if s.grid else []
+    for axis, cell_values in zip(s.grid, mesh):
+        for member in P.ALIASES.get(axis, (axis,)):
+            values[member] = cell_values
+    return np.broadcast_to(~excited(values), s.shape)
