@@ -537,6 +537,7 @@ BASE_L1 = dict(dtype="float64", dt=DT_L1, tau_max=TAU_MAX_L1, duration=DURATION,
                tau_known=0, w_source="oracle", dw_hold=HOLD_L1, e0_x=0.0, e0_y=0.0,
                e0_theta_deg=0.0, L=10.0, k2=25.0)
 EVERY_L1 = 5  # record τ̂ every 1 ms
+LITERAL = dict(sign_step="explicit", dw_scheme="backward")  # (10) as the paper writes it
 
 
 def _lemma1_setting():
@@ -600,13 +601,17 @@ def test_lemma1_below_the_bound_and_beyond_the_discrete_limit():
     np.testing.assert_array_less(_late_deviation(s, tau), 0.5e-3)
     G_unstable = 1.3 / _loop_gain(1.0, w_max)
     assert G_unstable > bound
-    _, out, s = run_block(BASE_L1, dict(tau=tau, tau_hat0=tau_hat0, G=np.full(B, G_unstable)),
+    # the limit is the explicit step's (the paper's law stepped literally; the implicit step
+    # of sign_step = "implicit" does not overshoot σ = 0 and has no such limit)
+    _, out, s = run_block({**BASE_L1, **LITERAL}, dict(tau=tau, tau_hat0=tau_hat0,
+                                                       G=np.full(B, G_unstable)),
                           every=EVERY_L1)
     assert np.median(_late_deviation(s, tau)) > 0.005
 
 
 def test_tau_hat_chatters_with_noise_by_about_one_estimator_step():
-    """The paper's scenario (τ = 0.1 s, τ̂(0) = 0.04 s, noise σ² = 1e-3 clipped at 0.02, initial
+    """The paper's law stepped literally (explicit sign step, backward w'; the default implicit
+    step does not chatter: tests/test_estimator.py). The paper's scenario (τ = 0.1 s, τ̂(0) = 0.04 s, noise σ² = 1e-3 clipped at 0.02, initial
     errors 0.2 m / 45°, oracle w_m), G = 5e-3 (trials 0–7) and 1e-2 (8–15). With noise, w is
     noise-dominated (|w'| ≈ 30 rad/s² on average) and σ's sign is noisy: τ̂ makes steps of
     G|w'|dt around τ. After convergence (t ≥ 4 s) its standard deviation is measured at
@@ -619,7 +624,7 @@ def test_tau_hat_chatters_with_noise_by_about_one_estimator_step():
     G = np.repeat([5e-3, 1e-2], B // 2)
     fixed = dict(dtype="float64", dt=DT, tau_max=TAU_MAX, duration=DURATION, tau=0.1,
                  tau_hat0=0.04, noise_std=params.PAPER_NOISE_STD, noise_bound=0.02,
-                 w_source="oracle", tau_known=0)
+                 w_source="oracle", tau_known=0, **LITERAL)
     _, out, s = run_block(fixed, dict(G=G))
     assert np.all(np.isfinite(out["t_tau"])) and out["stable"].all()
     late = s["tau_hat"][s["t"] >= 4.0]

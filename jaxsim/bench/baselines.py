@@ -458,11 +458,11 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
             w_a, w_b, w_c = lines[6, ja, ar], lines[6, jb, ar], lines[6, jc, ar]
             w_hat = w_a + hf * (w_b - w_a)
             w_before = w_b + hf * (w_c - w_b)
+            dw = (w_hat - w_before) / dt
             if I["central"]:
                 w_up = lines[6, (k - np.maximum(hw - 1, 0)) & mask, ar]
-                dw = ((w_up + hf * (w_a - w_up)) - w_before) / (f(2) * dt)
-            else:
-                dw = (w_hat - w_before) / dt
+                central = ((w_up + hf * (w_a - w_up)) - w_before) / (f(2) * dt)
+                dw = np.where(hw > 0, central, dw)
             dw_f_new = dw_f + alpha * (dw - dw_f)
             wa, wb = lines[6, ia], lines[6, ib]
             w_m = wa + tf * (wb - wa)
@@ -769,8 +769,8 @@ def _build_kernel(dtype: np.dtype):
                 w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
                 w_hat = w_a + hf * (w_b - w_a)
                 w_before = w_b + hf * (w_c - w_b)
-                if central:
-                    w_up = buf[6, (k - max(hw - 1, 0)) & mask]
+                if central and hw > 0:
+                    w_up = buf[6, (k - hw + 1) & mask]
                     dw = ((w_up + hf * (w_a - w_up)) - w_before) / (TWO * dt)
                 else:
                     dw = (w_hat - w_before) / dt

@@ -180,10 +180,10 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     if static.dw_scheme == "central":  # w'(t − τ̂) over [t − τ̂ − dt, t − τ̂ + dt]
         # the backward difference shares w(t − τ̂) with σ: noise in that sample then moves σ
         # and w' together and biases τ̂' upwards (docs/estimator.md). Within a step of the
-        # present the later tap is the present sample (a one-sided difference there).
+        # present there is no later sample: the backward difference is used there.
         w_up = delay_line.tap(lw, k, jnp.maximum(hat_whole - 1, 0), w)
         w_after = w_up + hat_frac * (w_a - w_up)  # w(t − τ̂ + dt)
-        dw = (w_after - w_before) / (2 * dt)
+        dw = jnp.where(hat_whole > 0, (w_after - w_before) / (2 * dt), (w_hat - w_before) / dt)
     else:
         dw = (w_hat - w_before) / dt  # w'(t − τ̂), one-step backward difference
     alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)

@@ -85,7 +85,8 @@ SPECS: dict[str, Spec] = {
                       choices=("implicit", "explicit")),
     "dw_scheme": Spec("central", "-", "difference for w'(t − τ̂): `central` over "
                       "[t − τ̂ − dt, t − τ̂ + dt], or `backward` over [t − τ̂ − dt, t − τ̂] (shares "
-                      "the sample w(t − τ̂) with σ, which biases τ̂ upwards under noise)",
+                      "the sample w(t − τ̂) with σ, which biases τ̂ upwards under noise); within a "
+                      "step of the present (τ̂ < dt) the backward difference is used",
                       choices=("central", "backward")),
     "w_source": Spec("oracle", "-", "where w_m(t − τ) comes from: the true delayed w, or a "
                      "super-twisting differentiator of the noisy z_θ (Remark 3)",
