@@ -642,6 +642,8 @@ def test_tau_hat_chatters_with_noise_by_about_one_estimator_step():
 
 
 def test_the_recorder_compiled_once_per_configuration():
-    """Runs last: every property above reused one of the two compiled programs (BASE_A with
-    every = 1, BASE_L1 with every = EVERY_L1), whatever its draws (STYLE: count traces)."""
-    assert _recorder_cache() - _CACHE_BEFORE[0] <= 2
+    """Runs last: every property above reused one of at most four compiled programs (BASE_A,
+    BASE_L1, and the paper's literal estimator step for the discrete-limit and chatter tests;
+    the recorder compiles once per configuration whatever ``every`` is), whatever its draws
+    (STYLE: count traces)."""
+    assert _recorder_cache() - _CACHE_BEFORE[0] <= 4
