@@ -109,7 +109,8 @@ def test_simulate_is_trial_zero_of_a_block():
     """The recorded run is trial 0 of a block with the same seed. ``loop.run`` jitted whole is
     another XLA program than the engine's (tests/test_record.py asks bit-identity of those),
     where XLA may contract a multiply-add differently: the accumulated floats agree to
-    rounding (float32: 1e-6 relative), the discrete outcomes exactly."""
+    rounding (float32: 1e-6 relative; the fitted growth_rate, a least-squares slope of a
+    logarithm over the run, 1e-4), the discrete outcomes exactly."""
     r = params.resolve({"duration": 2.0})
     outcome, _ = simulate.simulate(r)
     block = run_block(16, duration=2.0)
@@ -117,7 +118,8 @@ def test_simulate_is_trial_zero_of_a_block():
         if k in ("stable", "diverged", "t_conv", "t_tau", "t_div"):
             assert block[k][0] == v, k
         else:
-            assert block[k][0] == pytest.approx(v, rel=1e-6), k
+            rel = 1e-4 if k == "growth_rate" else 1e-6
+            assert block[k][0] == pytest.approx(v, rel=rel), k
 
 
 def test_tau_hat_stays_in_its_projection_interval():
