@@ -55,7 +55,7 @@ def run_jaxsim(resolved: dict, trials: int, n_devices: int | None, block: int | 
     with devices.x64():
         t0 = time.perf_counter()
         fn = B.function(inputs[0], n_devices)
-        compiled = fn.lower(inputs[0].params, inputs[0].keys).compile()
+        compiled = fn.compile(inputs[0].params, inputs[0].keys)
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         out = [compiled(b.params, b.keys) for b in inputs]

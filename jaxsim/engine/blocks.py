@@ -65,6 +65,15 @@ class Program(NamedTuple):
         s = self.advance(p, keys, self.start(p, keys), np.int32(self.n_steps))
         return self.outcome(p, s)
 
+    def compile(self, p, keys) -> "Program":
+        """The same programs compiled ahead of time for these argument shapes (timing)."""
+        import jax
+
+        s = jax.eval_shape(self.start, p, keys)
+        return Program(self.start.lower(p, keys).compile(),
+                       self.advance.lower(p, keys, s, np.int32(0)).compile(),
+                       self.outcome.lower(p, s).compile(), self.n_steps)
+
 
 def _trailing(a) -> Any:
     """The partition of a state leaf: trials on its last axis (none for the step counter)."""
