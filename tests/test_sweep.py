@@ -240,3 +240,20 @@ def test_summary_ranges_name_every_run_and_unfinished_cells():
     done[0] = False
     assert _ranges(v, stable, done) == "0.5–2.5, 10.5, 18.5–19.5 (1 cells not yet run)"
     assert _ranges(v, np.zeros(40, bool), np.ones(40, bool)) == "none"
+
+
+def test_summary_and_info_warn_when_cells_cannot_excite_the_observer(tmp_path, capsys):
+    """No noise, τ known, no initial estimation error: the observer error is exactly zero, so
+    an unstable L·τ reads "stable"; the summary and info say so for those cells only."""
+    p = tmp_path / "quiet.toml"
+    p.write_text('name = "quiet"\ntrials_per_cell = 1\n[params]\nduration = 0.2\n'
+                 'tau_known = 1\n[grid]\nnoise_std = [0.0, 0.01]\nL = [10, 40]\n')
+    out = tmp_path / "quiet.h5"
+    assert cli.main(["sweep", str(p), "-o", str(out)]) == 0
+    assert "warning: 2 of 4 cells cannot excite the observer" in capsys.readouterr().out
+    assert cli.main(["info", str(out)]) == 0
+    assert "2 of 4 cells cannot excite the observer" in capsys.readouterr().out
+    q = tmp_path / "noisy.toml"
+    q.write_text(p.read_text().replace("[0.0, 0.01]", "[0.01]").replace('"quiet"', '"noisy"'))
+    assert cli.main(["sweep", str(q), "-o", str(tmp_path / "noisy.h5")]) == 0
+    assert "excite" not in capsys.readouterr().out

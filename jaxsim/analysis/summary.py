@@ -11,6 +11,7 @@ import numpy as np
 
 from ..engine import store
 from ..model import params as P
+from ..model.observer import excited
 from ..model.metrics import OUTCOME_META
 
 UNITS = {k: u for k, (u, _) in OUTCOME_META.items() if u != "1"}
@@ -95,6 +96,9 @@ def info(path: Path) -> str:
             sf = f["stable_fraction"][()][done.astype(bool)]
             lines.append(f"  stable fraction over done cells: {np.mean(sf):.3f}")
         lines += ["  " + s for s in certainty(f)]
+        warning = unexcited_warning(f)
+        if warning:
+            lines.append("  " + warning)
         return "\n".join(lines)
 
 
@@ -146,8 +150,11 @@ def sweep_summary(out: Path) -> str:
         done = f["done"][()].astype(bool)
         axes = store.axis_values(f)
         sure = certainty(f)
+        warning = unexcited_warning(f)
     lines = [f"stable fraction overall: {np.nanmean(np.where(done, sf, np.nan)):.3f} "
              f"({int(done.sum())} of {done.size} cells done)", *sure]
+    if warning:
+        lines.append(warning)
     if not axes:
         return "\n".join(lines)
     names = list(axes)
@@ -228,3 +235,25 @@ def edge_summary(out: Path) -> str:
     """Each base cell's edge and bracket."""
     with store.open_jaxsim(out, "edge") as f:
         return "\n".join(_edge_lines(f))
+
+
+def unexcited_warning(f) -> str | None:
+    """A warning line when some cells of a sweep file cannot excite the observer (no noise,
+    τ̂ ≡ τ, no initial estimation error: the observer error stays exactly zero, so their
+    stability says nothing about L·τ), from the file's own parameters and axes."""
+    values = {}
+    for k, spec in P.SPECS.items():
+        v = f.attrs.get(k, spec.default)
+        values[k] = v.decode() if isinstance(v, bytes) else v
+    axes = store.axis_values(f)
+    mesh = np.meshgrid(*axes.values(), indexing="ij") if axes else []
+    for axis, cell_values in zip(axes, mesh):
+        for member in P.ALIASES.get(axis, (axis,)):
+            values[member] = cell_values
+    P.derive(values, set(axes) | {k for k in P.SPECS if k in f.attrs})
+    quiet = ~np.broadcast_to(excited(values), tuple(len(v) for v in axes.values()))
+    if not quiet.any():
+        return None
+    return (f"warning: {int(quiet.sum())} of {quiet.size} cells cannot excite the observer "
+            f"(no noise, τ̂ ≡ τ, no initial estimation error): the observer error stays zero "
+            f"there, so their stability says nothing about L·τ")

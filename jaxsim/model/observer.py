@@ -10,6 +10,8 @@ error obeys θ̃' = −L3 θ̃(t − τ): stable iff L3 τ < π/2 (Lemma 2, :mod
 
 from __future__ import annotations
 
+import numpy as np
+
 from .plant import Pose
 
 
@@ -22,7 +24,7 @@ def predictor_observer(v, w, cos_th, sin_th, z: Pose, qh_delayed: Pose, L1, L2, 
     )
 
 
-def excited(values) -> "np.ndarray":
+def excited(values) -> np.ndarray:
     """Whether the observer error can leave zero, per trial (numpy, not for jit).
 
     ``values`` maps parameter names to scalars or broadcastable arrays (a study's cells).
@@ -33,8 +35,6 @@ def excited(values) -> "np.ndarray":
     (an unstable observer reads "stable"). τ̂ ≡ τ holds with ``tau_known = 1``, or with
     τ̂(0) = τ and the oracle (σ ≡ 0 then); the differentiator's own error moves τ̂.
     """
-    import numpy as np
-
     v = {k: np.asarray(x) for k, x in values.items()}
     # τ̂(0) within 1 µs of τ counts as τ: float32 cannot tell them apart near 0.1 s, and even
     # in float64 σ is then too small to excite anything
