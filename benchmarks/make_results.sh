@@ -1,23 +1,33 @@
 #!/usr/bin/env bash
-# Regenerate everything under results/: the paper reproduction, every shipped study and its
-# figures. About 3 minutes on 2 cores.
+# Regenerate the committed results: the paper reproduction, every shipped study (sweeps,
+# edges, worst-case searches) with its figures, then the tables of the docs from those files.
+# (results/scaling.png and results/work_precision.png are benchmarks' figures: see
+# benchmarks/scaling.py and benchmarks/work_precision.py.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-jaxsim reproduce -o results/paper
-for s in default tau_L L_channels G_tau_hat0 noise_tau w_source frame_rate tau_jitter actuators; do
-  jaxsim sweep "studies/$s.toml" --overwrite --quiet
+jaxsim reproduce -o results/paper --overwrite
+for f in studies/*.toml; do
+  s=$(basename "$f" .toml)
+  case "$s" in
+    edge_*) jaxsim edge "$f" --overwrite --quiet ;;
+    falsify_*) jaxsim falsify "$f" --overwrite --quiet ;;
+    *) jaxsim sweep "$f" --overwrite --quiet ;;
+  esac
 done
-jaxsim plot results/default.h5
-jaxsim plot results/tau_L.h5
-jaxsim plot results/tau_L.h5 --metric t_conv_median
-jaxsim plot results/L_channels.h5
-jaxsim plot results/G_tau_hat0.h5 --metric t_tau_median
-jaxsim plot results/G_tau_hat0.h5
-jaxsim plot results/noise_tau.h5
-jaxsim plot results/w_source.h5 --metric t_tau_median
-jaxsim plot results/w_source.h5
-jaxsim plot results/frame_rate.h5 --metric t_tau_median
-jaxsim plot results/frame_rate.h5
-jaxsim plot results/tau_jitter.h5 --metric t_tau_median
-jaxsim plot results/tau_jitter.h5
-jaxsim plot results/actuators.h5 --metric t_conv_median
+plot() { jaxsim plot "$@" --overwrite; }
+plot results/default.h5
+plot results/tau_L.h5
+plot results/tau_L.h5 --metric t_conv_median
+plot results/L_channels.h5
+plot results/G_tau_hat0.h5 --metric t_tau_median
+plot results/G_tau_hat0.h5
+plot results/noise_tau.h5
+plot results/w_source.h5 --metric t_tau_median
+plot results/w_source.h5
+plot results/frame_rate.h5 --metric t_tau_median
+plot results/frame_rate.h5
+plot results/tau_jitter.h5 --metric t_tau_median
+plot results/tau_jitter.h5
+plot results/actuators.h5 --metric t_conv_median
+for f in results/edge_*.h5; do plot "$f"; done
+python -m jaxsim.analysis.tables
