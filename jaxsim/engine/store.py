@@ -315,12 +315,18 @@ def _damage(f: h5py.File, kind: str) -> str | None:
             v = f[m][()][done] if m in f else None
             if v is not None and not np.all((v >= 0) & (v <= 1)):
                 return f"a cell marked done has no {m} (dataset {m!r} not written)"
-        ends = [0, trials - 1]
+        # its first and last trial run: the last of the trial axis, or of an adaptive cell's
+        # n_trials (the trials after them were never run and stay NaN)
+        last = (np.clip(f["n_trials"][()].astype(np.int64), 1, trials) - 1 if "n_trials" in f
+                else np.full(done.shape, trials - 1))
         for k in OUTCOME_FIELDS:
             if k in PER_TRIAL_BOOL:
                 continue
-            v = f[k][..., ends] if trials > 1 else f[k][..., :1]
-            if np.isnan(v[done]).any():
+            first = f[k][..., 0]
+            v = f[k][()] if "n_trials" in f else f[k][..., [0, trials - 1]]
+            lastv = (np.take_along_axis(v, last[..., None], axis=-1)[..., 0] if "n_trials" in f
+                     else v[..., -1])
+            if np.isnan(first[done]).any() or np.isnan(lastv[done]).any():
                 return f"a cell marked done has no per-trial data (dataset {k!r} not written)"
     return None
 
