@@ -323,7 +323,8 @@ def _damage(f: h5py.File, kind: str) -> str | None:
             if k in PER_TRIAL_BOOL:
                 continue
             first = f[k][..., 0]
-            v = f[k][()] if "n_trials" in f else f[k][..., [0, trials - 1]]
+            v = (f[k][()] if "n_trials" in f or trials == 1
+                 else f[k][..., [0, trials - 1]])  # h5py: strictly increasing indices
             lastv = (np.take_along_axis(v, last[..., None], axis=-1)[..., 0] if "n_trials" in f
                      else v[..., -1])
             if np.isnan(first[done]).any() or np.isnan(lastv[done]).any():
