@@ -5,7 +5,15 @@
 Each variant monkeypatches one piece of the step with a trivial stand-in of the same shape
 (the numbers it computes are meaningless; only the time is of interest), runs a block of
 trials pinned to one core, and prints ns per trial-step beside the full step. Variants are
-interleaved and the median of 3 repeats is reported.
+interleaved and the median of 3 repeats is reported. Times are the process's CPU time, which
+on a pinned one-device process is its wall time on a quiet machine and stays meaningful on a
+shared one.
+
+The last rows ask what a τ-swept sweep costs against a G-swept one: the same full step with
+16 values of τ (resp. G), each shared by a run of consecutive trials as the cells of a sweep.
+A per-trial τ turns the measurement's delay-line reads (z from the pose line, the oracle's
+w(t − τ) from the w line: 8 reads a step) from row reads into per-trial gathers; τ̂ is
+per-trial in every sweep, so its reads are gathers in all rows.
 """
 
 from __future__ import annotations
@@ -22,10 +30,15 @@ VARIANTS = {
     "delay-line gathers as row reads": "gather",
     "no sin/cos (cheap polynomial stand-in)": "trig",
     "no metrics accumulation": "metrics",
+    "τ per trial (16 values, as a τ sweep)": "tau",
+    "G per trial (16 values, as a G sweep)": "G",
+    "τ per trial, every delay-line read a row read": "tau+gather",
 }
 
 
 def worker(variant: str, trials: int, duration: float) -> float:
+    axis = variant.split("+")[0] if variant.split("+")[0] in ("tau", "G") else None
+    variant = variant.split("+")[-1] if "+" in variant else ("" if axis else variant)
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -57,15 +70,19 @@ def worker(variant: str, trials: int, duration: float) -> float:
 
     r = params.resolve({"duration": duration})
     st = params.static_for(r)
-    p = params.Params(*(np.asarray(r[k], np.float32) for k in params.TRACED_KEYS))
+    values = {k: np.asarray(r[k], np.float32) for k in params.TRACED_KEYS}
+    cells = {"tau": np.linspace(0.05, 0.15, 16), "G": params.DEFAULT_G * np.geomspace(0.5, 2, 16)}
+    if axis:  # 16 cells of trials/16 consecutive trials each, as blocks of a sweep hold them
+        values[axis] = np.repeat(cells[axis], -(-trials // 16))[:trials].astype(np.float32)
+    p = params.Params(*(values[k] for k in params.TRACED_KEYS))
     keys = noise.trial_key(0, jnp.arange(trials, dtype=jnp.uint32))
     f = jax.jit(loop.run, static_argnums=0)
     jax.block_until_ready(f(st, p, keys))
     ts = []
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         jax.block_until_ready(f(st, p, keys))
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.process_time() - t0)
     return float(np.median(ts)) / (st.n_steps * trials) * 1e9
 
 

@@ -195,3 +195,46 @@ def test_float32_uniform_never_reaches_one():
     u = float(noise.uniform(key, 4475, 2, np.float32))
     n = float(noise.clipped_normal(key, 4475, 2, np.float32(0), np.float32(0.02), np.float32))
     assert u < 1.0 and n == 0.0
+
+
+def test_per_trial_delays_match_jax_noise_off():
+    """--axis tau: every trial its own τ (a per-trial gather of the measurement line in the
+    engine, per-trial taps in the baselines); same tolerances as with a shared τ. τ ≤ 0.11 s:
+    there τ̂ has settled within the 3 s (nearer tau_max it is still moving, and the final-τ̂
+    tolerance, made for settled estimates, does not apply)."""
+    taus = np.linspace(0.05, 0.11, N)
+    r = resolved("bezier_f32")
+    ref = jax_run(dict(r, tau=taus.astype(np.float32)), N)
+    assert len(set(np.round(ref["final_tau_hat"], 3))) > 4  # the trials did differ
+    check_noise_off("numpy per-trial tau", baselines.numpy_run(r, N, per_trial={"tau": taus}),
+                    ref, DT)
+    if baselines.HAVE_NUMBA:
+        for structure in baselines.STRUCTURES:
+            got = baselines.numba_run(r, N, 0, structure, "hash", per_trial={"tau": taus})
+            check_noise_off(f"numba {structure} per-trial tau", got, ref, DT)
+
+
+def test_numba_loop_structures_agree_bit_for_bit_with_noise():
+    """Time outer with a prange over trials computes, trial by trial, the same operations as
+    trials outer: the same bits, paper noise on, per-trial G."""
+    pytest.importorskip("numba")
+    r = params.resolve(dict(duration=1.0, dt=DT, trajectory="eight"))
+    G = params.DEFAULT_G * np.geomspace(0.5, 2.0, 32)
+    a = baselines.numba_run(r, 32, 5, "trials", "hash", per_trial={"G": G})
+    b = baselines.numba_run(r, 32, 5, "steps", "hash", per_trial={"G": G})
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_numba_with_numpys_generator_has_the_engines_statistics():
+    """np.random is another stream of the same clipped normal: ensemble statistics only, with
+    the tolerances of test_noise_on_ensemble widened to sampling spread (64 trials: stable
+    fraction ± 0.1, median t_conv ± 20 ms, median final τ̂ ± 1 ms)."""
+    pytest.importorskip("numba")
+    n = 64
+    r = params.resolve(dict(duration=DURATION, dt=DT))
+    ref, got = jax_run(r, n, seed=3), baselines.numba_run(r, n, 3, "trials", "numpy")
+    assert abs(got["stable"].mean() - ref["stable"].mean()) <= 0.1
+    assert abs(np.median(got["t_conv"]) - np.median(ref["t_conv"])) <= 20 * DT
+    assert abs(np.median(got["final_tau_hat"]) - np.median(ref["final_tau_hat"])) <= 1e-3
+    assert np.std(got["final_tau_hat"]) > 0

@@ -1,5 +1,5 @@
 """One measurement of ``jaxsim bench`` in a fresh process: ``python -m jaxsim.bench IMPL TRIALS
-DURATION DTYPE NOISE BLOCK``; prints one JSON line."""
+DURATION DTYPE NOISE BLOCK [AXIS TRAJECTORY]``; prints one JSON line."""
 
 import json
 import sys
@@ -11,4 +11,6 @@ configure_cpu_devices()  # before JAX starts: one XLA CPU device per core, as th
 from .throughput import worker  # noqa: E402
 
 impl, trials, duration, dtype, noise, block = sys.argv[1:7]
-print(json.dumps(worker(impl, int(trials), float(duration), dtype, noise, int(block) or None)))
+axis, trajectory = (sys.argv[7:9] + ["none", "bezier"][len(sys.argv[7:9]):])
+print(json.dumps(worker(impl, int(trials), float(duration), dtype, noise, int(block) or None,
+                        axis, trajectory)))

@@ -376,14 +376,27 @@ def _wrap_np(a, f):
     return f(np.pi) - np.remainder(f(np.pi) - a, f(2 * np.pi))
 
 
-def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict[str, np.ndarray]:
+def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0,
+              per_trial: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
     """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials, NumPy-vectorised over
-    trials; returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`."""
+    trials; returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`.
+    ``per_trial``: optional [n] arrays ``tau`` and/or ``G``, one value per trial (a per-trial
+    τ reads the measurement line by per-trial gathers)."""
     cfg = _prepare(resolved)
     f, p, I = cfg["f"], cfg["p"], cfg["ints"]
     n = int(n_trials)
     slots, mask = I["slots"], I["slots"] - 1
     tw, tf = I["tau_whole"], p["tau_frac"]
+    ar = np.arange(n)
+    tau_t, G_t = _per_trial(cfg, n, per_trial)
+    by_trial = bool(per_trial and "tau" in per_trial)
+    if by_trial:  # delay_line.split_delay per trial, and room for the longest delay
+        d = tau_t / p["dt"]
+        fl = np.floor(d)
+        tw, tf = fl.astype(np.int64), (d - fl).astype(f)
+        slots = delay_slots(max(float(np.max(tau_t)), float(p["tau_max"])), float(p["dt"]))
+        mask = slots - 1
+    col = ar if by_trial else slice(None)  # the measurement taps: gathers or rows
     dt = p["dt"]
     noise_on = bool(I["noise_on"])
     keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
@@ -412,7 +425,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     for c, a in enumerate((qx, qy, qt, qhx, qhy, qht)):
         lines[c] = a
     lines[6] = 0  # w = 0 before t = 0
-    tau_hat = full(p["tau"] if p["tau_known"] != 0 else p["tau_hat0"])
+    tau_hat = tau_t.copy() if p["tau_known"] != 0 else full(p["tau_hat0"])
     dw_f = full(0)
     v = full(np.sqrt(rdx * rdx + rdy * rdy))
     alive = np.ones(n, bool)
@@ -423,9 +436,8 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     log_growth, growth_weight = full(0), full(0)
     g_m, g_second, g_last = _growth_windows(I["n_k"])
     tiny = np.finfo(f).tiny
-    ar = np.arange(n)
-    G, L1, L2, L3, k1, k2 = p["G"], p["L1"], p["L2"], p["L3"], p["k1"], p["k2"]
-    v_min, alpha, tau, tau_max = p["v_min"], p["alpha"], p["tau"], p["tau_max"]
+    G, L1, L2, L3, k1, k2 = G_t, p["L1"], p["L2"], p["L3"], p["k1"], p["k2"]
+    v_min, alpha, tau, tau_max = p["v_min"], p["alpha"], tau_t, p["tau_max"]
     zero = f(0)
 
     with np.errstate(all="ignore"):
@@ -437,7 +449,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
             lines[0, j], lines[1, j], lines[2, j] = qx, qy, qt
             ia, ib = (k - tw) & mask, (k - tw - 1) & mask
             nx, ny, nt = noise(k)
-            a, b = lines[0:3, ia], lines[0:3, ib]
+            a, b = lines[0:3, ia, col], lines[0:3, ib, col]
             zq = a + tf * (b - a)
             zx, zy, zt = zq[0] + nx, zq[1] + ny, zq[2] + nt
             # 2. controller
@@ -464,7 +476,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
                 central = ((w_up + hf * (w_a - w_up)) - w_before) / (f(2) * dt)
                 dw = np.where(hw > 0, central, dw)
             dw_f_new = dw_f + alpha * (dw - dw_f)
-            wa, wb = lines[6, ia], lines[6, ib]
+            wa, wb = lines[6, ia, col], lines[6, ib, col]
             w_m = wa + tf * (wb - wa)
             if I["implicit"]:
                 reach = ((dt * G) * dw_f_new) * dw_f_new
@@ -527,10 +539,11 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
 
 
 # --------------------------------------------------------------------------------------------
-# (b) Numba: prange over trials, time loop inside each trial
+# (b) Numba: prange over trials with the time loop inside each trial, or the time loop
+# outside with a prange over trials in each step
 
-_NUMBA_KERNELS: dict[str, Any] = {}  # dtype name → compiled dispatcher (reused across calls)
-_NUMBA_COMPILE_S: dict[str, float] = {}
+_NUMBA_KERNELS: dict[tuple, Any] = {}  # (dtype, structure, rng) → compiled dispatcher (reused)
+_NUMBA_COMPILE_S: dict[tuple, float] = {}
 
 
 def _numba():
@@ -542,9 +555,10 @@ def _numba():
     return numba
 
 
-def _build_kernel(dtype: np.dtype):
-    """The Numba kernel for one dtype: every constant is a closure value of that dtype, so
-    the arithmetic stays in float32 (resp. float64) throughout."""
+def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash"):
+    """The Numba kernel for one dtype, loop structure and noise generator: every constant
+    is a closure value of that dtype, so the arithmetic stays in float32 (resp. float64)
+    throughout."""
     numba = _numba()
     f = np.dtype(dtype).type
     ZERO, ONE, TWO, THREE, FOUR, SIX = f(0), f(1), f(2), f(3), f(4), f(6)
@@ -564,6 +578,7 @@ def _build_kernel(dtype: np.dtype):
     GOLD = np.uint64(_GOLDEN)
     H1, H2 = np.uint64(0x7FEB352D), np.uint64(0x846CA68B)
     S9, S15, S16, CH = np.uint64(9), np.uint64(15), np.uint64(16), np.uint64(CHANNELS)
+    STRUCTURE, RNG = structure, rng
     njit = numba.njit
 
     @njit
@@ -682,203 +697,338 @@ def _build_kernel(dtype: np.dtype):
                 (((d0 * ys[0] + d1 * ys[1]) + d2 * ys[2]) + d3 * ys[3]) * HALF,
                 (((e0 * ys[0] + e1 * ys[1]) + e2 * ys[2]) + e3 * ys[3]) * QUARTER)
 
-    @njit(parallel=True, fastmath=False, cache=False)
-    def kernel(fp, ip, P, keys, tmpl, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
-               o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w):
-        n = keys.shape[0]
-        n_scan, n_k, rms_from = ip[_P_N_SCAN], ip[_P_N_K], ip[_P_RMS_FROM]
-        mask = ip[_P_SLOTS] - 1
-        tw, traj, noise_on = ip[_P_TAU_WHOLE], ip[_P_TRAJ], ip[_P_NOISE_ON] != 0
+    NP_RNG = RNG == "numpy"
+    if NP_RNG:
+        @njit
+        def noise3(key, k, std, bound):  # NumPy's generator (Numba's per-thread np.random)
+            return (min(max(std * f(np.random.standard_normal()), -bound), bound),
+                    min(max(std * f(np.random.standard_normal()), -bound), bound),
+                    min(max(std * f(np.random.standard_normal()), -bound), bound))
+    else:
+        @njit
+        def noise3(key, k, std, bound):  # the counter hash of jaxsim.model.noise
+            return (normal(key, k, 0, std, bound), normal(key, k, 1, std, bound),
+                    normal(key, k, 2, std, bound))
+
+    @njit
+    def start(buf, key, r0, fp, tau, noise_on):
+        """A trial's state before step 0, its delay lines filled with the constant history."""
+        rx, rdx, rddx, ry, rdy, rddy = r0
+        qx = rx + fp[_F_E0_X]
+        qy = ry + fp[_F_E0_Y]
+        qt = math.atan2(rdy, rdx) + fp[_F_E0_THETA_DEG] * DEG
+        n0x, n0y, n0t = ZERO, ZERO, ZERO
+        if noise_on:
+            n0x, n0y, n0t = noise3(key, 0, fp[_F_NOISE_STD], fp[_F_NOISE_BOUND])
+        qhx = (qx + n0x) + fp[_F_EH0_X]
+        qhy = (qy + n0y) + fp[_F_EH0_Y]
+        qht = (qt + n0t) + fp[_F_EH0_THETA_DEG] * DEG
+        for s in range(buf.shape[1]):
+            buf[0, s], buf[1, s], buf[2, s] = qx, qy, qt
+            buf[3, s], buf[4, s], buf[5, s] = qhx, qhy, qht
+            buf[6, s] = ZERO
+        tau_hat = tau if fp[_F_TAU_KNOWN] != ZERO else fp[_F_TAU_HAT0]
+        v = math.sqrt(rdx * rdx + rdy * rdy)
+        return (qx, qy, qt, qhx, qhy, qht, v, tau_hat, ZERO,  # ..., dw_f
+                -1, -1, ZERO, ZERO, ZERO, ZERO,  # last_out, last_tau, peak_e, sum², peak v, w
+                ZERO, ZERO, n0x, n0y, n0t)  # growth sums; the held sample (np.random)
+
+    @njit
+    def sample_index(k, per_period):  # noise.sample_index: the held sample of step k
+        if per_period > 0:
+            return int(math.floor((k + 0.5) * per_period))
+        return k
+
+    @njit
+    def advance(buf, key, k, t, r, th_r, mask, tau, tw, tf, G, fp, ip, noise_on, s):
+        """Step k of one trial whose ring buffers are ``buf`` [7, slots]; returns the new
+        state and the divergence step (−1 while alive)."""
+        rx, rdx, rddx, ry, rdy, rddy = r
+        (qx, qy, qt, qhx, qhy, qht, v, tau_hat, dw_f, last_out, last_tau, peak_e, sum_sq,
+         peak_v, peak_w, log_g, g_w, hx, hy, ht) = s
+        n_k, rms_from = ip[_P_N_K], ip[_P_RMS_FROM]
         implicit, central = ip[_P_IMPLICIT] != 0, ip[_P_CENTRAL] != 0
-        per_period = np.float64(fp[_F_DT] * fp[_F_NOISE_RATE])
-        slots = ip[_P_SLOTS]
-        dt, tf = fp[_F_DT], fp[_F_TAU_FRAC]
-        tau, tau_max = fp[_F_TAU], fp[_F_TAU_MAX]
-        G, alpha = fp[_F_G], fp[_F_ALPHA]
-        hold_until, dw_hold = fp[_F_HOLD_UNTIL], fp[_F_DW_HOLD]
-        tau_known = fp[_F_TAU_KNOWN] != ZERO
+        dt, alpha = fp[_F_DT], fp[_F_ALPHA]
         L1, L2, L3 = fp[_F_L1], fp[_F_L2], fp[_F_L3]
         k1, k2, v_min = fp[_F_K1], fp[_F_K2], fp[_F_V_MIN]
-        std, bound = fp[_F_NOISE_STD], fp[_F_NOISE_BOUND]
-        band_pos, band_theta = fp[_F_BAND_POS], fp[_F_BAND_THETA]
-        band_tau, diverge_pos = fp[_F_BAND_TAU], fp[_F_DIVERGE_POS]
+        tau_known = fp[_F_TAU_KNOWN] != ZERO
+        j = k & mask
+        # 1. measurement
+        buf[0, j], buf[1, j], buf[2, j] = qx, qy, qt
+        ia, ib = (k - tw) & mask, (k - tw - 1) & mask
+        zx = buf[0, ia] + tf * (buf[0, ib] - buf[0, ia])
+        zy = buf[1, ia] + tf * (buf[1, ib] - buf[1, ia])
+        zt = buf[2, ia] + tf * (buf[2, ib] - buf[2, ia])
+        if noise_on:
+            per_period = np.float64(fp[_F_DT] * fp[_F_NOISE_RATE])
+            ni = sample_index(k, per_period)
+            if NP_RNG:  # a fresh draw when the held sample changes
+                if ni != (0 if k == 0 else sample_index(k - 1, per_period)):
+                    hx, hy, ht = noise3(key, ni, fp[_F_NOISE_STD], fp[_F_NOISE_BOUND])
+                nx, ny, nt = hx, hy, ht
+            else:
+                nx, ny, nt = noise3(key, ni, fp[_F_NOISE_STD], fp[_F_NOISE_BOUND])
+            zx, zy, zt = zx + nx, zy + ny, zt + nt
+        # 2. controller
+        buf[3, j], buf[4, j], buf[5, j] = qhx, qhy, qht
+        ch, sh = math.cos(qht), math.sin(qht)
+        u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
+        u2 = (rddy + k1 * (ry - qhy)) + k2 * (rdy - v * sh)
+        dv = u1 * ch + u2 * sh
+        vg = v
+        if abs(v) < v_min:
+            vg = -v_min if v < ZERO else v_min
+        w = (u2 * ch - u1 * sh) / vg
+        # 3. delay estimator
+        buf[6, j] = w
+        hat = tau_hat / dt
+        hfl = np.floor(hat)
+        hw = int(hfl)
+        hf = hat - hfl
+        ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
+        w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
+        w_hat = w_a + hf * (w_b - w_a)
+        w_before = w_b + hf * (w_c - w_b)
+        if central and hw > 0:
+            w_up = buf[6, (k - hw + 1) & mask]
+            dw = ((w_up + hf * (w_a - w_up)) - w_before) / (TWO * dt)
+        else:
+            dw = (w_hat - w_before) / dt
+        dw_f_new = dw_f + alpha * (dw - dw_f)
+        w_m = buf[6, ia] + tf * (buf[6, ib] - buf[6, ia])
+        if implicit:
+            reach = ((dt * G) * dw_f_new) * dw_f_new
+            rate = ZERO
+            if reach > ZERO:
+                sat = min(max((w_m - w_hat) / reach, -ONE), ONE)
+                rate = ((-G) * dw_f_new) * sat
+        else:
+            rate = ((-G) * dw_f_new) * sign(w_m - w_hat)
+        tau_hat_new = tau_hat
+        if not (t < fp[_F_HOLD_UNTIL] or abs(dw_f_new) < fp[_F_DW_HOLD] or tau_known):
+            tau_hat_new = min(max(tau_hat + dt * rate, ZERO), fp[_F_TAU_MAX])
+        # 4. observer, plant, compensator
+        qdx = buf[3, ja] + hf * (buf[3, jb] - buf[3, ja])
+        qdy = buf[4, ja] + hf * (buf[4, jb] - buf[4, ja])
+        qdt = buf[5, ja] + hf * (buf[5, jb] - buf[5, ja])
+        qhx_n = qhx + dt * (v * ch + L1 * (zx - qdx))
+        qhy_n = qhy + dt * (v * sh + L2 * (zy - qdy))
+        qht_n = qht + dt * (w + L3 * (zt - qdt))
+        qx_n = qx + dt * (v * math.cos(qt))
+        qy_n = qy + dt * (v * math.sin(qt))
+        qt_n = qt + dt * w
+        v_n = v + dt * dv
+        # metrics on sample k
+        pos = hypot(qx - rx, qy - ry)
+        head = wrap(qt - th_r)
+        if pos > fp[_F_BAND_POS] or abs(head) > fp[_F_BAND_THETA]:
+            last_out = k
+        if abs(tau_hat - tau) > fp[_F_BAND_TAU]:
+            last_tau = k
+        if not pos <= peak_e:  # jnp.maximum (nan propagates)
+            peak_e = pos
+        if k >= rms_from:
+            sum_sq = sum_sq + pos * pos
+        if not abs(v) <= peak_v:
+            peak_v = abs(v)
+        if not abs(w) <= peak_w:
+            peak_w = abs(w)
         g_m = n_k // 4
         g_second, g_last = g_m, n_k - g_m
-        tiny = TINY
+        if k >= g_last or (k >= g_second and k < g_second + g_m):
+            u = (f(k - (g_last if k >= g_last else g_second)) + HALF) / f(g_m)
+            wt = (u * (ONE - u)) ** 2
+            e2 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
+            ln = (math.log(max(e2, TINY)) - math.log(TINY)) * wt
+            if k >= g_last:
+                log_g, g_w = log_g + ln, g_w + wt
+            else:
+                log_g = log_g - ln
+        total = ((((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
+                  + tau_hat_new) + ZERO)
+        too_far = pos > fp[_F_DIVERGE_POS]
+        div = -1
+        if too_far or not math.isfinite(total):
+            div = k if too_far else k + 1  # frozen: nothing of this trial changes any more
+            return (qx, qy, qt, qhx, qhy, qht, v, tau_hat, dw_f, last_out, last_tau, peak_e,
+                    sum_sq, peak_v, peak_w, log_g, g_w, hx, hy, ht), div
+        return (qx_n, qy_n, qt_n, qhx_n, qhy_n, qht_n, v_n, tau_hat_new, dw_f_new, last_out,
+                last_tau, peak_e, sum_sq, peak_v, peak_w, log_g, g_w, hx, hy, ht), div
+
+    @njit
+    def store(i, s, div, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq, o_peak_v,
+              o_peak_w, o_tau_hat, o_log_g, o_g_w):
+        o_last_out[i], o_last_tau[i], o_div[i] = s[9], s[10], div
+        o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = s[11], s[12], s[13], s[14]
+        o_tau_hat[i] = s[7]
+        o_log_g[i], o_g_w[i] = s[15], s[16]
+
+    @njit
+    def split(tau, dt):  # the delay τ/dt as whole steps + fraction (delay_line.split_delay)
+        d = tau / dt
+        fl = np.floor(d)
+        return int(fl), d - fl
+
+    @njit(parallel=True, fastmath=False, cache=False)
+    def trials_outer(fp, ip, P, keys, tau_t, G_t, tmpl, o_last_out, o_last_tau, o_div,
+                     o_peak_e, o_sum_sq, o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w):
+        n = keys.shape[0]
+        n_end = min(ip[_P_N_SCAN], ip[_P_N_K])
+        mask = ip[_P_SLOTS] - 1
+        traj, noise_on = ip[_P_TRAJ], ip[_P_NOISE_ON] != 0
+        dt = fp[_F_DT]
         for i in numba.prange(n):
             key = np.uint64(keys[i])
+            tau, G = tau_t[i], G_t[i]
+            tw, tf = split(tau, dt)
             buf = np.empty_like(tmpl)  # 7 ring buffers: q.x, q.y, q.θ, q̂.x, q̂.y, q̂.θ, w
-            rx, rdx, rddx, ry, rdy, rddy = reference(traj, ZERO, fp, P)
-            qx = rx + fp[_F_E0_X]
-            qy = ry + fp[_F_E0_Y]
-            qt = math.atan2(rdy, rdx) + fp[_F_E0_THETA_DEG] * DEG
-            n0x, n0y, n0t = ZERO, ZERO, ZERO
-            if noise_on:
-                n0x = normal(key, 0, 0, std, bound)
-                n0y = normal(key, 0, 1, std, bound)
-                n0t = normal(key, 0, 2, std, bound)
-            qhx = (qx + n0x) + fp[_F_EH0_X]
-            qhy = (qy + n0y) + fp[_F_EH0_Y]
-            qht = (qt + n0t) + fp[_F_EH0_THETA_DEG] * DEG
-            for s in range(slots):
-                buf[0, s], buf[1, s], buf[2, s] = qx, qy, qt
-                buf[3, s], buf[4, s], buf[5, s] = qhx, qhy, qht
-                buf[6, s] = ZERO
-            tau_hat = tau if tau_known else fp[_F_TAU_HAT0]
-            dw_f = ZERO
-            v = math.sqrt(rdx * rdx + rdy * rdy)
-            last_out, last_tau, div_step = -1, -1, -1
-            peak_e, sum_sq, peak_v, peak_w = ZERO, ZERO, ZERO, ZERO
-            log_g, g_w = ZERO, ZERO
-            for k in range(n_scan):
-                if k >= n_k:
-                    break
+            s = start(buf, key, reference(traj, ZERO, fp, P), fp, tau, noise_on)
+            div = -1
+            for k in range(n_end):
                 t = f(k) * dt
-                rx, rdx, rddx, ry, rdy, rddy = reference(traj, t, fp, P)
-                j = k & mask
-                # 1. measurement
-                buf[0, j], buf[1, j], buf[2, j] = qx, qy, qt
-                ia, ib = (k - tw) & mask, (k - tw - 1) & mask
-                zx = buf[0, ia] + tf * (buf[0, ib] - buf[0, ia])
-                zy = buf[1, ia] + tf * (buf[1, ib] - buf[1, ia])
-                zt = buf[2, ia] + tf * (buf[2, ib] - buf[2, ia])
-                if noise_on:
-                    ni = k
-                    if per_period > 0:
-                        ni = int(math.floor((k + 0.5) * per_period))
-                    zx = zx + normal(key, ni, 0, std, bound)
-                    zy = zy + normal(key, ni, 1, std, bound)
-                    zt = zt + normal(key, ni, 2, std, bound)
-                # 2. controller
-                buf[3, j], buf[4, j], buf[5, j] = qhx, qhy, qht
-                ch, sh = math.cos(qht), math.sin(qht)
-                u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
-                u2 = (rddy + k1 * (ry - qhy)) + k2 * (rdy - v * sh)
-                dv = u1 * ch + u2 * sh
-                vg = v
-                if abs(v) < v_min:
-                    vg = -v_min if v < ZERO else v_min
-                w = (u2 * ch - u1 * sh) / vg
-                # 3. delay estimator
-                buf[6, j] = w
-                hat = tau_hat / dt
-                hfl = np.floor(hat)
-                hw = int(hfl)
-                hf = hat - hfl
-                ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
-                w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
-                w_hat = w_a + hf * (w_b - w_a)
-                w_before = w_b + hf * (w_c - w_b)
-                if central and hw > 0:
-                    w_up = buf[6, (k - hw + 1) & mask]
-                    dw = ((w_up + hf * (w_a - w_up)) - w_before) / (TWO * dt)
-                else:
-                    dw = (w_hat - w_before) / dt
-                dw_f_new = dw_f + alpha * (dw - dw_f)
-                w_m = buf[6, ia] + tf * (buf[6, ib] - buf[6, ia])
-                if implicit:
-                    reach = ((dt * G) * dw_f_new) * dw_f_new
-                    rate = ZERO
-                    if reach > ZERO:
-                        sat = min(max((w_m - w_hat) / reach, -ONE), ONE)
-                        rate = ((-G) * dw_f_new) * sat
-                else:
-                    rate = ((-G) * dw_f_new) * sign(w_m - w_hat)
-                tau_hat_new = tau_hat
-                if not (t < hold_until or abs(dw_f_new) < dw_hold or tau_known):
-                    tau_hat_new = min(max(tau_hat + dt * rate, ZERO), tau_max)
-                # 4. observer, plant, compensator
-                qdx = buf[3, ja] + hf * (buf[3, jb] - buf[3, ja])
-                qdy = buf[4, ja] + hf * (buf[4, jb] - buf[4, ja])
-                qdt = buf[5, ja] + hf * (buf[5, jb] - buf[5, ja])
-                qhx_n = qhx + dt * (v * ch + L1 * (zx - qdx))
-                qhy_n = qhy + dt * (v * sh + L2 * (zy - qdy))
-                qht_n = qht + dt * (w + L3 * (zt - qdt))
-                qx_n = qx + dt * (v * math.cos(qt))
-                qy_n = qy + dt * (v * math.sin(qt))
-                qt_n = qt + dt * w
-                v_n = v + dt * dv
-                # metrics on sample k
-                pos = hypot(qx - rx, qy - ry)
-                head = wrap(qt - math.atan2(rdy, rdx))
-                if pos > band_pos or abs(head) > band_theta:
-                    last_out = k
-                if abs(tau_hat - tau) > band_tau:
-                    last_tau = k
-                if not pos <= peak_e:  # jnp.maximum (nan propagates)
-                    peak_e = pos
-                if k >= rms_from:
-                    sum_sq = sum_sq + pos * pos
-                if not abs(v) <= peak_v:
-                    peak_v = abs(v)
-                if not abs(w) <= peak_w:
-                    peak_w = abs(w)
-                if k >= g_last or (k >= g_second and k < g_second + g_m):
-                    u = (f(k - (g_last if k >= g_last else g_second)) + HALF) / f(g_m)
-                    wt = (u * (ONE - u)) ** 2
-                    e2 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
-                    ln = (math.log(max(e2, tiny)) - math.log(tiny)) * wt
-                    if k >= g_last:
-                        log_g, g_w = log_g + ln, g_w + wt
-                    else:
-                        log_g = log_g - ln
-                total = ((((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
-                         + tau_hat_new) + ZERO)
-                too_far = pos > diverge_pos
-                if too_far or not math.isfinite(total):
-                    div_step = k if too_far else k + 1
-                    break  # frozen: nothing of this trial changes any more
-                qx, qy, qt, qhx, qhy, qht = qx_n, qy_n, qt_n, qhx_n, qhy_n, qht_n
-                v, tau_hat, dw_f = v_n, tau_hat_new, dw_f_new
-            o_last_out[i], o_last_tau[i], o_div[i] = last_out, last_tau, div_step
-            o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
-            o_tau_hat[i] = tau_hat
-            o_log_g[i], o_g_w[i] = log_g, g_w
+                r = reference(traj, t, fp, P)  # per trial and step: what most people write
+                s, div = advance(buf, key, k, t, r, math.atan2(r[4], r[1]), mask, tau, tw,
+                                 tf, G, fp, ip, noise_on, s)
+                if div >= 0:
+                    break
+            store(i, s, div, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq, o_peak_v,
+                  o_peak_w, o_tau_hat, o_log_g, o_g_w)
 
-    return kernel
+    @njit(parallel=True, fastmath=False, cache=False)
+    def steps_outer(fp, ip, P, keys, tau_t, G_t, tmpl, o_last_out, o_last_tau, o_div,
+                    o_peak_e, o_sum_sq, o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w):
+        n = keys.shape[0]
+        n_end = min(ip[_P_N_SCAN], ip[_P_N_K])
+        mask = ip[_P_SLOTS] - 1
+        traj, noise_on = ip[_P_TRAJ], ip[_P_NOISE_ON] != 0
+        dt = fp[_F_DT]
+        lines = np.empty((n,) + tmpl.shape, tmpl.dtype)  # each trial's 7 ring buffers
+        st = np.empty((n, 15), tmpl.dtype)  # the carried state, one row per trial
+        r0 = reference(traj, ZERO, fp, P)
+        for i in numba.prange(n):
+            s = start(lines[i], np.uint64(keys[i]), r0, fp, tau_t[i], noise_on)
+            for c in range(15):
+                st[i, c] = s[c]
+            o_div[i] = -1
+        for k in range(n_end):
+            t = f(k) * dt
+            r = reference(traj, t, fp, P)  # once per step, shared by every trial
+            th_r = math.atan2(r[4], r[1])
+            for i in numba.prange(n):
+                if o_div[i] >= 0:
+                    continue  # frozen
+                tau = tau_t[i]
+                tw, tf = split(tau, dt)
+                row = st[i]
+                s = (row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8],
+                     int(row[9]), int(row[10]), row[11], row[12], row[13], row[14])
+                s, div = advance(lines[i], np.uint64(keys[i]), k, t, r, th_r, mask, tau, tw,
+                                 tf, G_t[i], fp, ip, noise_on, s)
+                for c in range(15):
+                    row[c] = s[c]
+                o_div[i] = div
+        for i in numba.prange(n):
+            row = st[i]
+            s = (row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8],
+                 int(row[9]), int(row[10]), row[11], row[12], row[13], row[14])
+            store(i, s, o_div[i], o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
+                  o_peak_v, o_peak_w, o_tau_hat)
+
+    return trials_outer if STRUCTURE == "trials" else steps_outer
 
 
-def _kernel(dtype) -> Any:
-    name = np.dtype(dtype).name
-    if name not in _NUMBA_KERNELS:
-        _NUMBA_KERNELS[name] = _build_kernel(np.dtype(dtype))
-    return _NUMBA_KERNELS[name]
+STRUCTURES = ("trials", "steps")  # prange over trials with time inside / time outer
+RNGS = ("hash", "numpy")  # jaxsim's counter hash / NumPy's generator
 
 
-def _numba_call(kernel, cfg, n: int, seed: int):
+def _kernel(dtype, structure: str = "trials", rng: str = "hash") -> Any:
+    if structure not in STRUCTURES or rng not in RNGS:
+        raise ValueError(f"structure must be one of {STRUCTURES} and rng one of {RNGS}")
+    key = (np.dtype(dtype).name, structure, rng)
+    if key not in _NUMBA_KERNELS:
+        _NUMBA_KERNELS[key] = _build_kernel(np.dtype(dtype), structure, rng)
+    return _NUMBA_KERNELS[key]
+
+
+def _per_trial(cfg, n: int, per_trial: Mapping[str, Any] | None):
+    """τ and G of every trial ([n] arrays in the dtype): the scalars, or ``per_trial``."""
+    out = {}
+    for name in ("tau", "G"):
+        v = np.asarray((per_trial or {}).get(name, cfg["p"][name]), cfg["dtype"])
+        if v.ndim and v.shape != (n,):
+            raise ValueError(f"per_trial[{name!r}] must have shape ({n},), not {v.shape}")
+        # a writable copy: a read-only array is another Numba signature (a recompilation)
+        out[name] = np.array(np.broadcast_to(v, (n,)), copy=True)
+    return out["tau"], out["G"]
+
+
+def _numba_call(kernel, cfg, n: int, seed: int, per_trial=None, rng: str = "hash"):
     p, I = cfg["p"], cfg["ints"]
     fp = np.array([p[k] for k in _FP], cfg["dtype"])
     ip = np.array([I[k] for k in _IP], np.int64)
     keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
-    tmpl = np.empty((7, I["slots"]), cfg["dtype"])
+    tau_t, G_t = _per_trial(cfg, n, per_trial)
+    slots = I["slots"]
+    if per_trial and "tau" in per_trial:  # room for the longest per-trial delay
+        slots = delay_slots(max(float(np.max(tau_t)), float(p["tau_max"])), float(p["dt"]))
+        ip[_J["slots"]] = slots
+    if rng == "numpy":
+        _numba_seed(seed)
+    tmpl = np.empty((7, slots), cfg["dtype"])
     ints = [np.empty(n, np.int64) for _ in range(3)]
     flts = [np.empty(n, cfg["dtype"]) for _ in range(7)]
-    kernel(fp, ip, cfg["ctrl"], keys, tmpl, *ints, *flts)
+    kernel(fp, ip, cfg["ctrl"], keys, tau_t, G_t, tmpl, *ints, *flts)
     return ints, flts
 
 
-def numba_compile(dtype="float32") -> float:
-    """Build and compile the Numba kernel for ``dtype`` (once per process); returns the
-    seconds this call spent (0.0 when it was already compiled)."""
-    name = np.dtype(dtype).name
-    if name in _NUMBA_COMPILE_S and name in _NUMBA_KERNELS:
+def _numba_seed(seed: int) -> None:
+    global _SEED_FN
+    if _SEED_FN is None:
+        numba = _numba()
+
+        @numba.njit
+        def _seed(s):  # seeds the calling thread's generator (Numba keeps one per thread)
+            np.random.seed(s)
+        _SEED_FN = _seed
+    _SEED_FN(int(seed) & _M32)
+
+
+_SEED_FN = None
+
+
+def numba_compile(dtype="float32", structure: str = "trials", rng: str = "hash") -> float:
+    """Build and compile one Numba kernel (once per process); returns the seconds this call
+    spent (0.0 when it was already compiled)."""
+    key = (np.dtype(dtype).name, structure, rng)
+    if key in _NUMBA_COMPILE_S and key in _NUMBA_KERNELS:
         return 0.0
     t0 = time.perf_counter()
-    kernel = _kernel(dtype)
-    cfg = _prepare(resolve({"duration": 0.002, "dtype": name}))
-    _numba_call(kernel, cfg, 1, 0)
-    _NUMBA_COMPILE_S[name] = time.perf_counter() - t0
-    return _NUMBA_COMPILE_S[name]
+    kernel = _kernel(dtype, structure, rng)
+    cfg = _prepare(resolve({"duration": 0.002, "dtype": key[0]}))
+    _numba_call(kernel, cfg, 1, 0, rng=rng)
+    _NUMBA_COMPILE_S[key] = time.perf_counter() - t0
+    return _NUMBA_COMPILE_S[key]
 
 
-def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials in a Numba kernel (prange
-    over trials); returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`. The first
-    call per dtype compiles (see :func:`numba_compile`)."""
+def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0,
+              structure: str = "trials", rng: str = "hash",
+              per_trial: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
+    """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials in a Numba kernel;
+    returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`.
+
+    ``structure``: ``"trials"`` (``prange`` over trials, each trial's time loop inside it, the
+    reference evaluated per trial and step) or ``"steps"`` (the time loop outside, a
+    ``prange`` over trials inside each step, the reference evaluated once per step).
+    ``rng``: ``"hash"`` (jaxsim's counter hash, the engine's noise stream) or ``"numpy"``
+    (Numba's NumPy-compatible ``np.random``, one generator per thread: the same
+    distribution, another stream, not reproducible across thread counts).
+    ``per_trial``: optional [n] arrays ``tau`` and/or ``G``, one value per trial.
+    The first call per (dtype, structure, rng) compiles (see :func:`numba_compile`)."""
     cfg = _prepare(resolved)
-    numba_compile(cfg["dtype"])
+    numba_compile(cfg["dtype"], structure, rng)
     (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g, g_w) = \
-        _numba_call(_kernel(cfg["dtype"]), cfg, int(n_trials), seed)
+        _numba_call(_kernel(cfg["dtype"], structure, rng), cfg, int(n_trials), seed, per_trial,
+                    rng)
     return _finalize_np(cfg["f"], last_out, last_tau, div_step, peak_e, sum_sq, peak_v, peak_w,
                         tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"],
                         log_g, g_w)

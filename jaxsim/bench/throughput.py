@@ -4,7 +4,9 @@ Every measurement runs in its own worker process (``python -m jaxsim.bench IMPL 
 each reports its own peak RSS and the device count is set before JAX starts; the repeats are
 interleaved (a, b, c, d, a, b, c, d, …) and medians reported, because these machines are
 shared and noisy. All implementations run the same model, dt, horizon and trials: the paper's
-scenario (Section 4) on the default path.
+scenario (Section 4) on the chosen path, the trials differing in nothing but their noise
+(``--axis none``), or also in their delay τ or their gain G (``--axis tau|G``: AXIS_CELLS
+values, each shared by an equal run of consecutive trials, as the cells of a sweep).
 """
 
 from __future__ import annotations
@@ -26,32 +28,70 @@ from ..model import params
 from . import baselines
 
 IMPLS = {
-    "jaxsim": "jaxsim engine, all local devices",
+    "jaxsim-workers": "jaxsim engine, one pinned worker process per core",
+    "jaxsim": "jaxsim engine, all local devices, one process",
     "jaxsim-1": "jaxsim engine, one device",
     "jaxsim-core": "jaxsim engine, one device pinned to one core",
+    "jaxsim-gpu": "jaxsim engine, all local GPUs",
     "numpy": "NumPy, vectorised over trials, Python time loop",
-    "numba": "Numba @njit(parallel=True), prange over trials",
+    "numba-trials-hash": "Numba prange over trials, time inside; counter hash",
+    "numba-trials-numpy": "Numba prange over trials, time inside; np.random",
+    "numba-steps-hash": "Numba time outer, prange over trials; counter hash",
+    "numba-steps-numpy": "Numba time outer, prange over trials; np.random",
 }
+AXES = ("none", "tau", "G")
+AXIS_CELLS = 16  # values of the swept parameter (--axis tau|G)
+REFERENCE = "jaxsim-workers"  # what `jaxsim sweep` runs by default on a multi-core CPU
 
 
-def scenario(duration: float, dtype: str, noise: str) -> dict:
-    over = {"duration": duration, "dtype": dtype}
+def scenario(duration: float, dtype: str, noise: str, trajectory: str = "bezier") -> dict:
+    over = {"duration": duration, "dtype": dtype, "trajectory": trajectory}
     if noise == "off":
         over["noise_std"] = 0.0
     return params.resolve(over)
 
 
-def run_jaxsim(resolved: dict, trials: int, n_devices: int | None, block: int | None) -> dict:
+def axis_values(axis: str) -> np.ndarray | None:
+    """The AXIS_CELLS values of the swept parameter: τ across [0.05, 0.15] s (inside the
+    default tau_max), G from half to twice its default."""
+    if axis == "tau":
+        return np.linspace(0.05, 0.15, AXIS_CELLS)
+    if axis == "G":
+        return params.DEFAULT_G * np.geomspace(0.5, 2.0, AXIS_CELLS)
+    return None
+
+
+def trial_count(trials: int, axis: str) -> int:
+    """Trials actually run: a whole number per cell when the trials differ in a parameter."""
+    return trials if axis == "none" else -(-trials // AXIS_CELLS) * AXIS_CELLS
+
+
+def _plan(resolved: dict, trials: int, axis: str, block: int):
+    doc = {"name": "bench", "trials_per_cell": trials,
+           "params": {k: v for k, v in resolved.items() if k not in params.DERIVED}}
+    values = axis_values(axis)
+    if values is not None:
+        doc["trials_per_cell"] = trials // AXIS_CELLS
+        doc["params"].pop(axis)
+        doc["grid"] = {axis: [float(v) for v in values]}
+    pl = plan.plan(study.from_dict(doc), block=block)
+    return pl, np.arange(pl.study.n_cells)
+
+
+def _inputs(pl, cells, size: int) -> list:
+    combo = next(iter(pl.statics))
+    return [B.inputs(pl, combo, c, size) for c in plan.blocks(cells, pl.study.trials_per_cell,
+                                                               size)]
+
+
+def run_jaxsim(resolved: dict, trials: int, axis: str, n_devices: int | None,
+               block: int | None) -> dict:
     import jax
 
     n_devices = len(devices.local(n_devices))
-    block = plan.block_size(trials, n_devices, block)  # as `jaxsim sweep` sizes its blocks
-    doc = {"name": "bench", "trials_per_cell": trials,
-           "params": {k: v for k, v in resolved.items() if k not in params.DERIVED}}
-    pl = plan.plan(study.from_dict(doc), block=block)
-    size = block * n_devices
-    chunks = list(plan.blocks(np.arange(1), trials, size))
-    inputs = [B.inputs(pl, (), c, size) for c in chunks]
+    block = plan.block_size(trials, n_devices, block, devices.platform())  # as `jaxsim sweep`
+    pl, cells = _plan(resolved, trials, axis, block)
+    inputs = _inputs(pl, cells, block * n_devices)
     with devices.x64():
         t0 = time.perf_counter()
         fn = B.function(inputs[0], n_devices)
@@ -61,40 +101,76 @@ def run_jaxsim(resolved: dict, trials: int, n_devices: int | None, block: int | 
         out = [compiled(b.params, b.keys) for b in inputs]
         jax.block_until_ready(out)
         wall = time.perf_counter() - t0
-    stable = np.concatenate([np.asarray(o.stable)[:len(c)] for o, c in zip(out, chunks)])
-    return {"wall": wall, "compile": compile_s, "stable": float(stable.mean())}
+    stable = np.concatenate([np.asarray(o.stable)[:b.n] for o, b in zip(out, inputs)])
+    return {"wall": wall, "compile": compile_s, "stable": float(stable.mean()),
+            "devices": n_devices, "block": block}
 
 
-def run_baseline(kind: str, resolved: dict, trials: int) -> dict:
+def run_workers(resolved: dict, trials: int, axis: str, block: int | None) -> dict:
+    """One pinned single-device worker per core, fed blocks as `jaxsim sweep` feeds them;
+    every worker runs one block first (its compilation, reported apart)."""
+    from ..engine.workers import ProcessExecutor, default_workers
+
+    n = max(default_workers(), 1)
+    block = plan.block_size(trials, n, block)
+    pl, cells = _plan(resolved, trials, axis, block)
+    inputs = _inputs(pl, cells, block)
+    with ProcessExecutor(n) as ex:
+        t0 = time.perf_counter()
+        ex.warm_up(inputs[0])
+        compile_s = time.perf_counter() - t0  # worker start, JAX import and compilation
+        t0 = time.perf_counter()
+        out = ex.run_all(inputs)
+        wall = time.perf_counter() - t0
+    stable = np.concatenate([np.asarray(o.stable) for o in out])
+    return {"wall": wall, "compile": compile_s, "stable": float(stable.mean()),
+            "devices": n, "block": block}
+
+
+def run_baseline(kind: str, resolved: dict, trials: int, axis: str) -> dict:
+    values = axis_values(axis)
+    per_trial = None if values is None else {axis: np.repeat(values, trials // AXIS_CELLS)}
     compile_s = 0.0
-    if kind == "numba":
-        compile_s = baselines.numba_compile(resolved["dtype"])
-    run = baselines.numba_run if kind == "numba" else baselines.numpy_run
+    if kind == "numpy":
+        run = lambda: baselines.numpy_run(resolved, trials, per_trial=per_trial)  # noqa: E731
+    else:
+        _, structure, rng = kind.split("-")
+        compile_s = baselines.numba_compile(resolved["dtype"], structure, rng)
+        run = lambda: baselines.numba_run(resolved, trials, 0, structure, rng,  # noqa: E731
+                                          per_trial)
     t0 = time.perf_counter()
-    out = run(resolved, trials)
+    out = run()
     return {"wall": time.perf_counter() - t0, "compile": compile_s,
             "stable": float(np.mean(out["stable"]))}
 
 
 def worker(impl: str, trials: int, duration: float, dtype: str, noise: str,
-           block: int | None) -> dict:
-    resolved = scenario(duration, dtype, noise)
-    if impl.startswith("jaxsim"):
-        r = run_jaxsim(resolved, trials, None if impl == "jaxsim" else 1, block)
+           block: int | None, axis: str = "none", trajectory: str = "bezier") -> dict:
+    resolved = scenario(duration, dtype, noise, trajectory)
+    trials = trial_count(trials, axis)
+    if impl == "jaxsim-workers":
+        r = run_workers(resolved, trials, axis, block)
+    elif impl.startswith("jaxsim"):
+        r = run_jaxsim(resolved, trials, axis, 1 if impl in ("jaxsim-1", "jaxsim-core")
+                       else None, block)
     else:
-        r = run_baseline(impl, resolved, trials)
+        r = run_baseline(impl, resolved, trials, axis)
     steps = int(params.n_steps(duration, resolved["dt"], dtype))
-    r.update(impl=impl, rate=trials * steps / r["wall"],
-             rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    peak = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+               resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)  # the largest process
+    r.update(impl=impl, rate=trials * steps / r["wall"], rss_mb=peak / 1024)
     return r
 
 
 def measure(impl: str, trials: int, duration: float, dtype: str, noise: str,
-            block: int | None = None, env: dict | None = None) -> dict:
+            block: int | None = None, env: dict | None = None, axis: str = "none",
+            trajectory: str = "bezier") -> dict:
     """One measurement in a fresh worker process."""
     cmd = [sys.executable, "-m", "jaxsim.bench", impl, str(trials), str(duration), dtype, noise,
-           str(block or 0)]
+           str(block or 0), axis, trajectory]
     env = {**os.environ, **(env or {})}
+    if impl != "jaxsim-gpu":
+        env["JAX_PLATFORMS"] = "cpu"  # the CPU rows stay on the CPU where a GPU is installed
     if impl == "jaxsim-core":  # the whole process on one core, with one XLA device
         core = min(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
         cmd = ["taskset", "-c", str(core), *cmd]
@@ -105,24 +181,63 @@ def measure(impl: str, trials: int, duration: float, dtype: str, noise: str,
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def gpu_present() -> bool:
+    """A GPU JAX can use (asked of a fresh process, so that this one starts no backend)."""
+    if not devices.gpu_installed():
+        return False
+    p = subprocess.run([sys.executable, "-c", "import jax; print(jax.default_backend())"],
+                       capture_output=True, text=True)
+    return p.returncode == 0 and p.stdout.strip().endswith("gpu")
+
+
+def implementations(gpu: bool | None = None) -> list[str]:
+    """The rows this machine can run (Numba's only where Numba is installed, the pinned core
+    where taskset exists, the GPU row where a GPU is present)."""
+    gpu = gpu_present() if gpu is None else gpu
+    out = []
+    for i in IMPLS:
+        if i.startswith("numba") and not baselines.HAVE_NUMBA:
+            continue
+        if i == "jaxsim-core" and not shutil.which("taskset"):
+            continue
+        if i == "jaxsim-gpu" and not gpu:
+            continue
+        if i == "jaxsim-workers" and devices.usable_cores() < 2:
+            continue
+        out.append(i)
+    return out
+
+
 def main(args) -> int:
     if not (0 < args.duration <= 3600):
         raise JaxsimError(f"--duration {args.duration}: must be in (0, 3600] s")
-    impls = [i for i in IMPLS if (i != "numba" or baselines.HAVE_NUMBA)
-             and (i != "jaxsim-core" or shutil.which("taskset"))]
+    axis, trajectory = getattr(args, "axis", "none"), getattr(args, "trajectory", "bezier")
+    if axis not in AXES:
+        raise JaxsimError(f"--axis {axis}: must be one of {', '.join(AXES)}")
+    if trajectory not in params.SPECS["trajectory"].choices:
+        raise JaxsimError(f"--trajectory {trajectory}: must be one of "
+                          f"{', '.join(params.SPECS['trajectory'].choices)}")
+    impls = implementations()
     results: dict[str, list[dict]] = {i: [] for i in impls}
-    print(f"jaxsim bench: {args.trials} trials × {args.duration:g} s at dt = 1 ms, "
-          f"{args.dtype}, noise {args.noise}; median of {args.repeats} interleaved runs",
+    n = trial_count(args.trials, axis)
+    differ = {"none": "their noise only", "tau": f"τ ({AXIS_CELLS} values) and noise",
+              "G": f"G ({AXIS_CELLS} values) and noise"}[axis]
+    print(f"jaxsim bench: {n} trials × {args.duration:g} s at dt = 1 ms, {args.dtype}, "
+          f"noise {args.noise}, path {trajectory}, trials differ in {differ}; "
+          f"{devices.usable_cores()} cores; median of {args.repeats} interleaved runs",
           flush=True)
     for r in range(args.repeats):
         for impl in impls:
             results[impl].append(measure(impl, args.trials, args.duration, args.dtype,
-                                         args.noise))
+                                         args.noise, axis=axis, trajectory=trajectory))
             print(f"  run {r + 1}/{args.repeats} {impl}: "
                   f"{_short(results[impl][-1])}", file=sys.stderr, flush=True)
     print(table(results))
+    print(targets(results))
     if not baselines.HAVE_NUMBA:
-        print("(d) Numba baseline skipped: numba is not installed (pip install '.[bench]')")
+        print("Numba baselines skipped: numba is not installed (pip install '.[bench]')")
+    if "jaxsim-gpu" not in impls:
+        print("no GPU row: JAX sees no GPU here (pip install '.[cuda]' on a CUDA machine)")
     return 0
 
 
@@ -130,21 +245,52 @@ def _short(r: dict) -> str:
     return r.get("error") or f"{r['rate']:.3g} trial-steps/s"
 
 
-def table(results: dict[str, list[dict]]) -> str:
+def medians(results: dict[str, list[dict]]) -> dict[str, dict[str, float]]:
     med = {}
     for impl, runs in results.items():
         ok = [r for r in runs if "error" not in r]
         if ok:
             med[impl] = {k: float(np.median([r[k] for r in ok]))
                          for k in ("rate", "wall", "compile", "rss_mb", "stable")}
-    ref = med.get("jaxsim", {}).get("rate")
-    rows = [f"{'implementation':<52} {'trial-steps/s':>13} {'wall s':>8} {'compile s':>9} "
-            f"{'peak RSS MB':>11} {'stable':>6} {'jaxsim ×':>8}"]
+    return med
+
+
+def table(results: dict[str, list[dict]]) -> str:
+    med = medians(results)
+    ref_impl = REFERENCE if REFERENCE in med else "jaxsim"
+    ref = med.get(ref_impl, {}).get("rate")
+    rows = [f"{'implementation':<54} {'trial-steps/s':>13} {'wall s':>8} {'compile s':>9} "
+            f"{'peak RSS MB':>11} {'stable':>6} {'ref ×':>6}"]
     for impl, m in med.items():
         ratio = f"{ref / m['rate']:.2f}" if ref else "-"
-        rows.append(f"{IMPLS[impl]:<52} {m['rate']:>13.3g} {m['wall']:>8.2f} "
-                    f"{m['compile']:>9.2f} {m['rss_mb']:>11.0f} {m['stable']:>6.3f} {ratio:>8}")
+        rows.append(f"{IMPLS[impl]:<54} {m['rate']:>13.3g} {m['wall']:>8.2f} "
+                    f"{m['compile']:>9.2f} {m['rss_mb']:>11.0f} {m['stable']:>6.3f} {ratio:>6}")
     for impl, runs in results.items():
         if impl not in med:
-            rows.append(f"{IMPLS[impl]:<52} failed: {runs[-1].get('error')}")
+            rows.append(f"{IMPLS[impl]:<54} failed: {runs[-1].get('error')}")
+    rows.append(f"(ref × = how many times faster the reference row, {IMPLS[ref_impl]!r}, is)")
     return "\n".join(rows)
+
+
+def targets(results: dict[str, list[dict]]) -> str:
+    """The issue's targets, each with its measured ratio."""
+    med = medians(results)
+    rate = {k: m["rate"] for k, m in med.items()}
+    lines = []
+    eng = rate.get(REFERENCE) or rate.get("jaxsim")
+    nb = {k: v for k, v in rate.items() if k.startswith("numba")}
+    if eng and nb:
+        best = max(nb, key=nb.get)
+        x = eng / nb[best]
+        lines.append(f"engine / strongest Numba ({best}): {x:.2f}× (target ≥ 1.5: "
+                     f"{'met' if x >= 1.5 else 'NOT met'})")
+    if rate.get(REFERENCE) and rate.get("jaxsim-core"):
+        n = devices.usable_cores()
+        x = rate[REFERENCE] / rate["jaxsim-core"]
+        lines.append(f"{n} cores / one pinned core: {x:.2f}× (target ≥ {0.9 * n:.1f}: "
+                     f"{'met' if x >= 0.9 * n else 'NOT met'})")
+    if REFERENCE in med:
+        c = med[REFERENCE]["compile"]
+        lines.append(f"worker start + compile: {c:.2f} s (target ≤ 3: "
+                     f"{'met' if c <= 3 else 'NOT met'})")
+    return "\n".join(lines)

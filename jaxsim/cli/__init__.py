@@ -21,6 +21,7 @@ from typing import Sequence
 from ..engine import outputs
 from ..engine.devices import configure_cpu_devices
 from ..errors import JaxsimError, ResourceFailure
+from ..model.params import SPECS
 from ..version import __version__
 from . import guard
 from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED,
@@ -29,6 +30,7 @@ from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPT
 __all__ = ["EXIT_BAD_INPUT", "EXIT_BROKEN_PIPE", "EXIT_FAILED", "EXIT_INTERRUPTED",
            "EXIT_TERMINATED", "build_parser", "main", "parse_sets", "run"]
 
+TRAJECTORY_CHOICES = SPECS["trajectory"].choices
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
             "sweep": ("sweep", "cmd_sweep"), "edge": ("edge", "cmd_edge"),
@@ -143,6 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="measurement noise on or off (default on)")
     b.add_argument("--repeats", type=positive_int, default=3,
                    help="interleaved repeats; medians are reported (default 3)")
+    b.add_argument("--axis", choices=("none", "tau", "G"), default="none",
+                   help="what the trials differ in besides their noise: nothing, their "
+                        "delay τ or their gain G (16 values, as the cells of a sweep)")
+    b.add_argument("--trajectory", choices=TRAJECTORY_CHOICES, default="bezier",
+                   help="the reference path (default bezier)")
 
     m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
     m.add_argument("--markdown", action="store_true",

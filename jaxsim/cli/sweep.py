@@ -30,7 +30,8 @@ def cmd_sweep(args) -> int:
         n_devices = args.devices or 1
     else:
         n_devices = len(devices.local(args.devices))
-    per_device = block_size(s.n_trials, max(n_workers, 1) * n_devices, args.block)
+    per_device = block_size(s.n_trials, max(n_workers, 1) * n_devices, args.block,
+                            "cpu" if dask or n_workers else devices.platform())
     pl = plan(s, args.max_trials or DEFAULT_MAX_TRIALS, per_device)
     _check_output(out, args)  # before the lock: a refused output gets no lock file beside it
     with outputs.WriterLock(out):  # one writer per file, for the whole run

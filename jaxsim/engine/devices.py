@@ -13,6 +13,7 @@ float64 needs no global switch: the engine runs every block inside ``jax.enable_
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 
@@ -60,6 +61,34 @@ def start() -> None:
         why = " ".join(str(e).split()) or "no platform it was asked for could start here"
         raise JaxsimError(f"JAX cannot start with {asked}: {why[:300]}; unset or fix these "
                           f"(JAX_PLATFORMS=cpu always works)") from None
+
+
+# JAX's CUDA plugins (``pip install '.[cuda]'`` installs one): without one, no GPU backend
+CUDA_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin")
+
+
+def gpu_installed() -> bool:
+    """A CUDA plugin for JAX is installed and ``JAX_PLATFORMS`` does not rule it out.
+    Cheap: starts no backend."""
+    platforms = os.environ.get("JAX_PLATFORMS", "").lower()
+    if platforms and not any(p in platforms for p in ("cuda", "gpu")):
+        return False
+    return any(importlib.util.find_spec(m) is not None for m in CUDA_PLUGINS)
+
+
+def gpu_backend() -> bool:
+    """JAX's default backend is a GPU: the local devices are the GPUs. Starts JAX's
+    backends only where a CUDA plugin is installed (so never on a CPU-only machine)."""
+    if not gpu_installed():
+        return False
+    import jax
+
+    return jax.default_backend() == "gpu"
+
+
+def platform() -> str:
+    """"gpu" where the local devices are GPUs, else "cpu" (decides the default block)."""
+    return "gpu" if gpu_backend() else "cpu"
 
 
 def x64():

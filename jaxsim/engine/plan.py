@@ -24,6 +24,9 @@ from ..model.maps import DEFAULT_CONFIDENCE
 from .study import Study
 
 DEFAULT_BLOCK = 1024  # trials per device per block: the fastest on this machine (docs)
+# A GPU needs tens of thousands of trials in flight to fill its cores and to amortise the
+# kernel launches of each step, not cache-sized blocks: the default block per platform.
+DEFAULT_BLOCKS = {"cpu": DEFAULT_BLOCK, "gpu": 65536}
 DEFAULT_MAX_TRIALS = 100_000_000
 MAX_LINE_BYTES = 2 << 30  # delay-line memory of one block
 
@@ -193,8 +196,9 @@ def chunks(trials: np.ndarray, size: int) -> Iterator[np.ndarray]:
         yield trials[start:start + size]
 
 
-def block_size(n_trials: int, n_devices: int, block: int | None = None) -> int:
-    """Trials per device per block: ``block`` (default DEFAULT_BLOCK, but no more than a
-    small study needs, so that padding does not dominate), rounded up to whole lanes.
-    Results do not depend on it."""
-    return padded(block or min(DEFAULT_BLOCK, -(-n_trials // n_devices)))
+def block_size(n_trials: int, n_devices: int, block: int | None = None,
+               platform: str = "cpu") -> int:
+    """Trials per device per block: ``block`` (default DEFAULT_BLOCKS[platform], but no
+    more than a small study needs, so that padding does not dominate), rounded up to whole
+    lanes. Results do not depend on it."""
+    return padded(block or min(DEFAULT_BLOCKS[platform], -(-n_trials // n_devices)))

@@ -28,7 +28,7 @@ from collections import deque
 
 from ..errors import JaxsimError
 from . import blocks, sweep
-from .devices import usable_cores
+from .devices import gpu_backend, usable_cores
 from .ordered import InOrder, numbered_blocks
 from .plan import Plan
 
@@ -41,7 +41,9 @@ POLL_S = 0.2  # how often the parent looks at Ctrl-C and dead workers while it w
 
 def default_workers() -> int:
     """One worker per usable core where there is more than one; 0 (run in this process)
-    on a single core."""
+    on a single core, or where JAX's default backend is a GPU (the GPUs are the devices)."""
+    if gpu_backend():
+        return 0
     n = usable_cores()
     return n if n > 1 else 0
 
@@ -50,6 +52,7 @@ class _Worker:
     def __init__(self, index: int, core: int | None, results: queue.Queue):
         env = dict(os.environ)
         env.pop("XLA_FLAGS", None)  # the worker asks for exactly one device itself
+        env["JAX_PLATFORMS"] = "cpu"  # a worker is a CPU core, even where a GPU is installed
         cmd = [sys.executable, "-m", "jaxsim.engine.workers", str(-1 if core is None else core)]
         self.index, self.in_flight = index, 0
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -152,6 +155,42 @@ class ProcessExecutor:
                                   f"holds every finished cell: continue with --resume")
             worker.in_flight -= 1
             order.arrive(i, outcome)
+
+    def run_all(self, inputs: list[blocks.BlockInputs]) -> list:
+        """Run blocks without a file (``jaxsim bench``): their outcomes in the order given,
+        at most IN_FLIGHT blocks per worker at a time."""
+        out: list = [None] * len(inputs)
+        todo = iter(range(len(inputs)))
+        exhausted, waiting = False, 0
+        while True:
+            while not exhausted:
+                free = min(self.workers, key=lambda w: w.in_flight)
+                if free.in_flight >= IN_FLIGHT:
+                    break
+                i = next(todo, None)
+                if i is None:
+                    exhausted = True
+                    break
+                self._send(free, i, inputs[i])
+                waiting += 1
+            if not waiting:
+                return out
+            w, i, outcome = self.results.get()
+            if i is None:
+                raise JaxsimError(f"worker process {w} died ({self.workers[w].died()})")
+            self.workers[w].in_flight -= 1
+            waiting -= 1
+            out[i] = outcome
+
+    def warm_up(self, b: blocks.BlockInputs) -> None:
+        """Run ``b`` once on every worker (each compiles its block function)."""
+        for w in self.workers:
+            self._send(w, 0, b)
+        for _ in self.workers:
+            w, i, _outcome = self.results.get()
+            if i is None:
+                raise JaxsimError(f"worker process {w} died ({self.workers[w].died()})")
+            self.workers[w].in_flight -= 1
 
     def _send(self, worker: _Worker, i: int, b: blocks.BlockInputs) -> None:
         try:

@@ -1,0 +1,87 @@
+"""``jaxsim bench``: what the trials differ in (--axis), the path (--trajectory), the rows a
+machine can run, the worker engine's block runner, and the default block per platform."""
+
+import numpy as np
+import pytest
+
+from jaxsim import JaxsimError, cli
+from jaxsim.bench import throughput as T
+from jaxsim.engine import blocks, devices, plan, workers
+from jaxsim.model import params
+
+
+@pytest.mark.parametrize("axis", ["tau", "G"])
+def test_every_row_runs_the_same_trials(axis):
+    """The engine's plan and the baselines' per-trial arrays give every trial the same
+    value of the swept parameter (AXIS_CELLS cells of equal runs of consecutive trials)."""
+    n = T.trial_count(40, axis)
+    assert n == 48 and n % T.AXIS_CELLS == 0
+    pl, cells = T._plan(T.scenario(0.1, "float32", "on"), n, axis, plan.block_size(n, 1))
+    got = np.concatenate([np.broadcast_to(getattr(b.params, axis), (len(b.keys),))[:b.n]
+                          for b in T._inputs(pl, cells, plan.block_size(n, 1))])
+    want = np.repeat(T.axis_values(axis), n // T.AXIS_CELLS).astype(np.float32)
+    np.testing.assert_array_equal(got, want)
+    assert T.trial_count(40, "none") == 40
+
+
+def test_bench_rejects_an_unknown_axis_or_path_in_one_line(capsys):
+    for bad in (["--axis", "L"], ["--trajectory", "square"]):
+        with pytest.raises(SystemExit) as e:
+            cli.build_parser().parse_args(["bench", *bad])
+        assert e.value.code == 2
+    args = cli.build_parser().parse_args(["bench"])
+    args.trajectory = "square"
+    with pytest.raises(JaxsimError, match="--trajectory square"):
+        T.main(args)
+    # the parser's choices are the parameter table's
+    action = next(a for a in cli.build_parser()._subparsers._group_actions[0]
+                  .choices["bench"]._actions if a.dest == "trajectory")
+    assert tuple(action.choices) == params.SPECS["trajectory"].choices
+
+
+def test_rows_follow_the_machine(monkeypatch):
+    rows = T.implementations(gpu=False)
+    assert "jaxsim-gpu" not in rows
+    assert "jaxsim-gpu" in T.implementations(gpu=True)
+    if T.baselines.HAVE_NUMBA:  # both loop structures, each with both generators
+        assert {r for r in rows if r.startswith("numba")} == {
+            f"numba-{s}-{g}" for s in T.baselines.STRUCTURES for g in T.baselines.RNGS}
+    monkeypatch.setattr(devices, "usable_cores", lambda: 1)
+    assert "jaxsim-workers" not in T.implementations(gpu=False)
+
+
+def test_targets_name_the_strongest_numba_row():
+    fake = {k: [{"rate": r, "wall": 1.0, "compile": c, "rss_mb": 1.0, "stable": 1.0}]
+            for k, r, c in (("jaxsim-workers", 6e7, 2.5), ("jaxsim-core", 3e7, 1.0),
+                            ("numba-trials-hash", 3.5e7, 0), ("numba-steps-hash", 4e7, 0))}
+    out = T.targets(fake)
+    assert "numba-steps-hash): 1.50× (target ≥ 1.5: met)" in out
+    assert "2.00×" in out or devices.usable_cores() != 2
+    assert "2.50 s (target ≤ 3: met)" in out
+
+
+def test_the_default_block_follows_the_platform(monkeypatch):
+    assert plan.block_size(10**6, 2) == plan.DEFAULT_BLOCKS["cpu"] == plan.DEFAULT_BLOCK
+    assert plan.block_size(10**6, 1, platform="gpu") == plan.DEFAULT_BLOCKS["gpu"]
+    assert plan.block_size(100, 1, platform="gpu") == 112  # no more than the study needs
+    assert plan.block_size(10**6, 1, 300, platform="gpu") == 304  # --block wins
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    assert not devices.gpu_installed() and devices.platform() == "cpu"
+    monkeypatch.setattr(workers, "gpu_backend", lambda: True)
+    assert workers.default_workers() == 0  # the GPUs are the devices: no CPU workers
+
+
+def test_worker_blocks_are_the_in_process_blocks():
+    """ProcessExecutor.run_all (the bench's worker row) returns, in order, bit for bit what
+    the in-process engine computes for the same blocks."""
+    n = 64
+    pl, cells = T._plan(T.scenario(0.2, "float32", "on"), n, "tau", 16)
+    inputs = T._inputs(pl, cells, 16)
+    with workers.ProcessExecutor(2) as ex:
+        ex.warm_up(inputs[0])
+        got = ex.run_all(inputs)
+    assert len(got) == len(inputs) == 4
+    for b, out in zip(inputs, got):
+        ref = blocks.run(b, 1)
+        for field in ref._fields:
+            np.testing.assert_array_equal(getattr(out, field), getattr(ref, field), field)
