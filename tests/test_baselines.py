@@ -224,6 +224,9 @@ def test_numba_loop_structures_agree_bit_for_bit_with_noise():
     b = baselines.numba_run(r, 32, 5, "steps", "hash", per_trial={"G": G})
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    baselines.numba_run(r, 16, 5, "steps", "hash")  # shared G, another trial count
+    for structure in baselines.STRUCTURES:  # the timed call never recompiles (bench)
+        assert len(baselines._kernel("float32", structure, "hash").signatures) == 1
 
 
 def test_numba_with_numpys_generator_has_the_engines_statistics():
