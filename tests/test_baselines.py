@@ -84,7 +84,7 @@ def no_unit_uniform(seed: int, n: int, n_steps: int) -> bool:
 STEPS_TOL = {"circle_f64": 3}
 
 
-def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
+def check_noise_off(name: str, got: dict, ref: dict, dt: float, growth: bool = True) -> None:
     np.testing.assert_array_equal(got["diverged"], ref["diverged"], err_msg=name)
     np.testing.assert_array_equal(got["stable"], ref["stable"], err_msg=name)
     for field in ("t_conv", "t_div"):
@@ -104,8 +104,11 @@ def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
     for field in ("peak_v", "peak_w", "peak_error"):
         np.testing.assert_allclose(got[field][ok], ref[field][ok], rtol=1e-3, err_msg=name)
     # growth_rate: the same windows and weights (rounding differs: f32 sums of logs)
-    np.testing.assert_allclose(got["growth_rate"][ok], ref["growth_rate"][ok], rtol=0.02,
-                               atol=1e-3, err_msg=name)
+    if growth:
+        np.testing.assert_allclose(got["growth_rate"][ok], ref["growth_rate"][ok], rtol=0.02,
+                                   atol=1e-3, err_msg=name)
+    else:  # only its sign: a decaying observer error decays in both
+        assert np.array_equal(got["growth_rate"][ok] < 0, ref["growth_rate"][ok] < 0), name
 
 
 def test_cases_cover_stable_and_diverged():
@@ -201,17 +204,19 @@ def test_per_trial_delays_match_jax_noise_off():
     """--axis tau: every trial its own τ (a per-trial gather of the measurement line in the
     engine, per-trial taps in the baselines); same tolerances as with a shared τ. τ ≤ 0.11 s:
     there τ̂ has settled within the 3 s (nearer tau_max it is still moving, and the final-τ̂
-    tolerance, made for settled estimates, does not apply)."""
+    tolerance, made for settled estimates, does not apply). growth_rate by its sign only:
+    noise-free, the observer error of these runs decays to rounding level, where the rate
+    measures rounding residue (measured −2 … −22 /s, up to 15 /s apart between engines)."""
     taus = np.linspace(0.05, 0.11, N)
     r = resolved("bezier_f32")
     ref = jax_run(dict(r, tau=taus.astype(np.float32)), N)
     assert len(set(np.round(ref["final_tau_hat"], 3))) > 4  # the trials did differ
     check_noise_off("numpy per-trial tau", baselines.numpy_run(r, N, per_trial={"tau": taus}),
-                    ref, DT)
+                    ref, DT, growth=False)
     if baselines.HAVE_NUMBA:
         for structure in baselines.STRUCTURES:
             got = baselines.numba_run(r, N, 0, structure, "hash", per_trial={"tau": taus})
-            check_noise_off(f"numba {structure} per-trial tau", got, ref, DT)
+            check_noise_off(f"numba {structure} per-trial tau", got, ref, DT, growth=False)
 
 
 def test_numba_loop_structures_agree_bit_for_bit_with_noise():
