@@ -50,7 +50,7 @@ def worker(variant: str, trials: int, duration: float) -> float:
     from jaxsim.model import delay_line, loop, metrics, noise, params
 
     if variant == "noise":
-        loop._noise = lambda keys, k, p, dtype: loop.Pose(*(jnp.zeros(keys.shape, dtype)
+        loop._noise = lambda keys, k, p, dtype, *held: loop.Pose(*(jnp.zeros(keys.shape, dtype)
                                                             for _ in range(3)))
     if variant == "gather":
         orig = delay_line.read_at
