@@ -864,6 +864,20 @@ def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash")
         o_log_g[i], o_g_w[i] = s[15], s[16]
 
     @njit
+    def put(row, i, s, o_last_out, o_last_tau):  # a state tuple into its float row + ints
+        row[0], row[1], row[2], row[3], row[4], row[5] = s[0], s[1], s[2], s[3], s[4], s[5]
+        row[6], row[7], row[8] = s[6], s[7], s[8]
+        o_last_out[i], o_last_tau[i] = s[9], s[10]
+        row[9], row[10], row[11], row[12] = s[11], s[12], s[13], s[14]
+        row[13], row[14], row[15], row[16], row[17] = s[15], s[16], s[17], s[18], s[19]
+
+    @njit
+    def get(row, i, o_last_out, o_last_tau):
+        return (row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8],
+                o_last_out[i], o_last_tau[i], row[9], row[10], row[11], row[12], row[13],
+                row[14], row[15], row[16], row[17])
+
+    @njit
     def split(tau, dt):  # the delay τ/dt as whole steps + fraction (delay_line.split_delay)
         d = tau / dt
         fl = np.floor(d)
@@ -903,12 +917,11 @@ def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash")
         traj, noise_on = ip[_P_TRAJ], ip[_P_NOISE_ON] != 0
         dt = fp[_F_DT]
         lines = np.empty((n,) + tmpl.shape, tmpl.dtype)  # each trial's 7 ring buffers
-        st = np.empty((n, 15), tmpl.dtype)  # the carried state, one row per trial
+        st = np.empty((n, 18), tmpl.dtype)  # the carried floats, one row per trial
         r0 = reference(traj, ZERO, fp, P)
         for i in numba.prange(n):
             s = start(lines[i], np.uint64(keys[i]), r0, fp, tau_t[i], noise_on)
-            for c in range(15):
-                st[i, c] = s[c]
+            put(st[i], i, s, o_last_out, o_last_tau)
             o_div[i] = -1
         for k in range(n_end):
             t = f(k) * dt
@@ -919,20 +932,14 @@ def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash")
                     continue  # frozen
                 tau = tau_t[i]
                 tw, tf = split(tau, dt)
-                row = st[i]
-                s = (row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8],
-                     int(row[9]), int(row[10]), row[11], row[12], row[13], row[14])
                 s, div = advance(lines[i], np.uint64(keys[i]), k, t, r, th_r, mask, tau, tw,
-                                 tf, G_t[i], fp, ip, noise_on, s)
-                for c in range(15):
-                    row[c] = s[c]
+                                 tf, G_t[i], fp, ip, noise_on,
+                                 get(st[i], i, o_last_out, o_last_tau))
+                put(st[i], i, s, o_last_out, o_last_tau)
                 o_div[i] = div
         for i in numba.prange(n):
-            row = st[i]
-            s = (row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7], row[8],
-                 int(row[9]), int(row[10]), row[11], row[12], row[13], row[14])
-            store(i, s, o_div[i], o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
-                  o_peak_v, o_peak_w, o_tau_hat)
+            store(i, get(st[i], i, o_last_out, o_last_tau), o_div[i], o_last_out, o_last_tau,
+                  o_div, o_peak_e, o_sum_sq, o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w)
 
     return trials_outer if STRUCTURE == "trials" else steps_outer
 
