@@ -9,11 +9,12 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim.engine import blocks, plan, store, study, trace
+from jaxsim.engine import blocks, falsify, plan, store, study, trace
 from jaxsim.model.metrics import OUTCOME_FIELDS
 
 ROOT = Path(__file__).resolve().parents[1]
-STUDIES = sorted((ROOT / "studies").glob("*.toml"))
+FALSIFY = sorted((ROOT / "studies").glob("falsify_*.toml"))  # [search]: jaxsim falsify
+STUDIES = sorted(p for p in (ROOT / "studies").glob("*.toml") if p not in FALSIFY)
 SWEEPS = [p for p in STUDIES if study.load(p).edge is None]
 EDGES = [p for p in STUDIES if study.load(p).edge is not None]
 
@@ -63,3 +64,17 @@ def test_committed_result_is_what_the_code_computes_now(path):
             for k in OUTCOME_FIELDS:
                 np.testing.assert_array_equal(
                     np.asarray(getattr(got, k)), f[k][index], err_msg=f"{s.name} cell {cell} {k}")
+
+
+@pytest.mark.parametrize("path", FALSIFY, ids=[p.stem for p in FALSIFY])
+def test_committed_falsify_file_is_of_this_study_and_its_best_case_replays(path):
+    """The committed search was made from this study, is complete, and its overall best case
+    recomputed now through the search's own program gives the stored objective exactly."""
+    pb = falsify.load(path)
+    with store.open_jaxsim(_committed(pb.study), "falsify") as f:
+        assert f.attrs["fingerprint"] == pb.fingerprint(), (
+            f"results/{pb.study.name}.h5 was made by another version of {path.name}: run "
+            f"benchmarks/make_results.sh")
+        assert bool(f.attrs["complete"])
+        _, _, x, stored = falsify.case(f, None)
+    assert falsify.outcome_of(pb, x)[pb.search.maximize] == stored

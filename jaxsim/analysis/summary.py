@@ -71,6 +71,8 @@ def info(path: Path) -> str:
             return "\n".join(lines)
         if kind == "edge":
             return "\n".join(lines + ["  " + x for x in _edge_lines(f)])
+        if kind == "falsify":
+            return "\n".join(lines + falsify_lines(f))
         axes = store.axis_values(f)
         done = f["done"][()]
         upto = "up to " if f.attrs.get("adaptive") else ""
@@ -257,3 +259,25 @@ def unexcited_warning(f) -> str | None:
     return (f"warning: {int(quiet.sum())} of {quiet.size} cells cannot excite the observer "
             f"(no noise, τ̂ ≡ τ, no initial estimation error): the observer error stays zero "
             f"there, so their stability says nothing about L·τ")
+def falsify_lines(f) -> list[str]:
+    """The search of a falsify file: what it maximised, how far it got, its best cases."""
+    a = f.attrs
+    done = f["generations_done"][()]
+    threshold = float(a.get("threshold", float("nan")))
+    lines = [f"  study {a['study_name']!r}: maximize {a['maximize']} by {a['optimizer']}, "
+             f"budget {a['budget']} trials, population {a['population']}, "
+             f"{a['restarts']} restart(s), noise {a['noise']}",
+             f"  generations done: {int(done.sum())} of {done.size * f['generation'].shape[0]}"
+             f" — {'complete' if bool(a.get('complete')) else 'incomplete (resume with --resume)'}"]
+    names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["param"][()]]
+    for r in range(done.size):
+        if done[r] == 0:
+            continue
+        params = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, f["best_params"][r]))
+        crossed = ""
+        if math.isfinite(threshold):
+            crossed = (f"; > {threshold:g} after {int(f['trials_to_falsify'][r])} trials"
+                       if bool(f["falsified"][r]) else f"; never > {threshold:g}")
+        lines.append(f"  case {r}: {a['maximize']} = {fmt(f['best_objective'][r])}"
+                     + (f" ({params})" if params else "") + crossed)
+    return lines

@@ -273,7 +273,8 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
 
 
 def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v, peak_w,
-                 tau_hat, dt, n_k, rms_from, log_growth, growth_weight) -> dict[str, np.ndarray]:
+                 tau_hat, dt, n_k, rms_from, log_growth, growth_weight, peak_est, peak_est_theta,
+                 tau) -> dict[str, np.ndarray]:
     """metrics.finalize."""
     inf = f(np.inf)
     diverged = div_step >= 0
@@ -300,6 +301,9 @@ def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v
         peak_v=peak_v.astype(f),
         peak_w=peak_w.astype(f),
         growth_rate=np.where(diverged, inf, growth).astype(f),
+        peak_estimation_error=peak_est.astype(f),
+        peak_heading_estimation_error=peak_est_theta.astype(f),
+        tau_error=np.abs(tau_hat - f(tau)).astype(f),
     )
 
 
@@ -423,6 +427,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     log_growth, growth_weight = full(0), full(0)
     g_m, g_second, g_last = _growth_windows(I["n_k"])
     tiny = np.finfo(f).tiny
+    peak_est, peak_est_theta = full(0), full(0)
     ar = np.arange(n)
     G, L1, L2, L3, k1, k2 = p["G"], p["L1"], p["L2"], p["L3"], p["k1"], p["k2"]
     v_min, alpha, tau, tau_max = p["v_min"], p["alpha"], p["tau"], p["tau_max"]
@@ -507,6 +512,10 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
                 log_growth = np.where(live, log_growth + f(g_sign) * wt * ln, log_growth)
                 if g_sign > 0:
                     growth_weight = np.where(live, growth_weight + wt, growth_weight)
+            est = _hypot_np(qhx - qx, qhy - qy, f)
+            peak_est = np.where(live, np.maximum(peak_est, est), peak_est)
+            est_theta = np.abs(_wrap_np(qht - qt, f))
+            peak_est_theta = np.where(live, np.maximum(peak_est_theta, est_theta), peak_est_theta)
             finite = np.isfinite(qx_n + qy_n + qt_n + qhx_n + qhy_n + qht_n + v_n + tau_hat_new
                                  + zero)  # + d1 (= 0 for the oracle)
             too_far = pos > p["diverge_pos"]
@@ -523,7 +532,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
 
         return _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v,
                             peak_w, tau_hat, dt, I["n_k"], I["rms_from"], log_growth,
-                            growth_weight)
+                            growth_weight, peak_est, peak_est_theta, tau)
 
 
 # --------------------------------------------------------------------------------------------
@@ -684,7 +693,7 @@ def _build_kernel(dtype: np.dtype):
 
     @njit(parallel=True, fastmath=False, cache=False)
     def kernel(fp, ip, P, keys, tmpl, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
-               o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w):
+               o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w, o_peak_est, o_peak_est_theta):
         n = keys.shape[0]
         n_scan, n_k, rms_from = ip[_P_N_SCAN], ip[_P_N_K], ip[_P_RMS_FROM]
         mask = ip[_P_SLOTS] - 1
@@ -730,6 +739,7 @@ def _build_kernel(dtype: np.dtype):
             last_out, last_tau, div_step = -1, -1, -1
             peak_e, sum_sq, peak_v, peak_w = ZERO, ZERO, ZERO, ZERO
             log_g, g_w = ZERO, ZERO
+            peak_est, peak_est_theta = ZERO, ZERO
             for k in range(n_scan):
                 if k >= n_k:
                     break
@@ -822,6 +832,12 @@ def _build_kernel(dtype: np.dtype):
                         log_g, g_w = log_g + ln, g_w + wt
                     else:
                         log_g = log_g - ln
+                est = hypot(qhx - qx, qhy - qy)
+                if not est <= peak_est:
+                    peak_est = est
+                est_theta = abs(wrap(qht - qt))
+                if not est_theta <= peak_est_theta:
+                    peak_est_theta = est_theta
                 total = ((((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
                          + tau_hat_new) + ZERO)
                 too_far = pos > diverge_pos
@@ -834,6 +850,7 @@ def _build_kernel(dtype: np.dtype):
             o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
             o_tau_hat[i] = tau_hat
             o_log_g[i], o_g_w[i] = log_g, g_w
+            o_peak_est[i], o_peak_est_theta[i] = peak_est, peak_est_theta
 
     return kernel
 
@@ -852,7 +869,7 @@ def _numba_call(kernel, cfg, n: int, seed: int):
     keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
     tmpl = np.empty((7, I["slots"]), cfg["dtype"])
     ints = [np.empty(n, np.int64) for _ in range(3)]
-    flts = [np.empty(n, cfg["dtype"]) for _ in range(7)]
+    flts = [np.empty(n, cfg["dtype"]) for _ in range(9)]
     kernel(fp, ip, cfg["ctrl"], keys, tmpl, *ints, *flts)
     return ints, flts
 
@@ -877,8 +894,9 @@ def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     call per dtype compiles (see :func:`numba_compile`)."""
     cfg = _prepare(resolved)
     numba_compile(cfg["dtype"])
-    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g, g_w) = \
+    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g, g_w,
+                                     peak_est, peak_est_theta) = \
         _numba_call(_kernel(cfg["dtype"]), cfg, int(n_trials), seed)
     return _finalize_np(cfg["f"], last_out, last_tau, div_step, peak_e, sum_sq, peak_v, peak_w,
                         tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"],
-                        log_g, g_w)
+                        log_g, g_w, peak_est, peak_est_theta, cfg["p"]["tau"])

@@ -1,4 +1,5 @@
-"""The command line: ``jaxsim simulate | reproduce | sweep | edge | info | plot | bench | params``.
+"""The command line: ``jaxsim simulate | reproduce | sweep | edge | falsify | info | plot | bench |
+params``.
 
 Every error path prints one line on stderr and exits with a documented status (see
 ``docs/failures.md``): 2 bad input, 1 the system refused a write, 130 SIGINT, 143 SIGTERM,
@@ -32,6 +33,7 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_BROKEN_PIPE", "EXIT_FAILED", "EXIT_INTERRUPTE
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
             "sweep": ("sweep", "cmd_sweep"), "edge": ("edge", "cmd_edge"),
+            "falsify": ("falsify", "cmd_falsify"),
             "info": ("files", "cmd_info"), "plot": ("files", "cmd_plot"),
             "bench": ("..bench.throughput", "main"), "params": ("files", "cmd_params")}
 
@@ -66,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--every", type=positive_int, default=None,
                    help="record every N steps (default: every 10 ms)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing run file")
+    s.add_argument("--case", metavar="FILE.h5[:K]", default=None,
+                   help="replay case K (a restart; default the overall best) of a falsify file")
 
     r = sub.add_parser("reproduce", help="the paper's scenario: data, figures, outcomes")
     r.add_argument("-o", "--output", type=Path, default=Path("results/paper"),
@@ -116,6 +120,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tcp://host:8786), or local:N for N local worker processes")
     e.add_argument("--max-trials", type=positive_int, default=None,
                    help="refuse edges that may need more trials than this (default 1e8)")
+    fz = sub.add_parser("falsify", help="search the worst case of a metric within bounds")
+    fz.add_argument("study", type=Path, help="study file with a [search] table")
+    fz.add_argument("-o", "--output", type=Path, default=None,
+                    help="output file (default: results/<name>.h5)")
+    fz.add_argument("--set", **setter)
+    g = fz.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="continue an interrupted search")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    fz.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
 
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")

@@ -7,13 +7,15 @@ from pathlib import Path
 from typing import Any
 
 from ..analysis import paper, summary
-from ..engine import outputs, record, store, study
+from ..engine import falsify, outputs, record, store, study
 from ..errors import JaxsimError
 from ..model import params
 from .args import parse_sets
 
 
 def cmd_simulate(args) -> int:
+    if args.case is not None:
+        return _simulate_case(args)
     given: dict[str, Any] = {}
     if args.study is not None:
         s = study.load(args.study)
@@ -34,6 +36,38 @@ def cmd_simulate(args) -> int:
         outcome, series = record.simulate(resolved, every)
         store.write_run(args.output, series, resolved, outcome, every)
     print(summary.outcome_table(outcome))
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _simulate_case(args) -> int:
+    """Replay a falsify case: its metrics from the search's own program (so the objective is
+    the stored one exactly), its time series from the recorder."""
+    if args.study is not None or args.set:
+        raise JaxsimError(f"--case {args.case}: replays a stored case as it was searched; "
+                          f"give no STUDY file and no --set with it")
+    text, k = args.case, None
+    head, sep, tail = text.rpartition(":")
+    if sep and tail.isdigit():
+        text, k = head, int(tail)
+    elif sep and tail and not Path(text).exists():
+        raise JaxsimError(f"--case {args.case}: K={tail!r} must be a case number (0, 1, …)")
+    with store.open_jaxsim(Path(text), "falsify") as f:
+        pb, k, x, stored = falsify.case(f, k)
+    resolved, table = falsify.resolved_case(pb, x)
+    outcome = falsify.outcome_of(pb, x)
+    metric = pb.search.maximize
+    every = args.every or max(1, round(0.01 / resolved["dt"]))
+    _, series = record.simulate(resolved, every, table, pb.static)
+    extra = {"case_file": text, "case": k, "case_objective": stored, "maximize": metric}
+    outputs.check_output(args.output, "run", args.overwrite)
+    with outputs.WriterLock(args.output):
+        outputs.check_output(args.output, "run", args.overwrite)
+        store.write_run(args.output, series, {**resolved, **extra}, outcome, every)
+    print(summary.outcome_table(outcome))
+    same = "equal to" if outcome[metric] == stored else "DIFFERENT from"
+    print(f"case {k} of {text}: {metric} = {outcome[metric]:.17g}, {same} the stored "
+          f"objective {stored:.17g}")
     print(f"wrote {args.output}")
     return 0
 

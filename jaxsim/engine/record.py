@@ -19,6 +19,7 @@ from typing import Any, Mapping, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from ..model import loop, metrics, noise, paths
 from ..model.params import TRACED_KEYS, Params, Static, static_for
@@ -104,12 +105,46 @@ def compiled_count() -> int:
     return blocks.compiled.cache_info().currsize
 
 
-def simulate(resolved: Mapping[str, Any], every: int = 10) -> tuple[dict, dict]:
-    """Run one trial. Returns (outcome: name → float/bool, series: name → 1-D numpy array)."""
-    static = static_for(resolved)
+@partial(jax.jit, static_argnums=(0, 1))
+def _record_table(static: Static, every: int, p: Params, keys, table=None):
+    """:func:`record` with adversarial noise (a falsify case): the table [channels, segments,
+    B] replaces the random noise. The series only: a case's metrics come from the search's own
+    program (:func:`jaxsim.engine.falsify.outcome_of`)."""
+    p = loop.cast(p, static.dtype)
+    table = None if table is None else jnp.asarray(table, static.dtype)
+    s0 = loop.init(static, p, keys, table)
+    n_samples = -(-static.n_steps // every)
+
+    def inner(s, _):
+        return loop.step(static, p, keys, s, table)[0], None
+
+    def outer(s, _):
+        s1, obs = loop.step(static, p, keys, s, table)
+        snap = Sample(s.k, s.q, s.qh, s.v, s.est.tau_hat, s.alive, obs)
+        if every > 1:
+            s1, _ = lax.scan(inner, s1, None, length=every - 1)
+        return s1, snap
+
+    s, rec = lax.scan(outer, s0, None, length=n_samples)
+    return metrics.finalize(s.acc, p), rec
+
+
+
+def simulate(resolved: Mapping[str, Any], every: int = 10, table=None,
+             static: Static | None = None) -> tuple[dict, dict]:
+    """Run one trial. Returns (outcome: name → float/bool, series: name → 1-D numpy array).
+    ``table``: adversarial noise [channels, segments] (a falsify case), the same in every
+    lane; ``static``: the compiled configuration to use (default: the one ``resolved`` needs)."""
+    static = static or static_for(resolved)
     every = max(1, min(int(every), static.n_steps))
     keys = np.asarray(noise.trial_key(resolved["seed"], np.arange(loop.LANES, dtype=np.uint32)))
-    outcome, rec = record(static, every, params_of(resolved), keys)
+    if table is not None:
+        table = np.broadcast_to(np.asarray(table)[..., None], np.shape(table) + (loop.LANES,))
+    if table is None:
+        outcome, rec = record(static, every, params_of(resolved), keys)
+    else:
+        with devices.x64():
+            outcome, rec = _record_table(static, every, params_of(resolved), keys, table)
     rec = jax.tree.map(lambda a: np.asarray(a)[..., 0] if np.ndim(a) > 1 else np.asarray(a),
                        rec)
     outcome = {f: np.asarray(getattr(outcome, f))[0].item() for f in outcome._fields}

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-from . import delay_line, metrics, noise, paths
+from . import bounded_noise, delay_line, metrics, noise, paths
 from .controller import flatness_controller
 from .delay_estimator import (EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate,
                               super_twisting, update_tau_hat)
@@ -82,8 +82,8 @@ def cast(p: Params, dtype) -> Params:
     return Params(*(jnp.asarray(leaf, dtype) for leaf in p))
 
 
-def init(static: Static, p: Params, keys) -> State:
-    """Initial state of a block (the robot at rest before t = 0, q̂(0) = z(0) + ê); ``keys`` are the trials' noise keys, shape [B]."""
+def init(static: Static, p: Params, keys, table=None) -> State:
+    """Initial state of a block (the robot at rest before t = 0, q̂(0) = z(0) + ê); ``keys`` are the trials' noise keys, shape [B]; ``table``, when given, the adversarial noise (:mod:`.bounded_noise`)."""
     dtype = jnp.dtype(static.dtype)
     shape = jnp.shape(keys)
     ref = paths.reference(static.trajectory, p, jnp.zeros((), dtype))
@@ -92,7 +92,7 @@ def init(static: Static, p: Params, keys) -> State:
     q = Pose(full(ref.x + p.e0_x), full(ref.y + p.e0_y),
              full(theta_r + jnp.deg2rad(p.e0_theta_deg)))
     # z(0) = q(−τ) + n_0 = q(0) + n_0 (constant history); q̂(0) = z(0) + ê
-    n0 = _noise(keys, 0, p, dtype, static.noise_held)
+    n0 = _noise(keys, 0, p, dtype, static.noise_held, table, static.n_steps)
     qh = Pose(q.x + n0.x + p.eh0_x, q.y + n0.y + p.eh0_y,
               q.theta + n0.theta + jnp.deg2rad(p.eh0_theta_deg))
     slots = static.slots
@@ -114,15 +114,18 @@ def _per_channel(whole):
     return whole if jnp.ndim(whole) == 0 else whole[None]
 
 
-def _noise(keys, k, p: Params, dtype, held: bool) -> Pose:
-    """n at step k: sample k, or the held sample of the noise period at t_k (noise_rate)."""
+def _noise(keys, k, p: Params, dtype, held: bool, table=None, n_steps=None) -> Pose:
+    """n at step k: sample k, or the held sample of the noise period at t_k (noise_rate);
+    with a ``table``, a search's bounded noise instead (:mod:`.bounded_noise`)."""
+    if table is not None:
+        return Pose(*bounded_noise.sample(table, k, n_steps, p.noise_bound))
     t = dtype.type
     i = noise.sample_index(k, p.dt, p.noise_rate) if held else k
     return Pose(*(noise.clipped_normal(keys, i, c, p.noise_std, p.noise_bound, t)
                   for c in range(noise.CHANNELS)))
 
 
-def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]:
+def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, Observation]:
     """One closed-loop step of a block. Pure; never raises; diverged trials stay frozen."""
     dtype = jnp.dtype(static.dtype)
     k, dt = s.k, p.dt
@@ -131,7 +134,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
 
     # 1. delayed, noisy measurement (7)
     lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
-    n = _noise(keys, k, p, dtype, static.noise_held)
+    n = _noise(keys, k, p, dtype, static.noise_held, table, static.n_steps)
     if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
         frame = jnp.broadcast_to(jnp.where(p.frame_rate > 0, jnp.floor(t * p.frame_rate),
                                            k.astype(dtype)), s.frame.shape)
@@ -227,7 +230,9 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     est_error_sq = ((s.qh.x - s.q.x) ** 2 + (s.qh.y - s.q.y) ** 2
                     + (s.qh.theta - s.q.theta) ** 2)  # ‖q̂_k − q_k‖², for growth_rate
     acc = metrics.update(s.acc, k, live, pos_error, heading_error,
-                         jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, p, est_error_sq, n_k)
+                         jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, p, est_error_sq, n_k,
+                         jnp.hypot(s.qh.x - s.q.x, s.qh.y - s.q.y),
+                         metrics.wrap_angle(s.qh.theta - s.q.theta))
     acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
@@ -239,13 +244,15 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     return new, Observation(ref, z, w)
 
 
-def advance(static: Static, p: Params, keys, s: State, n) -> State:
+def advance(static: Static, p: Params, keys, s: State, n, table=None) -> State:
     """``n`` steps from ``s``. ``n`` is traced: one compiled program serves every n, so a run
     cut into chunks of any length goes through the very same loop body as a run in one piece
-    and gives the same state to the last bit (recorded runs are made this way)."""
+    and gives the same state to the last bit (recorded runs are made this way). ``table``:
+    adversarial noise [channels, segments, B] instead of the random noise (None: random)."""
     p = cast(p, static.dtype)
+    table = None if table is None else jnp.asarray(table, static.dtype)
     return lax.fori_loop(0, jnp.asarray(n, jnp.int32),
-                         lambda _, s: step(static, p, keys, s)[0], s)
+                         lambda _, s: step(static, p, keys, s, table)[0], s)
 
 
 def outcome(static: Static, p: Params, s: State) -> metrics.Outcome:
@@ -253,11 +260,40 @@ def outcome(static: Static, p: Params, s: State) -> metrics.Outcome:
     return metrics.finalize(s.acc, cast(p, static.dtype))
 
 
-def start(static: Static, p: Params, keys) -> State:
+def start(static: Static, p: Params, keys, table=None) -> State:
     """The initial state, from uncast parameters (as :func:`advance` takes them)."""
-    return init(static, cast(p, static.dtype), keys)
+    table = None if table is None else jnp.asarray(table, static.dtype)
+    return init(static, cast(p, static.dtype), keys, table)
 
 
-def run(static: Static, p: Params, keys) -> metrics.Outcome:
+def run(static: Static, p: Params, keys, table=None) -> metrics.Outcome:
     """Run a block for static.n_steps steps; returns the per-trial outcome."""
-    return outcome(static, p, advance(static, p, keys, start(static, p, keys), static.n_steps))
+    return outcome(static, p, advance(static, p, keys, start(static, p, keys, table),
+                                      static.n_steps, table))
+
+
+def run_checkpointed(static: Static, p: Params, keys, table=None,
+                     chunk: int | None = None) -> metrics.Outcome:
+    """:func:`run` shaped for reverse-mode differentiation: the scan runs in chunks of
+    ``chunk`` steps (default ≈ √n), each under ``jax.checkpoint``, so the backward pass keeps
+    one state per chunk and recomputes a chunk's steps, instead of keeping every step's.
+    Memory is O((n/chunk + chunk) · state) rather than O(n · state). The steps after the
+    horizon (padding to whole chunks) leave the metrics unchanged."""
+    import jax
+
+    p = cast(p, static.dtype)
+    table = None if table is None else jnp.asarray(table, static.dtype)
+    n = static.n_steps
+    chunk = chunk or max(1, int(round(n ** 0.5)))
+    n_chunks = -(-n // chunk)
+    s0 = init(static, p, keys, table)
+
+    def body(s, _):
+        return step(static, p, keys, s, table)[0], None
+
+    @jax.checkpoint
+    def run_chunk(s, _):
+        return lax.scan(body, s, None, length=chunk)[0], None
+
+    s, _ = lax.scan(run_chunk, s0, None, length=n_chunks)
+    return metrics.finalize(s.acc, p)

@@ -32,7 +32,8 @@ import jax.numpy as jnp
 
 # The per-trial outcome, in the order of the HDF5 variables.
 OUTCOME_FIELDS = ("stable", "diverged", "t_conv", "t_tau", "t_div", "rms_error", "peak_error",
-                  "final_tau_hat", "peak_v", "peak_w", "growth_rate")
+                  "final_tau_hat", "peak_v", "peak_w", "growth_rate", "peak_estimation_error",
+                  "peak_heading_estimation_error", "tau_error")
 
 # (units, long name) of each outcome, as the files label them (CF conventions; "1": a flag)
 OUTCOME_META = {
@@ -48,6 +49,9 @@ OUTCOME_META = {
     "peak_w": ("rad/s", "peak |w|"),
     "growth_rate": ("1/s", "exponential rate of the estimation error ‖q̂ − q‖ (+inf diverged, "
                     "−inf decayed below rounding)"),
+    "peak_estimation_error": ("m", "peak position estimation error of the observer"),
+    "peak_heading_estimation_error": ("rad", "peak heading estimation error of the observer"),
+    "tau_error": ("s", "final delay-estimation error |tau_hat - tau|"),
 }
 
 
@@ -64,6 +68,8 @@ class Accumulator(NamedTuple):
     growth_weight: jnp.ndarray  # Σ w over the last quarter
     error0_sq: jnp.ndarray  # e_0²
     last_max_sq: jnp.ndarray  # max e² over the last quarter
+    peak_est: jnp.ndarray  # largest ‖(x̂ − x, ŷ − y)‖
+    peak_est_theta: jnp.ndarray  # largest |θ̂ − θ| (wrapped)
 
 
 class Outcome(NamedTuple):
@@ -78,6 +84,9 @@ class Outcome(NamedTuple):
     peak_v: jnp.ndarray  # m/s
     peak_w: jnp.ndarray  # rad/s
     growth_rate: jnp.ndarray  # 1/s, of ‖q̂ − q‖ (module docstring); +inf if diverged
+    peak_estimation_error: jnp.ndarray  # m, largest ‖(x̂ − x, ŷ − y)‖ over the run
+    peak_heading_estimation_error: jnp.ndarray  # rad, largest |θ̂ − θ| (wrapped) over the run
+    tau_error: jnp.ndarray  # s, |final τ̂ − τ|
 
 
 def wrap_angle(a):
@@ -90,7 +99,7 @@ def init(shape, tau_hat0, dtype) -> Accumulator:
     zero = jnp.zeros(shape, dtype)
     return Accumulator(minus_one, minus_one, minus_one, zero, zero, zero, zero,
                        jnp.broadcast_to(jnp.asarray(tau_hat0, dtype), shape), zero, zero,
-                       zero, zero)
+                       zero, zero, zero, zero)
 
 
 def growth_windows(n):
@@ -100,9 +109,11 @@ def growth_windows(n):
 
 
 def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
-           rms_from, p, est_error_sq=None, n=None) -> Accumulator:
+           rms_from, p, est_error_sq=None, n=None, est_error=None,
+           est_heading_error=None) -> Accumulator:
     """Fold sample k into the accumulator where ``live`` (alive and inside its horizon);
-    ``est_error_sq`` = ‖q̂_k − q_k‖² and ``n`` (the horizon in steps) feed ``growth_rate``."""
+    ``est_error_sq`` = ‖q̂_k − q_k‖² and ``n`` (the horizon in steps) feed ``growth_rate``;
+    ``est_error``, ``est_heading_error``: the observer's ‖(x̂ − x, ŷ − y)‖ and θ̂ − θ."""
     out = (pos_error > p.band_pos) | (jnp.abs(heading_error) > p.band_theta)
     tau_out = tau_error > p.band_tau
     sq = jnp.where(k >= rms_from, pos_error * pos_error, 0)
@@ -136,6 +147,11 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         growth_weight=growth_weight,
         error0_sq=error0_sq,
         last_max_sq=last_max_sq,
+        peak_est=acc.peak_est if est_error is None else jnp.where(
+            live, jnp.maximum(acc.peak_est, est_error), acc.peak_est),
+        peak_est_theta=acc.peak_est_theta if est_heading_error is None else jnp.where(
+            live, jnp.maximum(acc.peak_est_theta, jnp.abs(est_heading_error)),
+            acc.peak_est_theta),
     )
 
 
@@ -176,4 +192,7 @@ def finalize(acc: Accumulator, p) -> Outcome:
         peak_v=acc.peak_v,
         peak_w=acc.peak_w,
         growth_rate=jnp.where(diverged, inf, growth).astype(tau_hat.dtype),
+        peak_estimation_error=acc.peak_est,
+        peak_heading_estimation_error=acc.peak_est_theta,
+        tau_error=jnp.abs(tau_hat - p.tau),
     )
