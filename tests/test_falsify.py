@@ -283,18 +283,26 @@ def test_committed_falsify_studies_load():
 
 
 def test_observer_error_metrics_on_cases_with_known_values():
-    """No noise, τ known: the observer starts ê off and converges, so the peak estimation
-    errors are the initial ones (the first sample is the largest); with G = 0 the estimator
-    never moves, so tau_error = |τ̂(0) − τ|. float64; tolerance 1e-12 (rounding only)."""
+    """No noise, τ̂ = τ: each observer channel is the linear delayed equation of the known
+    answer driven by its initial error alone, whose response never exceeds that error (the
+    first sample is the largest), so the peaks are the initial errors; with G = 0 and τ
+    unknown the estimator never moves, so tau_error = |τ̂(0) − τ|. float64; tolerance 1e-12
+    (rounding only)."""
     from jaxsim.model import params as P
 
-    pb = problem({**KNOWN, "dtype": "float64", "noise_std": 0.0, "eh0_x": 0.03,
-                  "eh0_y": -0.04, "eh0_theta_deg": 2.0, "G": 0.0, "tau_known": 0},
-                 noise="random", maximize="tau_error", optimizer="random",
-                 bounds={"k2": [20.0, 30.0]})
+    c = coefficients()
+    assert np.abs(c[:, 0]).max() == 1.0  # the premise, on the recursion
+    quiet = {**KNOWN, "dtype": "float64", "noise_std": 0.0}
+    kw = dict(noise="random", maximize="tau_error", optimizer="random",
+              bounds={"k2": [20.0, 30.0]})
+    pb = problem({**quiet, "eh0_x": 0.03, "eh0_y": -0.04}, **kw)
     out = falsify.outcome_of(pb, np.full(pb.dim, 0.5))
     np.testing.assert_allclose(out["peak_estimation_error"], 0.05, atol=1e-12)
+    pb = problem({**quiet, "eh0_theta_deg": 2.0}, **kw)
+    out = falsify.outcome_of(pb, np.full(pb.dim, 0.5))
     np.testing.assert_allclose(out["peak_heading_estimation_error"], np.deg2rad(2.0),
                                atol=1e-12)
+    pb = problem({**quiet, "G": 0.0, "tau_known": 0}, **kw)
+    out = falsify.outcome_of(pb, np.full(pb.dim, 0.5))
     np.testing.assert_allclose(out["tau_error"], abs(P.SPECS["tau_hat0"].default - 0.1),
                                atol=1e-12)
