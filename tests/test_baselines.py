@@ -124,7 +124,7 @@ def test_numpy_matches_jax_noise_off(name):
     r = resolved(name)
     assert no_unit_uniform(0, N, int(DURATION / DT))
     got = baselines.numpy_run(r, N, seed=0)
-    assert set(got) == set(baselines.OUTCOME_FIELDS)
+    assert set(got) == set(baselines.FIELDS)
     assert got["t_conv"].dtype == np.dtype(r["dtype"])
     check_noise_off(name, got, jax_run(r, N), DT)
 

@@ -37,7 +37,12 @@ from ..model.params import delay_slots, n_steps, resolve
 from ..model.paths import (BEZIER_CONTROL_POINTS, BEZIER_SEGMENT_TIME, BEZIER_SEGMENTS,
                            TRAJECTORIES)
 
-__all__ = ["HAVE_NUMBA", "OUTCOME_FIELDS", "numpy_run", "numba_run", "numba_compile",
+# The outcome fields the baselines compute: all of the engine's but the worst-case search's
+# estimation-error diagnostics, which the throughput comparison does not need.
+FIELDS = tuple(k for k in OUTCOME_FIELDS if k not in (
+    "peak_estimation_error", "peak_heading_estimation_error", "tau_error"))
+
+__all__ = ["HAVE_NUMBA", "OUTCOME_FIELDS", "FIELDS", "numpy_run", "numba_run", "numba_compile",
            "trial_keys", "uniform", "clipped_normal", "erf_inv"]
 
 HAVE_NUMBA = importlib.util.find_spec("numba") is not None
@@ -379,7 +384,7 @@ def _wrap_np(a, f):
 def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0,
               per_trial: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
     """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials, NumPy-vectorised over
-    trials; returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`.
+    trials; returns arrays keyed by :data:`FIELDS`.
     ``per_trial``: optional [n] arrays ``tau`` and/or ``G``, one value per trial (a per-trial
     τ reads the measurement line by per-trial gathers)."""
     cfg = _prepare(resolved)
@@ -1021,7 +1026,7 @@ def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0,
               structure: str = "trials", rng: str = "hash",
               per_trial: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
     """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials in a Numba kernel;
-    returns arrays keyed by :data:`jaxsim.model.metrics.OUTCOME_FIELDS`.
+    returns arrays keyed by :data:`FIELDS`.
 
     ``structure``: ``"trials"`` (``prange`` over trials, each trial's time loop inside it, the
     reference evaluated per trial and step) or ``"steps"`` (the time loop outside, a
