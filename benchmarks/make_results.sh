@@ -30,4 +30,6 @@ plot results/tau_jitter.h5 --metric t_tau_median
 plot results/tau_jitter.h5
 plot results/actuators.h5 --metric t_conv_median
 for f in results/edge_*.h5; do plot "$f"; done
+plot results/edge_tau_L.h5 --over results/tau_L.h5 -o results/edge_tau_L_over_tau_L.png
+plot results/edge_noise.h5 --over results/noise_tau.h5 -o results/edge_noise_over_noise_tau.png
 python -m jaxsim.analysis.tables

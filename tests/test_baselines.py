@@ -195,3 +195,28 @@ def test_float32_uniform_never_reaches_one():
     u = float(noise.uniform(key, 4475, 2, np.float32))
     n = float(noise.clipped_normal(key, 4475, 2, np.float32(0), np.float32(0.02), np.float32))
     assert u < 1.0 and n == 0.0
+
+
+def test_growth_rate_minus_inf_rule_matches_jax():
+    """A trial whose estimation error decays below √eps times its initial value over the
+    whole last quarter has growth_rate = −inf in JAX and both baselines alike (L = 10,
+    τ = 0.02: decay ≈ 11 /s, so e drops by e^(−8) ≈ 3e-4 < √eps(f32) = 3.5e-4 by t = 1.5 s;
+    the second case, L = 3, decays at ≈ 3 /s and stays resolved: a finite rate)."""
+    r = params.resolve(dict(duration=2.0, dt=DT, noise_std=0.0, tau_known=1, tau=0.02,
+                            tau_hat0=0.02, eh0_x=1e-3, eh0_y=1e-3, L=10.0))
+    slow = params.resolve({**{k: r[k] for k in ("duration", "dt", "noise_std", "tau_known",
+                                                 "tau", "tau_hat0", "eh0_x", "eh0_y")},
+                           "L": 3.0})
+    runs = [("numpy", baselines.numpy_run)]
+    try:
+        import numba  # noqa: F401
+        runs.append(("numba", baselines.numba_run))
+    except ImportError:
+        pass
+    ref, ref_slow = jax_run(r, N), jax_run(slow, N)
+    assert np.all(ref["growth_rate"] == -np.inf) and np.isfinite(ref_slow["growth_rate"]).all()
+    for name, fn in runs:
+        np.testing.assert_array_equal(fn(r, N)["growth_rate"], ref["growth_rate"], err_msg=name)
+        got = fn(slow, N)["growth_rate"]
+        assert np.isfinite(got).all(), name
+        np.testing.assert_allclose(got, ref_slow["growth_rate"], rtol=0.02, err_msg=name)

@@ -182,3 +182,90 @@ def test_along_in_grid_is_left_out_of_the_base():
     assert list(s.base_grid) == ["tau"] and list(s.grid) == ["tau", "L"]
     with pytest.raises(JaxsimError, match="overlaps"):
         S.from_dict({"grid": {"L1": [1.0]}, "edge": {"along": "L", "lo": 1.0, "hi": 3.0}})
+
+
+def test_rounds_left_is_exact_after_round_0():
+    """The progress bar's total: after round 0 a found cell's remaining rounds are known
+    exactly (each round narrows by probes + 1), so the bar ends where it said it would."""
+    for spec in (E.EdgeSpec(along="L", lo=2.0, hi=40.0, log=True, rtol=1e-3, probes=8),
+                 E.EdgeSpec(along="L", lo=0.0, hi=10.0, rtol=1e-4, probes=5)):
+        truth = np.array([3.3, 7.9, 100.0])  # the last has no edge in [lo, hi]
+        b = E.start((3,))
+        assert (E.rounds_left(b, 0, spec) == E.max_rounds(spec)).all()
+        ran = np.zeros(3, int)
+        predicted = None
+        for r in range(E.max_rounds(spec)):
+            if not b.open.any():
+                break
+            ran += b.open
+            v = E.probe_values(b, r, spec)
+            b = E.update(b, r, v, v < truth[:, None], spec)
+            if r == 0:
+                predicted = 1 + E.rounds_left(b, 1, spec)
+        np.testing.assert_array_equal(ran[:2], predicted[:2])
+        assert ran[2] == 1 and predicted[2] == 1  # no edge: round 0 only
+
+
+def test_one_progress_bar_over_the_whole_trace(tmp_path, monkeypatch):
+    from jaxsim.engine import trace
+
+    bars = []
+
+    class Recorder(trace.Progress):
+        def __init__(self, total, enabled):
+            super().__init__(total, False)
+            self.totals = [total]
+            bars.append(self)
+
+        def update(self, n):
+            super().update(n)
+            self.totals.append(self.total)
+
+    monkeypatch.setattr(trace, "Progress", Recorder)
+    rc, out = edge_cli(tmp_path, EASY)
+    assert rc == 0
+    (bar,) = bars  # one bar, not one per round
+    with h5py.File(out) as f:
+        assert f["round_done"][()].sum() > 1
+        assert bar.done == f["trials"][()].sum() == bar.total  # it ends full
+    assert bar.totals[0] >= bar.total  # the first total is the bound
+
+
+def test_sigint_stops_the_trace_and_resume_ends_bit_identical(tmp_path):
+    """Ctrl-C (SIGINT) stops after the block in flight with exit 130 and the resume command;
+    --resume then ends bit-identical to an uninterrupted trace."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    text = EASY.replace("trials_per_cell = 4", "trials_per_cell = 32")
+    path = tmp_path / "long.toml"
+    path.write_text(text)
+    ref = tmp_path / "ref.h5"
+    assert cli.main(["edge", str(path), "-o", str(ref), "--quiet"]) == 0
+    out = tmp_path / "int.h5"
+    cmd = [sys.executable, "-m", "jaxsim", "edge", str(path), "-o", str(out), "--quiet",
+           "--block", "16", "--devices", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not out.exists() and time.time() < deadline:  # the file is laid out before the
+        time.sleep(0.05)  # first block compiles: a SIGINT now lands inside the trace
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == cli.EXIT_INTERRUPTED, err
+    assert "--resume" in err and "Traceback" not in err
+    with h5py.File(out) as f:
+        assert not f.attrs["complete"] and not f["round_done"][()].all()
+    assert cli.main(["edge", str(path), "-o", str(out), "--quiet", "--resume"]) == 0
+    a, b = read(ref), read(out)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_edge_that_may_need_more_than_max_trials_is_refused_up_front(tmp_path, capsys):
+    rc, out = edge_cli(tmp_path, EASY, "--max-trials", "100")
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and not out.exists() and len(err.splitlines()) == 1
+    assert "up to 2 cells × 4 rounds × 4 probes × 4 trials = 128 trials" in err  # the bound
+    assert "more than --max-trials 100" in err and "raise rtol" in err, err

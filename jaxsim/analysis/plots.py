@@ -354,14 +354,27 @@ def default_output(path: Path, metric: str) -> Path:
     return path.with_name(f"{path.stem}{suffix}.png")
 
 
-def main(path: Path, output: Path | None, metric: str, select: Mapping[str, str]) -> Path:
+def build(path: Path, metric: str = "stable_fraction",
+          select: Mapping[str, str] | None = None, over: Path | None = None):
+    """The Figure of ``path``: a sweep file's map, or an edge file's edge (dispatched on its
+    ``jaxsim_kind``), the latter over the sweep map ``over`` if given."""
+    select = dict(select or {})
+    if file_kind(path) == "edge":
+        return _edge_main(path, metric, select, over)
+    if over is not None:
+        raise JaxsimError(f"{path}: --over draws an edge over a map; give the edge file "
+                          f"first: jaxsim plot EDGE.h5 --over MAP.h5")
+    return figure(load(path, metric, select))
+
+
+def main(path: Path, output: Path | None, metric: str, select: Mapping[str, str],
+         over: Path | None = None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    d = load(path, metric, select)
-    fig = figure(d)
+    fig = build(path, metric, select, over)
     out = Path(output) if output else default_output(path, metric)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -371,3 +384,286 @@ def main(path: Path, output: Path | None, metric: str, select: Mapping[str, str]
     finally:
         plt.close(fig)
     return out
+
+
+def _edge_main(path: Path, metric: str, select: Mapping[str, str], over: Path | None):
+    """The edge figure of ``path``; ``--select`` fixes base axes of the edge and axes of the
+    ``--over`` map alike (each takes the names it has); ``--metric`` is the map's."""
+    select = dict(select)
+    if over is None:
+        if metric != "stable_fraction":
+            raise JaxsimError(f"{path}: --metric {metric} draws a sweep map; an edge file has "
+                              f"none (add --over MAP.h5 to draw the edge over one)")
+        return edge_figure(load_edge(path, select))
+    with store.open_jaxsim(path, "edge") as f:
+        edge_axes = set(store.axis_names(f))
+    with store.open_jaxsim(over, "sweep") as f:
+        map_axes = set(store.axis_names(f))
+    unknown = [k for k in select if k not in edge_axes | map_axes]
+    if unknown:
+        raise JaxsimError(f"--select {unknown[0]}: no such axis in {path} "
+                          f"({', '.join(sorted(edge_axes)) or 'none'}) or {over} "
+                          f"({', '.join(sorted(map_axes)) or 'none'})")
+    e = load_edge(path, {k: v for k, v in select.items() if k in edge_axes})
+    with store.reading(over):  # what HDF5 raises on its data names the map, not the edge
+        m = load(over, metric, {k: v for k, v in select.items() if k in map_axes})
+    return edge_figure(e, m)
+
+
+# --- edge files (`jaxsim edge`) ------------------------------------------------------------
+
+@dataclass
+class EdgeData:
+    """What an edge figure draws: the traced edge of ``along`` over the base axes left after
+    ``--select``, with its final bracket."""
+
+    study: str
+    along: str
+    criterion: str
+    level: float
+    log: bool  # the k-section ran in log(along)
+    axes: dict[str, np.ndarray]  # the base axes left to draw, in file order
+    edge: np.ndarray  # (*axes): the bracket's midpoint; NaN where not found
+    lo: np.ndarray  # (*axes): the final bracket
+    hi: np.ndarray
+    found: np.ndarray  # (*axes) bool: the criterion changes inside [lo, hi]
+    finished: np.ndarray  # (*axes) bool: the cell's search is over (found or not)
+    monotone: np.ndarray  # (*axes) bool: no round saw the criterion flip more than once
+    span: tuple[float, float]  # the range searched, [lo, hi] of the [edge] table
+    fixed: dict[str, Any] = field(default_factory=dict)
+    dt: float | None = None
+
+
+def file_kind(path: Path) -> str | None:
+    """The ``jaxsim_kind`` of a file (None where it has none or is not HDF5): what to draw."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists() or not h5py.is_hdf5(path):
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            k = f.attrs.get("jaxsim_kind")
+    except OSError:
+        return None
+    return k.decode() if isinstance(k, bytes) else k
+
+
+def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
+    from ..engine import edge as E
+
+    select = dict(select or {})
+    with store.open_jaxsim(path, "edge") as f:
+        a = f.attrs
+        axes = store.axis_values(f)
+        along = str(a["edge_along"])
+        spec = E.EdgeSpec(along=along, lo=float(a["edge_lo"]), hi=float(a["edge_hi"]),
+                          log=bool(a["edge_log"]), rtol=float(a["edge_rtol"]),
+                          criterion=str(a["edge_criterion"]), level=float(a["edge_level"]),
+                          probes=int(a["edge_probes"]))
+        index: list[Any] = [slice(None)] * len(axes)
+        fixed = {k: a[k] for k in P.SPECS if k in a and k != "seed" and k != along
+                 and k not in axes and differs(k, a[k])}
+        for name, text in select.items():
+            if name not in axes:
+                raise JaxsimError(f"{path}: --select {name}: no such base axis; base axes: "
+                                  f"{', '.join(axes) or '(none)'}")
+            i = list(axes).index(name)
+            index[i] = _position(path, name, text, axes[name])
+            fixed[name] = axes[name][index[i]]
+        key = tuple(index)
+        edge, lo, hi = (f[k][()][key].astype(float) for k in ("edge", "edge_lo", "edge_hi"))
+        found = f["found"][()][key].astype(bool)
+        monotone = f["monotone"][()][key].astype(bool)
+        rounds = f["rounds"][()][key]
+        dt = float(a["dt"]) if "dt" in a else None
+        name = str(a.get("study_name", Path(path).stem))
+    with np.errstate(invalid="ignore"):
+        narrow = E.final(lo, hi, spec)
+    # a cell is finished when round 0 found no change (it ran, nothing to bracket) or its
+    # bracket is final; the rest were still open when the trace stopped
+    finished = np.where(found, narrow, rounds > 0)
+    left = {n: v for i, (n, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
+    return EdgeData(name, along, spec.criterion, spec.level, spec.log, left, edge, lo, hi,
+                    found, np.asarray(finished, bool), monotone, (spec.lo, spec.hi), fixed, dt)
+
+
+def _pair(a: str, b: str) -> tuple[str, str] | None:
+    """(delay, gain) when one of the names is a delay and the other an observer gain."""
+    pair = {a, b}
+    delay = next((x for x in DELAYS if x in pair), None)
+    gain = next((x for x in GAINS if x in pair), None)
+    return (delay, gain) if delay and gain else None
+
+
+def edge_figure(e: EdgeData, over: MapData | None = None):
+    """The edge against its base axis with its bracket as error bars (one base axis), or as
+    a contour (two); the theory curves when ``along`` and the base are a gain and a delay;
+    with ``over``, drawn over that sweep map (its axes: the base axes and ``along`` for one
+    base axis, the base axes for two)."""
+    import matplotlib.pyplot as plt
+
+    names = list(e.axes)
+    if not names:
+        raise JaxsimError(f"{e.study}: no base axis left to draw against (edge of {e.along}: "
+                          f"{_fmt(float(e.edge))}); see `jaxsim info`")
+    if len(names) > 2:
+        raise JaxsimError(f"{e.study}: {len(names)} base axes; fix all but two with "
+                          f"--select AXIS=VALUE (base axes: {', '.join(names)})")
+    if any(e.axes[n].dtype.kind == "O" for n in names) and (len(names) == 2 or over):
+        raise JaxsimError(f"{e.study}: base axis {next(n for n in names if e.axes[n].dtype.kind == 'O')}"
+                          f" is not numeric; fix it with --select")
+    if over is not None:
+        want = set(names) | ({e.along} if len(names) == 1 else set())
+        if set(over.axes) != want:
+            raise JaxsimError(f"--over {over.study}: the map's axes are "
+                              f"{', '.join(over.axes) or '(none)'}; the edge needs "
+                              f"{', '.join(sorted(want))} (fix the others with --select)")
+        fig = figure(over)
+        ax = fig.axes[0]
+        y_name, x_name = list(over.axes)[:2]
+        if len(names) == 1:
+            _edge_line(ax, e, flip=(x_name == e.along), over=True)
+        else:
+            _edge_contour(ax, e, x_name, y_name, lines_only=True)
+        ax.legend(fontsize=7, loc="best", framealpha=0.85)
+        fig._suptitle.set_text(fig._suptitle.get_text().split("\n")[0]
+                               + f"; edge of {e.along} from {e.study!r}")
+        return fig
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
+    if len(names) == 1:
+        _edge_line(ax, e, flip=False, over=False)
+    else:
+        y_name, x_name = names
+        mesh = _edge_contour(ax, e, x_name, y_name, lines_only=False)
+        if mesh is not None:
+            fig.colorbar(mesh, ax=ax, shrink=0.9, format="%.3g").set_label(
+                f"edge of {label(e.along)}")
+        _boundaries(ax, MapData(e.study, "edge", e.axes, e.edge, None, None, e.finished,
+                                e.fixed, e.dt), x_name, y_name,
+                    _edges(e.axes[x_name].astype(float)), _edges(e.axes[y_name].astype(float)))
+    handles, _ = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(fontsize=7, loc="best", framealpha=0.85)
+    import textwrap
+
+    fixed = ", ".join(f"{k} = {_fmt(v)}" for k, v in e.fixed.items())
+    fig.suptitle("\n".join([f"study {e.study!r}: edge of {e.along} ({e.criterion!r}, "
+                             f"level {e.level:g})"]
+                           + textwrap.wrap(fixed, 90)), fontsize=9)
+    return fig
+
+
+def _edge_line(ax, e: EdgeData, flip: bool, over: bool) -> None:
+    """The edge over one base axis, its bracket as error bars; ``flip`` puts ``along`` on
+    the x axis. ``over``: drawn over a map, whose scales, labels and theory curves stay."""
+    (name,) = e.axes
+    v = e.axes[name]
+    x = np.arange(len(v)) if v.dtype.kind == "O" else v.astype(float)
+    ok = e.found & np.isfinite(e.edge)
+    err = np.vstack([e.edge - e.lo, e.hi - e.edge])[:, ok]
+    colour = "#D55E00" if over else "#0072B2"  # orange over a viridis map
+    plot = dict(fmt="o-", color=colour, ms=4, lw=1.4, capsize=3,
+                label=f"edge of {e.along} (bracket: error bars)")
+    if flip:
+        ax.errorbar(e.edge[ok], x[ok], xerr=err, **plot)
+    else:
+        ax.errorbar(x[ok], e.edge[ok], yerr=err, **plot)
+    flips = ok & ~e.monotone
+    if flips.any():
+        px, py = (e.edge[flips], x[flips]) if flip else (x[flips], e.edge[flips])
+        ax.plot(px, py, "s", mfc="none", mec="0.2", ms=9,
+                label="not monotone: a round saw the criterion flip more than once")
+    open_ = ok & ~e.finished
+    if open_.any():
+        px, py = (e.edge[open_], x[open_]) if flip else (x[open_], e.edge[open_])
+        ax.plot(px, py, "o", mfc="white", mec=colour, ms=8, label="unfinished (bracket open)")
+    none = ~e.found & e.finished
+    if none.any():
+        # no change of the criterion in [lo, hi]: marked at the top of the range searched
+        top = np.full(none.sum(), e.span[1])
+        px, py = (top, x[none]) if flip else (x[none], top)
+        ax.plot(px, py, "x", color="0.35", ms=8,
+                label=f"no edge in [{_fmt(e.span[0])}, {_fmt(e.span[1])}]")
+    if over:
+        return
+    pair = _pair(name, e.along) if v.dtype.kind != "O" else None
+    if pair is not None:
+        _edge_theory(ax, e, name, x, ok)
+    if e.log:
+        ax.set_yscale("log")
+    if v.dtype.kind == "O":
+        ax.set_xticks(x, [str(s) for s in v])
+    elif _is_log_axis(v):
+        ax.set_xscale("log")
+    ax.set_xlabel(label(name))
+    ax.set_ylabel(f"edge of {label(e.along)}")
+
+
+def _edge_theory(ax, e: EdgeData, name: str, x: np.ndarray, ok: np.ndarray) -> None:
+    """Lemma 2's L·τ = π/2 and the exact forward-Euler boundary at the file's dt, drawn in
+    the edge's own axes: L over τ (an L-edge per delay) or τ over L (a delay-edge per gain,
+    inverting the Euler boundary, which falls monotonically in τ)."""
+    grid = np.linspace(max(float(x.min()), 1e-4), float(x.max()), 400)
+    ax.plot(grid, theory.continuous_boundary() / grid, "k-", lw=1.2,
+            label=r"$L\tau = \pi/2$ (Lemma 2)")
+    if not e.dt:
+        return
+    text = f"exact boundary of forward Euler, dt = {e.dt:g} s"
+    if name in DELAYS:
+        ax.plot(grid, theory.euler_boundary_L(grid, e.dt), "k--", lw=1.2, label=text)
+        return
+    top = max(float(np.nanmax(e.hi[ok])) if ok.any() else e.span[1], e.dt) * 1.5
+    taus = np.linspace(e.dt, top, 2000)
+    L = theory.euler_boundary_L(taus, e.dt)
+    order = np.argsort(L)
+    ax.plot(grid, np.interp(grid, L[order], taus[order], left=np.nan, right=np.nan), "k--",
+            lw=1.2, label=text)
+
+
+def _edge_contour(ax, e: EdgeData, x_name: str, y_name: str, lines_only: bool):
+    """The edge over two base axes: filled contours (or, over a map, labelled lines); cells
+    without an edge in [lo, hi] hatched."""
+    import matplotlib.colors as mcolors
+
+    names = list(e.axes)
+    z = e.edge if names == [y_name, x_name] else e.edge.T
+    found = e.found if names == [y_name, x_name] else e.found.T
+    xs, ys = e.axes[x_name].astype(float), e.axes[y_name].astype(float)
+    finite = z[np.isfinite(z)]
+    mesh = None
+    if finite.size and (z.shape[0] < 2 or z.shape[1] < 2):
+        raise JaxsimError(f"{e.study}: a contour needs at least two values on each base axis "
+                          f"({x_name}: {len(xs)}, {y_name}: {len(ys)}); fix one with --select")
+    if finite.size:
+        lo_, hi_ = float(finite.min()), float(finite.max())
+        if hi_ <= lo_:
+            hi_ = lo_ * 1.01 + 1e-12
+        if e.log and lo_ > 0:
+            levels = np.geomspace(lo_, hi_, 9)
+            norm = mcolors.LogNorm(vmin=lo_, vmax=hi_)
+        else:
+            levels = np.linspace(lo_, hi_, 9)
+            norm = mcolors.Normalize(vmin=lo_, vmax=hi_)
+        zm = np.ma.masked_invalid(z)
+        if lines_only:
+            cs = ax.contour(xs, ys, zm, levels=levels, colors="#D55E00", linewidths=1.2)
+            ax.clabel(cs, fontsize=7, fmt="%.3g")
+            ax.plot([], [], "-", color="#D55E00", label=f"edge of {e.along} (contours)")
+        else:
+            mesh = ax.contourf(xs, ys, zm, levels=levels, cmap="viridis", norm=norm)
+            ax.contour(xs, ys, zm, levels=levels, colors="k", linewidths=0.5)
+    none = ~found & np.isnan(z)
+    if none.any():
+        xe, ye = _edges(xs), _edges(ys)
+        ax.pcolor(xe, ye, np.ma.masked_where(~none, np.ones_like(z)), hatch="xx",
+                  cmap=mcolors.ListedColormap(["0.85"]), edgecolor="0.4", lw=0, shading="flat")
+        ax.fill([], [], facecolor="0.85", hatch="xx", edgecolor="0.4",  # its legend entry
+                label=f"no edge in [{_fmt(e.span[0])}, {_fmt(e.span[1])}]")
+    if not lines_only:
+        for vals, setter in ((xs, ax.set_xscale), (ys, ax.set_yscale)):
+            if _is_log_axis(vals):
+                setter("log")
+        ax.set_xlabel(label(x_name))
+        ax.set_ylabel(label(y_name))
+    return mesh

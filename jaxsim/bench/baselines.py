@@ -273,8 +273,10 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
 
 
 def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v, peak_w,
-                 tau_hat, dt, n_k, rms_from, log_growth, growth_weight) -> dict[str, np.ndarray]:
-    """metrics.finalize."""
+                 tau_hat, dt, n_k, rms_from, log_growth, growth_weight, error0_sq,
+                 last_max_sq) -> dict[str, np.ndarray]:
+    """metrics.finalize (−inf growth where the last quarter's error stays below √eps times
+    the initial one: decayed past what the arithmetic resolves)."""
     inf = f(np.inf)
     diverged = div_step >= 0
 
@@ -288,6 +290,8 @@ def _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v
     with np.errstate(all="ignore"):
         growth = (log_growth / (f(2) * growth_weight * (f(last - second) * dt))).astype(f) \
             if m > 0 else np.full_like(log_growth, np.nan)
+        resolved = last_max_sq >= error0_sq * np.finfo(f).eps
+    growth = np.where(resolved, growth, -inf).astype(f) if m > 0 else growth
     return dict(
         stable=~diverged & np.isfinite(t_conv),
         diverged=diverged,
@@ -421,6 +425,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     div_step = np.full(n, -1, np.int64)
     peak_error, sum_sq, peak_v, peak_w = full(0), full(0), full(0), full(0)
     log_growth, growth_weight = full(0), full(0)
+    error0_sq, last_max_sq = full(0), full(0)  # ‖q̂ − q‖² at k = 0; its max over the last quarter
     g_m, g_second, g_last = _growth_windows(I["n_k"])
     tiny = np.finfo(f).tiny
     ar = np.arange(n)
@@ -500,6 +505,8 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
             peak_v = np.where(live, np.maximum(peak_v, np.abs(v)), peak_v)
             peak_w = np.where(live, np.maximum(peak_w, np.abs(w)), peak_w)
             g_sign = 1 if k >= g_last else -1 if g_second <= k < g_second + g_m else 0
+            if k == 0:
+                error0_sq = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
             if g_sign:
                 wt = _growth_weight(k - (g_last if g_sign > 0 else g_second), g_m, f)
                 e2 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
@@ -507,6 +514,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
                 log_growth = np.where(live, log_growth + f(g_sign) * wt * ln, log_growth)
                 if g_sign > 0:
                     growth_weight = np.where(live, growth_weight + wt, growth_weight)
+                    last_max_sq = np.where(live, np.maximum(last_max_sq, e2), last_max_sq)
             finite = np.isfinite(qx_n + qy_n + qt_n + qhx_n + qhy_n + qht_n + v_n + tau_hat_new
                                  + zero)  # + d1 (= 0 for the oracle)
             too_far = pos > p["diverge_pos"]
@@ -523,7 +531,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
 
         return _finalize_np(f, last_out, last_tau_out, div_step, peak_error, sum_sq, peak_v,
                             peak_w, tau_hat, dt, I["n_k"], I["rms_from"], log_growth,
-                            growth_weight)
+                            growth_weight, error0_sq, last_max_sq)
 
 
 # --------------------------------------------------------------------------------------------
@@ -684,7 +692,7 @@ def _build_kernel(dtype: np.dtype):
 
     @njit(parallel=True, fastmath=False, cache=False)
     def kernel(fp, ip, P, keys, tmpl, o_last_out, o_last_tau, o_div, o_peak_e, o_sum_sq,
-               o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w):
+               o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w, o_e0, o_last_max):
         n = keys.shape[0]
         n_scan, n_k, rms_from = ip[_P_N_SCAN], ip[_P_N_K], ip[_P_RMS_FROM]
         mask = ip[_P_SLOTS] - 1
@@ -730,6 +738,7 @@ def _build_kernel(dtype: np.dtype):
             last_out, last_tau, div_step = -1, -1, -1
             peak_e, sum_sq, peak_v, peak_w = ZERO, ZERO, ZERO, ZERO
             log_g, g_w = ZERO, ZERO
+            e0, last_max = ZERO, ZERO  # ‖q̂ − q‖² at k = 0; its max over the last quarter
             for k in range(n_scan):
                 if k >= n_k:
                     break
@@ -813,6 +822,8 @@ def _build_kernel(dtype: np.dtype):
                     peak_v = abs(v)
                 if not abs(w) <= peak_w:
                     peak_w = abs(w)
+                if k == 0:
+                    e0 = ((qhx - qx) ** 2 + (qhy - qy) ** 2) + (qht - qt) ** 2
                 if k >= g_last or (k >= g_second and k < g_second + g_m):
                     u = (f(k - (g_last if k >= g_last else g_second)) + HALF) / f(g_m)
                     wt = (u * (ONE - u)) ** 2
@@ -820,6 +831,8 @@ def _build_kernel(dtype: np.dtype):
                     ln = (math.log(max(e2, tiny)) - math.log(tiny)) * wt
                     if k >= g_last:
                         log_g, g_w = log_g + ln, g_w + wt
+                        if not e2 <= last_max:  # jnp.maximum (nan propagates)
+                            last_max = e2
                     else:
                         log_g = log_g - ln
                 total = ((((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
@@ -834,6 +847,7 @@ def _build_kernel(dtype: np.dtype):
             o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
             o_tau_hat[i] = tau_hat
             o_log_g[i], o_g_w[i] = log_g, g_w
+            o_e0[i], o_last_max[i] = e0, last_max
 
     return kernel
 
@@ -852,7 +866,7 @@ def _numba_call(kernel, cfg, n: int, seed: int):
     keys = trial_keys(seed, np.arange(n, dtype=np.uint32))
     tmpl = np.empty((7, I["slots"]), cfg["dtype"])
     ints = [np.empty(n, np.int64) for _ in range(3)]
-    flts = [np.empty(n, cfg["dtype"]) for _ in range(7)]
+    flts = [np.empty(n, cfg["dtype"]) for _ in range(9)]
     kernel(fp, ip, cfg["ctrl"], keys, tmpl, *ints, *flts)
     return ints, flts
 
@@ -877,8 +891,9 @@ def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     call per dtype compiles (see :func:`numba_compile`)."""
     cfg = _prepare(resolved)
     numba_compile(cfg["dtype"])
-    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g, g_w) = \
+    (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g, g_w, e0,
+                                     last_max) = \
         _numba_call(_kernel(cfg["dtype"]), cfg, int(n_trials), seed)
     return _finalize_np(cfg["f"], last_out, last_tau, div_step, peak_e, sum_sq, peak_v, peak_w,
                         tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"],
-                        log_g, g_w)
+                        log_g, g_w, e0, last_max)

@@ -120,8 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")
 
-    p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep")
-    p.add_argument("file", type=Path, help="a jaxsim sweep file (.h5)")
+    p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep, or the "
+                       "traced edge of an edge file")
+    p.add_argument("file", type=Path, help="a jaxsim sweep or edge file (.h5)")
     p.add_argument("-o", "--output", type=Path, default=None,
                    help="figure file (default: beside the input, FILE.png or FILE_METRIC.png)")
     p.add_argument("--metric", default="stable_fraction",
@@ -132,6 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--select", action="append", type=key_value, default=[], metavar="AXIS=VALUE",
                    help="fix an axis at one of its values (repeatable), to draw the others")
     p.add_argument("--overwrite", action="store_true", help="replace an existing figure")
+    p.add_argument("--over", type=Path, default=None, metavar="MAP.h5",
+                   help="with an edge file: draw the edge over this sweep's map (--metric), "
+                   "whose axes are the edge's base axes and, for one base axis, its along")
 
     b = sub.add_parser("bench", help="throughput against NumPy and Numba baselines")
     b.add_argument("--trials", type=positive_int, default=4096, help="trials (default 4096)")

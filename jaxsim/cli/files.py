@@ -54,8 +54,7 @@ def cmd_plot(args) -> int:
     out = Path(args.output) if args.output else plots.default_output(args.file, args.metric)
     fmt = figure_format(out)
     with store.reading(args.file):
-        data = plots.load(args.file, args.metric, dict(args.select))
-        fig = plots.figure(data)
+        fig = plots.build(args.file, args.metric, dict(args.select), args.over)
     try:
         outputs.check_output(out, fmt, args.overwrite)
         outputs.atomic_write(out, lambda tmp: fig.savefig(tmp, format=fmt, dpi=110))

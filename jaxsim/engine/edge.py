@@ -105,6 +105,24 @@ def max_rounds(spec: EdgeSpec) -> int:
     return 1 + math.ceil(math.log(width / target) / math.log(spec.probes + 1) - 1e-12)
 
 
+def rounds_left(b: "Brackets", round_: int, spec: EdgeSpec) -> np.ndarray:
+    """Per base cell, the rounds still to run from round ``round_`` on (0 for finished ones):
+    exact for a found cell (every round narrows its bracket by probes + 1 in the search
+    variable), the bound :func:`max_rounds` before round 0. What the progress bar counts."""
+    if round_ == 0:
+        return np.where(b.open, max_rounds(spec), 0)
+    width = _u(np.where(b.open, b.hi, 1.0), spec) - _u(np.where(b.open, b.lo, 1.0), spec)
+    if spec.log:
+        target = np.full(b.lo.shape, math.log1p(spec.rtol))
+    else:
+        target = np.maximum(spec.rtol * np.maximum(np.abs(b.lo), np.abs(b.hi)),
+                            FLOOR * (spec.hi - spec.lo))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        n = np.ceil(np.log(width / target) / math.log(spec.probes + 1) - 1e-9)
+    return np.where(b.open, np.clip(np.nan_to_num(n, nan=1.0), 1, max_rounds(spec)), 0) \
+        .astype(np.int64)
+
+
 def final(lo: np.ndarray, hi: np.ndarray, spec: EdgeSpec) -> np.ndarray:
     """Whether a bracket [lo, hi] is narrow enough: hi/lo − 1 ≤ rtol (log), or
     hi − lo ≤ rtol·max(|lo|, |hi|) (linear; at least FLOOR of the whole range)."""

@@ -136,12 +136,14 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
         counts = f["probe_trials"][()][..., :first, :]  # what the finished rounds ran
         trials = counts.sum(axis=(-2, -1))
         used = (counts.sum(axis=-1) > 0).sum(axis=-1)
+        per_round = spec.probes * ep.plan.study.trials_per_cell  # trials per open cell
+        # one bar over the whole trace: its total is what is run plus what is left, exact
+        # from round 1 on (before, the bound on rounds)
+        bar = Progress(int(E.rounds_left(b, first, spec).sum()) * per_round, progress)
         for r in range(first, ep.rounds):
             if not b.open.any():
                 break
             work = round_work(ep, b, r)
-            n_round = sum(len(w[1]) for w in work)
-            bar = Progress(n_round, progress)
             specs, where = [], []
             for combo, g, cc, vv, pp in work:
                 for s in range(0, len(g), size):
@@ -151,8 +153,8 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
                     where.append((cc[sl], pp[sl]))
             results = (executor.run_blocks(specs, n_devices, bar, interrupt)
                        if executor is not None else _run_local(specs, n_devices, interrupt, bar))
-            bar.close()
             if results is None:  # interrupted: this round is recomputed on resume
+                bar.close()
                 return False
             n_cells = int(np.prod(shape, dtype=np.int64))
             succ = np.zeros((n_cells, spec.probes), np.int64)
@@ -170,6 +172,7 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
             b = E.update(b, r, vals, E.passes(succ, count, spec.level), spec)
             trials = trials + count.sum(axis=-1)
             used = used + opened
+            bar.total = bar.done + int(E.rounds_left(b, r + 1, spec).sum()) * per_round
             with np.errstate(invalid="ignore", divide="ignore"):
                 frac = np.where(count > 0, succ / np.maximum(count, 1), np.nan)
             sel = (Ellipsis, r, slice(None))
@@ -183,7 +186,9 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
             f["round_done"][r] = True
             f.flush()
             if interrupt is not None and interrupt.requested:
+                bar.close()
                 return False
+        bar.close()
         _write_brackets(f, b, spec, trials, used)
         f.attrs["complete"] = True
         f.flush()
