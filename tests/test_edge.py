@@ -255,6 +255,7 @@ def test_sigint_stops_the_trace_and_resume_ends_bit_identical(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == cli.EXIT_INTERRUPTED, err
     assert "--resume" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("jaxsim edge: interrupted: ")
     with h5py.File(out) as f:
         assert not f.attrs["complete"] and not f["round_done"][()].all()
     assert cli.main(["edge", str(path), "-o", str(out), "--quiet", "--resume"]) == 0

@@ -86,7 +86,7 @@ def refusals(path: Path, doing: str = "cannot write here") -> Iterator[None]:
 
 
 def kind_of(path: Path) -> str | None:
-    """What an existing regular file holds: "sweep" or "run" (jaxsim HDF5), "hdf5" (another
+    """What an existing regular file holds: "sweep", "run" or "edge" (jaxsim HDF5), "hdf5" (another
     HDF5 file), a figure format by its magic bytes ("png", "pdf", "svg", "ps", "jpg", "tif"),
     "empty", or None (unknown)."""
     path = Path(path)
@@ -106,7 +106,7 @@ def kind_of(path: Path) -> str | None:
         except Exception:
             return "hdf5"
         k = k.decode() if isinstance(k, bytes) else k
-        return k if k in ("sweep", "run") else "hdf5"
+        return k if k in ("sweep", "run", "edge") else "hdf5"
     for magic, kind in ((b"\x89PNG", "png"), (b"%PDF", "pdf"), (b"%!PS", "ps"),
                         (b"\xff\xd8\xff", "jpg"), (b"II*\x00", "tif"), (b"MM\x00*", "tif"),
                         (b"\x1f\x8b", "svgz")):
