@@ -270,3 +270,18 @@ def test_edge_that_may_need_more_than_max_trials_is_refused_up_front(tmp_path, c
     assert rc == 2 and not out.exists() and len(err.splitlines()) == 1
     assert "up to 2 cells × 4 rounds × 4 probes × 4 trials = 128 trials" in err  # the bound
     assert "more than --max-trials 100" in err and "raise rtol" in err, err
+
+
+def test_overwrite_replaces_only_a_file_of_its_kind(tmp_path, capsys):
+    """--overwrite replaces an edge file (see the block test above) but not another HDF5 file
+    or a figure: one line, the file unchanged."""
+    for name, make in (("e.h5", lambda p: h5py.File(p, "w").close()),
+                       ("e.h5", lambda p: p.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 32))):
+        out = tmp_path / name
+        out.unlink(missing_ok=True)
+        make(out)
+        before = out.read_bytes()
+        rc, _ = edge_cli(tmp_path, EASY, "--overwrite")
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1 and "not a jaxsim edge file" in err, err
+        assert out.read_bytes() == before

@@ -86,9 +86,9 @@ def refusals(path: Path, doing: str = "cannot write here") -> Iterator[None]:
 
 
 def kind_of(path: Path) -> str | None:
-    """What an existing regular file holds: "sweep", "run" or "edge" (jaxsim HDF5), "hdf5" (another
-    HDF5 file), a figure format by its magic bytes ("png", "pdf", "svg", "ps", "jpg", "tif"),
-    "empty", or None (unknown)."""
+    """What an existing regular file holds: "sweep", "run" or "edge" (jaxsim HDF5), "hdf5"
+    (another HDF5 file), a figure format by its magic bytes ("png", "pdf", "svg", "ps", "jpg",
+    "tif"), "empty", or None (unknown)."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
@@ -152,10 +152,11 @@ def check_output(path: Path, kind: str, overwrite: bool, flag: str = "--overwrit
     if found == "empty" or SAME.get(found or "", found) == SAME.get(kind, kind):
         return
     what = {"sweep": "a jaxsim sweep file", "run": "a jaxsim run file",
+            "edge": "a jaxsim edge file",
             "hdf5": "an HDF5 file jaxsim did not write"}.get(found or "", f"a {found} file"
                                                              if found else "of unknown kind")
-    want = {"sweep": "a jaxsim sweep file", "run": "a jaxsim run file"}.get(kind,
-                                                                            f"a {kind} file")
+    want = {"sweep": "a jaxsim sweep file", "run": "a jaxsim run file",
+            "edge": "a jaxsim edge file"}.get(kind, f"a {kind} file")
     raise JaxsimError(f"{path}: is {what}, not {want}; --overwrite replaces only a file of the "
                       f"same kind: remove it yourself or choose another output")
 
