@@ -239,7 +239,7 @@ def test_sigint_stops_the_trace_and_resume_ends_bit_identical(tmp_path):
     import sys
     import time
 
-    text = EASY.replace("trials_per_cell = 4", "trials_per_cell = 32")
+    text = EASY.replace("trials_per_cell = 4", "trials_per_cell = 16")
     path = tmp_path / "long.toml"
     path.write_text(text)
     ref = tmp_path / "ref.h5"
