@@ -7,7 +7,7 @@ import pytest
 
 matplotlib.use("Agg")
 
-from jaxsim import cli  # noqa: E402
+from jaxsim import cli
 from jaxsim.analysis import plots, theory
 from jaxsim.engine import study, trace
 
@@ -78,7 +78,7 @@ def test_one_base_axis_draws_the_edge_with_its_bracket_and_theory(files):
     assert ax.get_xlabel() == "tau [s]" and ax.get_ylabel() == "edge of L [1/s]"
     assert ax.get_yscale() == "log"  # the k-section ran in log(L)
     (bars,) = ax.containers  # the edge as points with the bracket as error bars
-    x, y = bars.lines[0].get_data()
+    _, y = bars.lines[0].get_data()
     np.testing.assert_array_equal(y, e.edge[1:])
     segs = bars.lines[2][0].get_segments()  # one vertical segment per found cell: [lo, hi]
     np.testing.assert_allclose([[s[0, 1], s[1, 1]] for s in segs],
@@ -86,7 +86,7 @@ def test_one_base_axis_draws_the_edge_with_its_bracket_and_theory(files):
     legend = texts(ax)
     assert "no edge in [2, 20]" in legend
     assert any("pi/2" in t for t in legend)
-    euler = [ln for ln in ax.get_lines() if "forward Euler, dt = 0.001" in ln.get_label()][0]
+    euler = next(ln for ln in ax.get_lines() if "forward Euler, dt = 0.001" in ln.get_label())
     tx, ty = euler.get_data()
     assert np.interp(0.1, tx, ty) == pytest.approx(float(theory.euler_boundary_L(0.1, 1e-3)),
                                                    rel=1e-3)
@@ -120,7 +120,7 @@ def test_over_a_sweep_map_of_the_same_axes(files, tmp_path):
     ax = fig.axes[0]
     assert ax.get_xlabel() == "L [1/s]" and ax.get_ylabel() == "tau [s]"  # the map's axes
     (bars,) = ax.containers
-    x, y = bars.lines[0].get_data()  # L on x: the edge; τ on y: the base axis
+    _, y = bars.lines[0].get_data()  # L on x: the edge; τ on y: the base axis
     np.testing.assert_array_equal(y, [0.1, 0.2])
     legend = texts(ax)
     assert any("edge of L" in t for t in legend) and any("pi/2" in t for t in legend)
@@ -179,13 +179,13 @@ def test_over_needs_an_edge_file_first(files, capsys):
 
 def synthetic(**kw):
     """An EdgeData without a run: three cells, the middle one not monotone."""
-    base = dict(study="syn", along="tau", criterion="decaying", level=0.5, log=False,
-                axes={"L": np.array([5.0, 10.0, 20.0])}, edge=np.array([0.3, 0.156, 0.078]),
-                lo=np.array([0.299, 0.1559, 0.0779]), hi=np.array([0.301, 0.1561, 0.0781]),
-                found=np.ones(3, bool), finished=np.ones(3, bool),
-                monotone=np.array([True, False, True]), span=(0.01, 0.5), fixed={}, dt=1e-3)
-    base.update(kw)
-    return plots.EdgeData(**base)
+    base = {"study": "syn", "along": "tau", "criterion": "decaying", "level": 0.5,
+            "log": False, "axes": {"L": np.array([5.0, 10.0, 20.0])},
+            "edge": np.array([0.3, 0.156, 0.078]), "lo": np.array([0.299, 0.1559, 0.0779]),
+            "hi": np.array([0.301, 0.1561, 0.0781]), "found": np.ones(3, bool),
+            "finished": np.ones(3, bool), "monotone": np.array([True, False, True]),
+            "span": (0.01, 0.5), "fixed": {}, "dt": 1e-3}
+    return plots.EdgeData(**{**base, **kw})
 
 
 def test_delay_edge_over_a_gain_inverts_the_theory_and_flags_non_monotone_cells():

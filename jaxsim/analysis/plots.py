@@ -510,9 +510,10 @@ def edge_figure(e: EdgeData, over: MapData | None = None):
     if len(names) > 2:
         raise JaxsimError(f"{e.study}: {len(names)} base axes; fix all but two with "
                           f"--select AXIS=VALUE (base axes: {', '.join(names)})")
-    if any(e.axes[n].dtype.kind == "O" for n in names) and (len(names) == 2 or over):
-        raise JaxsimError(f"{e.study}: base axis {next(n for n in names if e.axes[n].dtype.kind == 'O')}"
-                          f" is not numeric; fix it with --select")
+    choice = [n for n in names if e.axes[n].dtype.kind == "O"]
+    if choice and (len(names) == 2 or over is not None):
+        raise JaxsimError(f"{e.study}: base axis {choice[0]} is not numeric; fix it with "
+                          f"--select")
     if over is not None:
         want = set(names) | ({e.along} if len(names) == 1 else set())
         if set(over.axes) != want:
@@ -548,9 +549,8 @@ def edge_figure(e: EdgeData, over: MapData | None = None):
     import textwrap
 
     fixed = ", ".join(f"{k} = {_fmt(v)}" for k, v in e.fixed.items())
-    fig.suptitle("\n".join([f"study {e.study!r}: edge of {e.along} ({e.criterion!r}, "
-                             f"level {e.level:g})"]
-                           + textwrap.wrap(fixed, 90)), fontsize=9)
+    head = f"study {e.study!r}: edge of {e.along} ({e.criterion!r}, level {e.level:g})"
+    fig.suptitle("\n".join([head, *textwrap.wrap(fixed, 90)]), fontsize=9)
     return fig
 
 
@@ -563,8 +563,8 @@ def _edge_line(ax, e: EdgeData, flip: bool, over: bool) -> None:
     ok = e.found & np.isfinite(e.edge)
     err = np.vstack([e.edge - e.lo, e.hi - e.edge])[:, ok]
     colour = "#D55E00" if over else "#0072B2"  # orange over a viridis map
-    plot = dict(fmt="o-", color=colour, ms=4, lw=1.4, capsize=3,
-                label=f"edge of {e.along} (bracket: error bars)")
+    plot = {"fmt": "o-", "color": colour, "ms": 4, "lw": 1.4, "capsize": 3,
+            "label": f"edge of {e.along} (bracket: error bars)"}
     if flip:
         ax.errorbar(e.edge[ok], x[ok], xerr=err, **plot)
     else:

@@ -425,7 +425,7 @@ def numpy_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0) -> dict
     div_step = np.full(n, -1, np.int64)
     peak_error, sum_sq, peak_v, peak_w = full(0), full(0), full(0), full(0)
     log_growth, growth_weight = full(0), full(0)
-    error0_sq, last_max_sq = full(0), full(0)  # ‖q̂ − q‖² at k = 0; its max over the last quarter
+    error0_sq, last_max_sq = full(0), full(0)  # ‖q̂ − q‖² at k = 0; its max, last quarter
     g_m, g_second, g_last = _growth_windows(I["n_k"])
     tiny = np.finfo(f).tiny
     ar = np.arange(n)

@@ -105,7 +105,7 @@ def max_rounds(spec: EdgeSpec) -> int:
     return 1 + math.ceil(math.log(width / target) / math.log(spec.probes + 1) - 1e-12)
 
 
-def rounds_left(b: "Brackets", round_: int, spec: EdgeSpec) -> np.ndarray:
+def rounds_left(b: Brackets, round_: int, spec: EdgeSpec) -> np.ndarray:
     """Per base cell, the rounds still to run from round ``round_`` on (0 for finished ones):
     exact for a found cell (every round narrows its bracket by probes + 1 in the search
     variable), the bound :func:`max_rounds` before round 0. What the progress bar counts."""
