@@ -161,3 +161,16 @@ def test_configure_cpu_devices_gives_one_device_per_core_and_respects_xla_flags(
             "print(json.dumps(len(jax.devices())))")
     assert _fresh(code) == max(len(os.sched_getaffinity(0)), 1)
     assert _fresh(code, XLA_FLAGS="--xla_force_host_platform_device_count=3") == 3
+
+
+def test_the_installed_package_holds_every_wing():
+    """pyproject's package list covers every sub-package (a plain `packages = ["jaxsim"]`
+    installs the top level alone, and only an editable install would notice nothing)."""
+    import fnmatch
+    import tomllib
+
+    conf = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]["setuptools"]
+    include = conf["packages"]["find"]["include"]
+    for init in PACKAGE.rglob("__init__.py"):
+        name = ".".join(init.parent.relative_to(PACKAGE.parent).parts)
+        assert any(fnmatch.fnmatch(name, pat) for pat in include), name
