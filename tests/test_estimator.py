@@ -150,6 +150,8 @@ def test_every_shipped_study_excites_the_observer(repo_root):
     from jaxsim.engine import study
 
     for path in sorted((repo_root / "studies").glob("*.toml")):
+        if path.stem.startswith("falsify_"):  # a worst-case search chooses its own noise
+            continue
         cells = study.unexcited_cells(study.load(path))
         assert not cells.any(), (path.name, int(cells.sum()))
 

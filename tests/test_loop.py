@@ -110,7 +110,9 @@ def test_simulate_is_trial_zero_of_a_block():
     another XLA program than the engine's (tests/test_record.py asks bit-identity of those),
     where XLA may contract a multiply-add differently: the accumulated floats agree to
     rounding (float32: 1e-6 relative; the fitted growth_rate, a least-squares slope of a
-    logarithm over the run, 1e-4), the discrete outcomes exactly."""
+    logarithm over the run, 1e-4; the peak estimation errors, differences of two states of
+    size |θ| ≈ 5 rad that are 0.2 apart, 1e-5: a few ulp of the states), the discrete
+    outcomes exactly."""
     r = params.resolve({"duration": 2.0})
     outcome, _ = simulate.simulate(r)
     block = run_block(16, duration=2.0)
@@ -118,7 +120,8 @@ def test_simulate_is_trial_zero_of_a_block():
         if k in ("stable", "diverged", "t_conv", "t_tau", "t_div"):
             assert block[k][0] == v, k
         else:
-            rel = 1e-4 if k == "growth_rate" else 1e-6
+            rel = {"growth_rate": 1e-4, "peak_estimation_error": 1e-5,
+                   "peak_heading_estimation_error": 1e-5}.get(k, 1e-6)
             assert block[k][0] == pytest.approx(v, rel=rel), k
 
 

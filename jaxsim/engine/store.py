@@ -566,7 +566,7 @@ FALSIFY_META = {
 def create_falsify(path: Path, pb, attrs: Mapping[str, Any]) -> None:  # pb: falsify.Problem
     """Lay out a falsify file for the problem ``pb`` (:class:`jaxsim.engine.falsify.Problem`)."""
     s = pb.search
-    R, G, M, D = s.restarts, s.generations, s.population, pb.dim
+    R, G, M = s.restarts, s.generations, s.population
     coords = {"restart": np.arange(R), "generation": np.arange(G), "member": np.arange(M),
               "dim": np.array(pb.dim_names(), dtype=object),
               "param": np.array(pb.param_names, dtype=object)}

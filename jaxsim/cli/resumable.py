@@ -1,0 +1,57 @@
+"""What the commands that write a resumable file share (``sweep``, ``edge``): the output
+checks before any work, and the command that continues an interrupted run."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import sys
+from pathlib import Path
+
+from ..engine import outputs, store
+from ..errors import JaxsimError
+
+# options that shape a run, in the order the resume command repeats them
+RUN_OPTIONS = ("block", "devices", "workers", "dask", "max_trials")
+
+
+def check_output(out: Path, args, kind: str) -> None:
+    """Refuse, before any work, an output that may not be written: an existing file without
+    ``--resume``/``--overwrite``, ``--resume`` of nothing, ``--overwrite`` of another kind, a
+    file ``--resume`` would refuse (checked read-only: a refused file keeps every byte)."""
+    outputs.check_name(out)
+    exists = os.path.lexists(out)
+    if exists and not (args.resume or args.overwrite):
+        if not os.path.isfile(out) or os.path.isdir(out):
+            outputs.check_output(out, kind, False)  # a directory or special file
+        raise JaxsimError(f"{out}: exists; use --resume to continue it or --overwrite to "
+                          f"replace it")
+    if args.resume and not exists:
+        raise JaxsimError(f"{out}: no such file to resume")
+    if args.overwrite:
+        outputs.check_output(out, kind, True)
+    if args.resume:
+        store.open_jaxsim(out, kind).close()
+
+
+def resume_command(command: str, args, out: Path) -> str:
+    """The command that continues this run, runnable as printed: every option that shapes
+    the results (``--set``, ``--max-trials``) or the run, paths quoted for the shell."""
+    prog = (["jaxsim"] if Path(sys.argv[0]).name == "jaxsim"
+            else [sys.executable, "-m", "jaxsim"])
+    words = prog + [command, str(args.study), "-o", str(out)]
+    for key, value in args.set:
+        words += ["--set", f"{key}={value}"]
+    for name in RUN_OPTIONS:
+        value = getattr(args, name, None)
+        if value is not None:
+            words += ["--" + name.replace("_", "-"), str(value)]
+    if args.quiet:
+        words.append("--quiet")
+    return " ".join(shlex.quote(w) for w in words + ["--resume"])
+
+
+def stopped(command: str, args, out: Path, unit: str) -> str:
+    """What an interrupted run says: what the file holds and how to continue it."""
+    return (f"{out} holds every finished {unit}; continue with: "
+            f"{resume_command(command, args, out)}")
