@@ -66,7 +66,7 @@ from ..model import params, paths
 __all__ = [
     "lambert_w0", "rightmost_root", "decay_rate", "continuous_boundary", "discrete_roots",
     "discrete_rate", "euler_boundary_LT", "euler_boundary_L",
-    "lemma1_bound", "PathRho", "path_rho",
+    "heun_boundary_LT", "heun_boundary_L", "lemma1_bound", "PathRho", "path_rho",
 ]
 
 _INV_E = math.exp(-1.0)
@@ -200,8 +200,12 @@ def _split(N: float) -> tuple[int, float]:
     return n, f
 
 
-def _char_poly(a: float, N: float) -> np.ndarray:
-    """Coefficients (highest power first) of the Euler scheme's characteristic polynomial."""
+def _char_poly(a: float, N: float, integrator: str = "euler") -> np.ndarray:
+    """Coefficients (highest power first) of the scheme's characteristic polynomial."""
+    if integrator == "heun":
+        return _heun_char_poly(a, N)
+    if integrator != "euler":
+        raise ValueError(f"integrator={integrator!r}: must be 'euler' or 'heun'")
     n, f = _split(N)
     if f == 0.0:  # z^{n+1} − z^n + a
         c = np.zeros(n + 2)
@@ -225,26 +229,30 @@ def _polish(c: np.ndarray, z: np.ndarray, iters: int = 3) -> np.ndarray:
     return z
 
 
-def discrete_roots(L: float, tau: float, dt: float) -> np.ndarray:
-    """Roots of the characteristic polynomial of the simulated (forward-Euler) error recursion.
+def discrete_roots(L: float, tau: float, dt: float, integrator: str = "euler") -> np.ndarray:
+    """Roots of the characteristic polynomial of the simulated error recursion.
 
     Parameters
     ----------
     L, tau, dt : float
         Gain (1/s), delay (s) and step (s); the delay is N = tau/dt steps, possibly fractional
         (then the linear-interpolation recursion of the module docstring).
+    integrator : {"euler", "heun"}
+        The simulated scheme (the ``integrator`` parameter); for Heun see
+        :func:`heun_boundary_LT`.
 
     Returns
     -------
     numpy.ndarray of complex128, sorted by decreasing modulus.
     """
-    c = _char_poly(float(L) * float(dt), float(tau) / float(dt))
+    c = _char_poly(float(L) * float(dt), float(tau) / float(dt), integrator)
     z = _polish(c, np.roots(c).astype(complex))
     return z[np.argsort(-np.abs(z), kind="stable")]
 
 
-def discrete_rate(L: Any, tau: Any, dt: Any) -> np.ndarray:
-    """Growth rate per second log|z_max|/dt of the dominant root of the Euler scheme.
+def discrete_rate(L: Any, tau: Any, dt: Any, integrator: str = "euler") -> np.ndarray:
+    """Growth rate per second log|z_max|/dt of the dominant root of the simulated scheme
+    (forward Euler by default; ``integrator="heun"``: :func:`heun_boundary_LT`).
 
     The exact counterpart of :func:`decay_rate` for the simulated scheme: with τ̂ = τ and no
     noise the simulated error obeys e_{k+1} = e_k − L·dt·e_{k−N} (N = τ/dt; fractional N as in
@@ -263,7 +271,7 @@ def discrete_rate(L: Any, tau: Any, dt: Any) -> np.ndarray:
                                      np.asarray(dt, float))
     out = np.empty(L.shape)
     for i in np.ndindex(L.shape):
-        z = discrete_roots(L[i], tau[i], dt[i])[0]
+        z = discrete_roots(L[i], tau[i], dt[i], integrator)[0]
         out[i] = math.log(abs(z)) / dt[i]
     return out
 
@@ -339,6 +347,117 @@ def euler_boundary_L(tau: Any, dt: Any) -> np.ndarray:
     """
     tau, dt = np.broadcast_arrays(np.asarray(tau, float), np.asarray(dt, float))
     return _boundary_a(tau / dt) / dt
+
+
+# --------------------------------------------------------------------------- Heun
+def _heun_char_poly(a: float, N: float) -> np.ndarray:
+    """Coefficients (highest power first) of Heun's characteristic polynomial (see
+    :func:`heun_boundary_LT`)."""
+    n, f = _split(N)
+    if n == 0:  # the second stage reads the predicted sample: a quadratic
+        return np.array([1.0, -1.0 + 0.5 * a * (2.0 - f - a * (1.0 - f) ** 2),
+                         0.5 * a * f * (1.0 - a * (1.0 - f))])
+    if f == 0.0:  # z^{n+1} − z^n + (a/2)(z + 1)
+        c = np.zeros(n + 2)
+        c[0], c[1] = 1.0, -1.0
+        c[-2] += 0.5 * a
+        c[-1] += 0.5 * a
+        return c
+    c = np.zeros(n + 3)  # z^{n+2} − z^{n+1} + (a/2)((1 − f)z² + z + f)
+    c[0], c[1] = 1.0, -1.0
+    c[-3] += 0.5 * a * (1.0 - f)
+    c[-2] += 0.5 * a
+    c[-1] += 0.5 * a * f
+    return c
+
+
+def _heun_boundary_a(N: Any) -> np.ndarray:
+    """Critical a = L·dt of Heun's scheme with a delay of N (≥ 0) steps, vectorised.
+
+    N = n + f with n ≥ 1: a root is on the unit circle, z = e^{iω}, where
+    a = g(ω) = −2 z^{n+1}(z − 1)/((z + 1)((1 − f)z + f)) = −2i tan(ω/2) z^{n+1}/((1 − f)z + f)
+    is real and positive ((1 − f)z² + z + f = (z + 1)((1 − f)z + f); z = −1 is never a root).
+    |g| increases with ω on (0, π) and for small a > 0 every root is inside (one near 1 − a,
+    the others near 0), so the boundary is |g| at the smallest ω > 0 with
+    Φ(ω) = (n + 1)ω − π/2 − φ(ω) = 0, φ(ω) = arg((1 − f)e^{iω} + f) ∈ [0, ω]. Hence
+    ω* ∈ [π/(2n + 2), π/(2n)], where 0 ≤ φ' ≤ 1 (cos ω ≥ 0), so Φ' ≥ n > 0 (bisection).
+    Whole N = n: ω* = π/(2n), a* = 2 tan(π/(4n)). For n = 0 the polynomial is a quadratic
+    z² + c1 z + c0 (:func:`_heun_char_poly`), stable iff |c0| < 1 and |c1| < 1 + c0 (Jury):
+    the boundary is the smallest a > 0 where one of these polynomials in a changes sign
+    (a = 2 for N = 0, Heun's interval on the negative real axis).
+    """
+    shape = np.shape(N)
+    N = np.atleast_1d(np.asarray(N, float)).ravel()
+    n = np.floor(N)
+    f = N - n
+    up = f > 1 - 1e-9  # tau/dt of a whole number of steps is rarely an exact float
+    n, f = np.where(up, n + 1, n), np.where(up | (f < 1e-9), 0.0, f)
+    out = np.empty(N.shape)
+    whole = (f == 0) & (n >= 1)
+    out[whole] = 2.0 * np.tan(np.pi / (4 * n[whole]))
+    frac = (f > 0) & (n >= 1)
+    if frac.any():
+        nn, ff = n[frac], f[frac]
+        lo, hi = np.pi / (2 * nn + 2), np.pi / (2 * nn)
+        for _ in range(60):  # bisection on Φ, to below 1e-16 rad
+            mid = 0.5 * (lo + hi)
+            phi = np.arctan2((1 - ff) * np.sin(mid), (1 - ff) * np.cos(mid) + ff)
+            neg = (nn + 1) * mid - np.pi / 2 - phi < 0
+            lo, hi = np.where(neg, mid, lo), np.where(neg, hi, mid)
+        om = 0.5 * (lo + hi)
+        out[frac] = 2 * np.tan(om / 2) / np.abs((1 - ff) * np.exp(1j * om) + ff)
+    for i in np.flatnonzero(n == 0):
+        ff = f[i]
+        g = 1.0 - ff
+        # c0 = (a/2) f (1 − a g),  c1 = −1 + (a/2)(2 − f − a g²), as polynomials in a
+        c0 = np.array([-0.5 * ff * g, 0.5 * ff, 0.0])
+        c1 = np.array([-0.5 * g * g, 0.5 * (2.0 - ff), -1.0])
+        one = np.array([0.0, 0.0, 1.0])
+        candidates = []
+        for poly in (one - c0, one + c0, one + c0 - c1, one + c0 + c1):
+            poly = np.trim_zeros(poly, "f")
+            if poly.size > 1:
+                r = np.roots(poly)
+                candidates += [x.real for x in r if abs(x.imag) < 1e-12 and x.real > 1e-12]
+        out[i] = min(candidates)
+    return out.reshape(shape)
+
+
+def heun_boundary_LT(N: Any) -> np.ndarray:
+    """Critical Lτ of Heun's scheme (``integrator = "heun"``) with a delay of N = τ/dt steps.
+
+    Heun's second stage evaluates the right-hand side at t_{k+1} on the Euler prediction,
+    reading the delay lines there, so e' = −L e(t − τ) becomes
+
+        e_{k+1} = e_k − (a/2)·[e(t_k − τ) + e(t_{k+1} − τ)],      a = L·dt,
+
+    both delayed values linearly interpolated (N = n + f): for n ≥ 1 they are stored samples
+    and the characteristic polynomial is z^{n+2} − z^{n+1} + (a/2)((1 − f)z² + z + f); for
+    n = 0 the second read takes the predicted sample e_k − a((1 − f)e_k + f e_{k−1}).
+
+    For whole N ≥ 1 the boundary is (Lτ)_crit = 2N tan(π/(4N)) = π/2 + π³/(96N²) + O(N⁻⁴):
+    above π/2, by O(dt²) where Euler's 2N sin(π/(4N + 2)) is below by O(dt) (2 at N = 1,
+    1.5740 at N = 10, 1.57083 at N = 100). Fractional N: the same D-decomposition
+    (:func:`_heun_boundary_a`). N = 0 (no delay) gives 0: the boundary is then L·dt = 2, see
+    :func:`heun_boundary_L`.
+
+    Parameters
+    ----------
+    N : array_like of float ≥ 0
+
+    Returns
+    -------
+    numpy.ndarray of float: stable iff 0 < L·τ < the returned value (for N > 0).
+    """
+    N = np.asarray(N, float)
+    return N * _heun_boundary_a(N)
+
+
+def heun_boundary_L(tau: Any, dt: Any) -> np.ndarray:
+    """Critical gain L (1/s) of Heun's scheme for a delay ``tau`` at step ``dt`` (2/dt for
+    tau = 0); stable iff 0 < L < the returned value."""
+    tau, dt = np.broadcast_arrays(np.asarray(tau, float), np.asarray(dt, float))
+    return _heun_boundary_a(tau / dt) / dt
 
 
 # --------------------------------------------------------------------------- Lemma 1

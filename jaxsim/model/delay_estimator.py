@@ -41,11 +41,15 @@ def super_twisting(d0, d1, f, lipschitz, dt):
 
     d1 converges in finite time to f' when |f''| ≤ L (without noise). Returns (d0, d1).
     """
+    dd0, dd1 = super_twisting_rates(d0, d1, f, lipschitz)
+    return d0 + dt * dd0, d1 + dt * dd1
+
+
+def super_twisting_rates(d0, d1, f, lipschitz):
+    """(d0', d1') of the differentiator (the right-hand side :func:`super_twisting` steps)."""
     e = d0 - f
     s = jnp.sign(e)
-    d0_next = d0 + dt * (-LAMBDA1 * jnp.sqrt(lipschitz * jnp.abs(e)) * s + d1)
-    d1_next = d1 + dt * (-LAMBDA0 * lipschitz * s)
-    return d0_next, d1_next
+    return -LAMBDA1 * jnp.sqrt(lipschitz * jnp.abs(e)) * s + d1, -LAMBDA0 * lipschitz * s
 
 
 def update_tau_hat(tau_hat, rate, dw, t, p):
@@ -53,3 +57,13 @@ def update_tau_hat(tau_hat, rate, dw, t, p):
     held = (t < p.hold_until) | (jnp.abs(dw) < p.dw_hold) | (p.tau_known != 0)
     moved = jnp.clip(tau_hat + p.dt * rate, 0, p.tau_max)
     return jnp.where(held, tau_hat, moved)
+
+
+def update_tau_hat_heun(tau_hat, rate1, dw1, t1, rate2, dw2, t2, p):
+    """τ̂ + dt·(τ̂'_1 + τ̂'_2)/2, the trapezoidal counterpart of :func:`update_tau_hat`: each
+    stage's rate counts as 0 where that stage is held; τ̂ is kept where both are."""
+    held1 = (t1 < p.hold_until) | (jnp.abs(dw1) < p.dw_hold) | (p.tau_known != 0)
+    held2 = (t2 < p.hold_until) | (jnp.abs(dw2) < p.dw_hold) | (p.tau_known != 0)
+    rate = jnp.where(held1, 0, rate1) + jnp.where(held2, 0, rate2)
+    moved = jnp.clip(tau_hat + (0.5 * p.dt) * rate, 0, p.tau_max)
+    return jnp.where(held1 & held2, tau_hat, moved)

@@ -19,14 +19,15 @@ Order of one step at t_k = k·dt (forward Euler throughout):
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 from jax import lax
 
 from . import delay_line, metrics, noise, paths
 from .controller import flatness_controller
-from .delay_estimator import EstimatorState, sliding_mode_rate, super_twisting, update_tau_hat
+from .delay_estimator import (EstimatorState, sliding_mode_rate, super_twisting_rates,
+                              update_tau_hat, update_tau_hat_heun)
 from .observer import predictor_observer
 from .params import Params, Static
 from .plant import Pose, euler, unicycle
@@ -117,16 +118,123 @@ def _noise(keys, k, p: Params, dtype) -> Pose:
                   for c in range(noise.CHANNELS)))
 
 
-def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]:
-    """One closed-loop step of a block. Pure; never raises; diverged trials stay frozen."""
-    dtype = jnp.dtype(static.dtype)
-    k, dt = s.k, p.dt
-    t = k * dt
-    ref = paths.reference(static.trajectory, p, t)
+class History(NamedTuple):
+    """The delay lines as one evaluation of the right-hand side sees them.
 
-    # 1. delayed, noisy measurement (7)
-    lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
+    At t_k (``ahead`` False) the pose and estimate lines hold samples up to k and the w line
+    up to k − 1, the fresh w_k standing in for sample k (see `step`). At t_{k+1} (``ahead``
+    True: Heun's second stage) the predicted pose and estimate (``q_next``, ``qh_next``)
+    stand in for sample k + 1 of their lines, and the first stage's w_k and the predicted
+    w_{k+1} for samples k and k + 1 of the w line: a read at t_{k+1} − d whose taps reach
+    past the stored samples takes them from these, exactly as :func:`delay_line.tap` does
+    at t_k."""
+
+    lines: Lines
+    k: jnp.ndarray
+    ahead: bool = False  # static: which of the two readings
+    q_next: Any = None  # [3, B]: predicted sample k + 1 of the pose line
+    qh_next: Any = None  # [3, B]: predicted sample k + 1 of the estimate line
+    w_k: Any = None  # sample k of the w line (the first stage's w)
+
+    def pose(self, whole, frac):
+        """q(t − d), d = (whole + frac)·dt: what the camera sees."""
+        if self.ahead:
+            return delay_line.read_before_write(self.lines.q, self.k + 1, whole, frac,
+                                                self.q_next)
+        return delay_line.read(self.lines.q, self.k, whole, frac)
+
+    def estimate(self, whole, frac):
+        """q̂(t − d) from the observer's own history."""
+        if self.ahead:
+            return delay_line.read_before_write(self.lines.qh, self.k + 1, whole, frac,
+                                                self.qh_next)
+        return delay_line.read(self.lines.qh, self.k, whole, frac)
+
+    def w_taps(self, whole, w_now):
+        """Samples n − whole, n − whole − 1, n − whole − 2 of the w line, n the current
+        sample (k, or k + 1 ahead), ``w_now`` the current w."""
+        lw, k = self.lines.w, self.k
+        if self.ahead:
+            a = jnp.where(whole == 0, w_now, delay_line.tap(lw, k, whole - 1, self.w_k))
+            b = delay_line.tap(lw, k, whole, self.w_k)
+            c = delay_line.read_at(lw, k - whole - 1)
+            return a, b, c
+        return (delay_line.tap(lw, k, whole, w_now), delay_line.read_at(lw, k - whole - 1),
+                delay_line.read_at(lw, k - whole - 2))
+
+
+class Rates(NamedTuple):
+    """The closed loop's right-hand side at one time: what the integrator advances."""
+
+    q: Pose  # plant (2)
+    qh: Pose  # predictor observer (16)
+    v: jnp.ndarray  # compensator v' (19)
+    tau_hat: jnp.ndarray  # τ̂' of (10), before the holds and the projection
+    d0: Any  # differentiator (Remark 3): d0', d1' (None for the oracle)
+    d1: Any
+
+
+class Seen(NamedTuple):
+    """What an evaluation of the right-hand side computed besides the rates."""
+
+    w: jnp.ndarray  # the controller's w (saturated where w_max is finite)
+    w_m: jnp.ndarray  # w_m(t − τ) of (8)
+    dw: jnp.ndarray  # w'(t − τ̂), unfiltered
+    dw_f: jnp.ndarray  # w'(t − τ̂) after the optional low-pass
+    cos_h: jnp.ndarray
+    sin_h: jnp.ndarray
+
+
+def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est: EstimatorState,
+        z: Pose, tau_split, w_m_hold, h: History) -> tuple[Rates, Seen]:
+    """The right-hand side of the closed loop at time t (the integrators call it once per
+    step, or twice).
+
+    Inputs: the reference at t, the state (q, q̂, v, the estimator's state ``est``), the
+    measurement z(t) (read by the caller: noise and frames are held over a step), the delay
+    of the measurement as (whole steps, fraction) (``tau_split``: the oracle reads w(t − τ)
+    with it), ``w_m_hold`` = (new_frame, held w_m) where the oracle's w_m is seen at frames
+    only (None: read at every evaluation), and the delay lines ``h``.
+    """
+    dt = p.dt
+    # controller on the estimated pose (19)
+    sin_h, cos_h = sincos(qh.theta)
+    dv, w = flatness_controller(ref, qh.x, qh.y, v, cos_h, sin_h, p.k1, p.k2, p.v_min)
+    if static.saturated:  # what the wheels really apply
+        w = jnp.clip(w, -p.w_max, p.w_max)
+
+    # delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
+    hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
+    w_a, w_b, w_c = h.w_taps(hat_whole, w)
+    w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
+    dw = (w_hat - (w_b + hat_frac * (w_c - w_b))) / dt  # w'(t − τ̂), one-step difference
+    alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
+    dw_f = est.dw_f + alpha * (dw - est.dw_f)
+    if static.w_source == "oracle":
+        tau_whole, tau_frac = tau_split
+        a, b, _ = h.w_taps(tau_whole, w)
+        w_m = a + tau_frac * (b - a)  # the true w(t − τ)
+        if w_m_hold is not None:  # seen at frames only
+            w_m = jnp.where(w_m_hold[0], w_m, w_m_hold[1])
+        dd0 = dd1 = None
+    else:  # Remark 3: differentiate the noisy delayed heading
+        dd0, dd1 = super_twisting_rates(est.d0, est.d1, z.theta, p.diff_lipschitz)
+        # forward Euler uses the estimate that already includes z_θ(t_k): d1 + dt·d1'
+        w_m = est.d1 + dt * dd1 if static.integrator == "euler" else est.d1
+    rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
+
+    # predictor observer (16) and plant (2)
+    qh_delayed = Pose(*h.estimate(_per_channel(hat_whole), hat_frac))
+    dqh = predictor_observer(v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
+    dq = unicycle(q, v, w)
+    return Rates(dq, dqh, dv, rate, dd0, dd1), Seen(w, w_m, dw, dw_f, cos_h, sin_h)
+
+
+def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype):
+    """z_k = q(t_k − τ) + n_k, held between frames (7); returns (z, n_k, frame, new_frame,
+    the delay of this sample as (whole steps, fraction))."""
     n = _noise(keys, k, p, dtype)
+    dt = p.dt
     if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
         frame = jnp.broadcast_to(jnp.where(p.frame_rate > 0, jnp.floor(t * p.frame_rate),
                                            k.astype(dtype)), s.frame.shape)
@@ -145,47 +253,75 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
         tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
         zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
         z = Pose(*(zq[c] + n[c] for c in range(3)))
+    return z, n, frame, new_frame, (tau_whole, tau_frac)
 
-    # 2. controller on the estimated pose (19)
-    lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
-    sin_h, cos_h = sincos(s.qh.theta)
-    dv, w = flatness_controller(ref, s.qh.x, s.qh.y, s.v, cos_h, sin_h, p.k1, p.k2, p.v_min)
-    if static.saturated:  # what the wheels really apply
-        w = jnp.clip(w, -p.w_max, p.w_max)
 
-    # 3. delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
+def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]:
+    """One closed-loop step of a block. Pure; never raises; diverged trials stay frozen.
+
+    ``static.integrator`` picks the scheme: ``euler`` evaluates :func:`rhs` once, at t_k;
+    ``heun`` (explicit trapezoidal rule) a second time at t_{k+1} on the Euler prediction,
+    reading the delay lines at t_{k+1} (:class:`History`), and advances with the mean of the
+    two rates. Measurement noise and held frames are constant over a step (a zero-order
+    hold of their samples), so both stages see the same n_k.
+    """
+    dtype = jnp.dtype(static.dtype)
+    k, dt = s.k, p.dt
+    t = k * dt
+    ref = paths.reference(static.trajectory, p, t)
+
+    # 1. delayed, noisy measurement (7)
+    lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
+    z, n, frame, new_frame, tau_split = _measure(static, p, keys, k, t, s, lq, dtype)
+    held_z = static.framed or static.jittered
+
+    # 2.–4. the right-hand side at t_k: controller (19), estimator (8), (10), observer (16)
     # The w line lags one step: it receives w_{k-1} (carried) first, then is read, with the
     # fresh w_k standing in for sample k. Writing the carried value before any read is what
     # lets XLA update the line in place (writing w_k after its reads made it copy the whole
     # line every step: measured).
+    lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
     lw = delay_line.write(s.lines.w, k - 1, s.w_prev)
+    lines = Lines(lq, lqh, lw)
     est = s.est
-    hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
-    w_a = delay_line.tap(lw, k, hat_whole, w)
-    w_b = delay_line.read_at(lw, k - hat_whole - 1)
-    w_c = delay_line.read_at(lw, k - hat_whole - 2)
-    w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
-    dw = (w_hat - (w_b + hat_frac * (w_c - w_b))) / dt  # w'(t − τ̂), one-step difference
-    alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
-    dw_f = est.dw_f + alpha * (dw - est.dw_f)
+    hold = (new_frame, s.w_m_held) if held_z else None
+    r1, seen = rhs(static, p, t, ref, s.q, s.qh, s.v, est, z, tau_split, hold, History(lines, k))
+    w = seen.w
     if static.w_source == "oracle":
-        w_m = delay_line.read_before_write(lw, k, tau_whole, tau_frac, w)  # the true w(t − τ)
-        w_m = jnp.where(new_frame, w_m, s.w_m_held)  # seen at frames only
         d0, d1 = est.d0, est.d1
-    else:  # Remark 3: differentiate the noisy delayed heading
-        d0, d1 = super_twisting(est.d0, est.d1, z.theta, p.diff_lipschitz, dt)
-        w_m = d1  # the estimate of z_θ' = w(t − τ) that includes z_θ(t_k)
-    rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
-    tau_hat = update_tau_hat(est.tau_hat, rate, dw_f, t, p)
-
-    # 4. predictor observer (16), plant (2), compensator
-    qh_delayed = Pose(*delay_line.read(lqh, k, _per_channel(hat_whole), hat_frac))
-    dqh = predictor_observer(s.v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
-    qh = euler(s.qh, dqh, dt)
-    q = euler(s.q, unicycle(s.q, s.v, w), dt)
-    v = s.v + dt * dv
+    else:
+        d0, d1 = est.d0 + dt * r1.d0, est.d1 + dt * r1.d1
+    tau_hat = update_tau_hat(est.tau_hat, r1.tau_hat, seen.dw_f, t, p)
+    qh = euler(s.qh, r1.qh, dt)
+    q = euler(s.q, r1.q, dt)
+    v = s.v + dt * r1.v
     if static.saturated:  # the compensator state is what is applied
         v = jnp.clip(v, -p.v_max, p.v_max)
+
+    if static.integrator == "heun":
+        # second stage at t_{k+1} on the Euler prediction; z(t_{k+1}) = q(t_{k+1} − τ) + n_k
+        t1 = (k + 1) * dt
+        ref1 = paths.reference(static.trajectory, p, t1)
+        h1 = History(lines, k, True, jnp.stack(q), jnp.stack(qh), w)
+        if held_z:
+            z1 = z
+        else:
+            zq1 = h1.pose(_per_channel(tau_split[0]), tau_split[1])
+            z1 = Pose(*(zq1[c] + n[c] for c in range(3)))
+        est1 = EstimatorState(tau_hat, seen.dw_f, d0, d1)
+        hold1 = (False, seen.w_m) if held_z else None  # a frame's w_m holds over the step
+        r2, seen2 = rhs(static, p, t1, ref1, q, qh, v, est1, z1, tau_split, hold1, h1)
+        half = 0.5 * dt
+        qh = Pose(*(a + half * (b + c) for a, b, c in zip(s.qh, r1.qh, r2.qh)))
+        q = Pose(*(a + half * (b + c) for a, b, c in zip(s.q, r1.q, r2.q)))
+        v = s.v + half * (r1.v + r2.v)
+        if static.saturated:
+            v = jnp.clip(v, -p.v_max, p.v_max)
+        if static.w_source != "oracle":
+            d0 = est.d0 + half * (r1.d0 + r2.d0)
+            d1 = est.d1 + half * (r1.d1 + r2.d1)
+        tau_hat = update_tau_hat_heun(est.tau_hat, r1.tau_hat, seen.dw_f, t,
+                                      r2.tau_hat, seen2.dw_f, t1, p)
 
     # Metrics and divergence look at sample k only, i.e. at the carried state: nothing here
     # may depend on the *new* state, or XLA's CPU fusion recomputes the whole step inside
@@ -209,9 +345,9 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
         k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z,
-        w_m_held=w_m if static.w_source == "oracle" else s.w_m_held,
-        est=EstimatorState(tau_hat, dw_f, d0, d1),
-        lines=Lines(lq, lqh, lw), alive=s.alive & ~dies, acc=acc,
+        w_m_held=seen.w_m if static.w_source == "oracle" else s.w_m_held,
+        est=EstimatorState(tau_hat, seen.dw_f, d0, d1),
+        lines=lines, alive=s.alive & ~dies, acc=acc,
     )
     return new, Observation(ref, z, w)
 

@@ -57,7 +57,10 @@ DEFAULT_G = 1e-2
 
 SPECS: dict[str, Spec] = {
     # --- integration and horizon
-    "dt": Spec(1e-3, "s", "integration step (forward Euler)", lo=0.0, hi=0.1, lo_open=True),
+    "dt": Spec(1e-3, "s", "integration step", lo=0.0, hi=0.1, lo_open=True),
+    "integrator": Spec("euler", "-", "time-stepping scheme of the whole loop: forward Euler "
+                       "(first order) or Heun's explicit trapezoidal rule (second order, two "
+                       "evaluations a step)", choices=("euler", "heun")),
     "duration": Spec(20.0, "s", "simulated time", lo=0.0, hi=3600.0, lo_open=True),
     # --- delay and its estimator (7), (8), (10)
     "tau": Spec(0.1, "s", "true measurement delay τ", lo=0.0, hi=10.0),
@@ -130,7 +133,7 @@ SPECS: dict[str, Spec] = {
 
 ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
 DERIVED = {"hold_until": "tau_max"}  # a parameter left unset takes another's value
-STATIC_KEYS = ("trajectory", "w_source", "dtype")
+STATIC_KEYS = ("trajectory", "w_source", "dtype", "integrator")
 NON_TRACED = STATIC_KEYS + ("seed",)
 
 
@@ -196,6 +199,7 @@ class Static(NamedTuple):
     framed: bool = False  # some trial samples z at a frame rate (frame_rate > 0)
     jittered: bool = False  # some trial has a per-frame random delay (tau_jitter > 0)
     saturated: bool = False  # some trial has a finite v_max or w_max
+    integrator: str = "euler"  # "euler" or "heun"
 
 
 def known_keys() -> list[str]:
@@ -350,6 +354,7 @@ def static_for(p: Mapping[str, Any]) -> Static:
         jittered=jitter > 0,
         saturated=bool(np.isfinite(np.asarray(p.get("v_max", math.inf), float)).any()
                        or np.isfinite(np.asarray(p.get("w_max", math.inf), float)).any()),
+        integrator=p.get("integrator", "euler"),
     )
 
 
