@@ -92,16 +92,21 @@ def throughput(configs, trials: int, duration: float, repeats: int) -> dict:
     return {c: fns[c][2] / float(np.median(times[c])) for c in configs}
 
 
-def crossing(cost, dev, target=TARGET) -> float:
-    """The cost at which the deviation first falls to ``target`` (log-log interpolation
-    between the two measured points around it; nan if it never does)."""
+def crossing(cost, dev, target=TARGET) -> tuple[float, bool]:
+    """The cost at which the deviation falls to ``target``: log-log interpolation between the
+    two measured points around it, or, where no measured dt reaches it, extrapolation along
+    the line through the two most accurate points (returned with True)."""
     order = np.argsort(cost)
     c, d = np.log(np.asarray(cost)[order]), np.log(np.asarray(dev)[order])
+    goal = np.log(target)
+    if d[0] <= goal:
+        return float(np.exp(c[0])), False
     for i in range(len(c) - 1):
-        if d[i] > np.log(target) >= d[i + 1]:
-            w = (np.log(target) - d[i]) / (d[i + 1] - d[i])
-            return float(np.exp(c[i] + w * (c[i + 1] - c[i])))
-    return float(np.exp(c[0])) if d[0] <= np.log(target) else float("nan")
+        if d[i] > goal >= d[i + 1]:
+            w = (goal - d[i]) / (d[i + 1] - d[i])
+            return float(np.exp(c[i] + w * (c[i + 1] - c[i]))), False
+    slope = (c[-1] - c[-2]) / (d[-1] - d[-2])
+    return float(np.exp(c[-1] + slope * (goal - d[-1]))), True
 
 
 def main(argv=None) -> int:
@@ -138,8 +143,14 @@ def main(argv=None) -> int:
                                                      for dt, r in per_step.items()))
     at = {i: crossing([cost[i, dt] for dt in DTS], [dev[i, dt] for dt in DTS])
           for i in INTEGRATORS}
-    print(f"cost to reach {TARGET:g}: euler {at['euler']:.3g} s, heun {at['heun']:.3g} s "
-          f"per 4096 trials: heun {at['euler'] / at['heun']:.1f}x cheaper")
+    note = {i: " (extrapolated)" if at[i][1] else "" for i in INTEGRATORS}
+    print(f"cost to reach {TARGET:g}: euler {at['euler'][0]:.3g} s{note['euler']}, heun "
+          f"{at['heun'][0]:.3g} s{note['heun']} per 4096 trials: heun "
+          f"{at['euler'][0] / at['heun'][0]:.1f}x cheaper")
+    order = {i: float(np.polyfit(np.log(DTS), np.log([dev[i, dt] for dt in DTS]), 1)[0])
+             for i in INTEGRATORS}
+    print("fitted order (slope of log deviation on log dt): " + ", ".join(
+        f"{i} {order[i]:.2f}" for i in INTEGRATORS))
 
     import matplotlib
 
@@ -168,7 +179,8 @@ def main(argv=None) -> int:
     if args.json:
         args.json.write_text(json.dumps({
             "reference_error": ref_err, "per_step_ratio": {str(k): v for k, v in per_step.items()},
-            "cost_at_target": at,
+            "cost_at_target": {i: {"cost": at[i][0], "extrapolated": at[i][1]}
+                               for i in INTEGRATORS}, "order": order,
             "rows": [dict(integrator=c[0], dt=c[1], deviation=dev[c], rate=rate[c],
                           cost=cost[c]) for c in configs]}, indent=1))
     return 0

@@ -232,7 +232,8 @@ def test_integrator_is_a_sweep_axis_compiled_once_per_value(tmp_path):
 
     LT = np.array([1.3, 1.535, 1.9])
     doc = {"name": "integrators", "trials_per_cell": 16,
-           "params": {"tau_known": 1, "tau": 0.01, "tau_max": 0.02, "duration": 8.0,
+           "params": {"tau_known": 1, "tau": 0.01, "tau_max": 0.02, "tau_hat0": 0.01,
+                      "duration": 8.0,
                       "noise_std": 0.0, "eh0_theta_deg": 10.0, "e0_x": 0.0,
                       "e0_theta_deg": 0.0},
            "grid": {"integrator": ["euler", "heun"], "L3": (LT / 0.01).tolist()}}
@@ -256,3 +257,34 @@ def test_integrator_is_validated():
         params.resolve({"integrator": "rk4"})
     assert params.resolve({})["integrator"] == "euler"
     assert "integrator" in params.STATIC_KEYS
+
+
+def test_heun_block_results_do_not_depend_on_the_read_path():
+    """Heun's second stage reuses the first stage's taps while τ̂'s whole part moves by 0 or
+    +1 step in every trial of the block, and gathers every tap otherwise (loop.History).
+    A trial whose τ̂ jumps by many steps per step (G = 50, τ̂(0) = 0, noise) sends its block
+    down the gathering path at many steps: its neighbours' outcomes are the same, bit for
+    bit, as in a block without it."""
+    import jax
+
+    from jaxsim.model import loop
+
+    G = np.full(B, 0.02)
+    jumpy = G.copy()
+    jumpy[-1] = 50.0
+    hat0 = np.full(B, 0.04)
+    hat0[-1] = 0.0
+    r = params.resolve(dict(integrator="heun", duration=2.0, dtype="float64"))
+    outs = []
+    for g in (G, jumpy):
+        arr = {**r, "G": g, "tau_hat0": hat0}
+        static = params.static_for(arr)
+        p = params.Params(*(np.broadcast_to(np.asarray(arr[k], float), (B,))
+                            for k in params.TRACED_KEYS))
+        keys = noise.trial_key(0, jnp.arange(B, dtype=jnp.uint32))
+        outs.append(jax.jit(lambda p, k: loop.run(static, p, k))(p, keys))
+    a, b = ({k: np.asarray(v) for k, v in o._asdict().items()} for o in outs)
+    # the jumpy trial does jump: τ̂ moves far from τ̂(0) = 0 in steps of many dt
+    assert abs(b["final_tau_hat"][-1] - a["final_tau_hat"][-1]) > 0.01
+    for k in a:
+        np.testing.assert_array_equal(a[k][:-1], b[k][:-1], err_msg=k)

@@ -1,4 +1,5 @@
-"""The command line: ``jaxsim simulate | reproduce | sweep | edge | info | plot | bench | params``.
+"""The command line: ``jaxsim simulate | reproduce | sweep | edge | converge | info | plot | bench |
+params``.
 
 Bad input exits with status 2 and one line on stderr; nothing else here raises to the user.
 The commands' modules are imported only after :func:`main` has configured the XLA CPU
@@ -26,6 +27,7 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_INTERRUPTED", "build_parser", "main", "parse_
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
             "sweep": ("sweep", "cmd_sweep"), "edge": ("edge", "cmd_edge"),
+            "converge": ("converge", "cmd_converge"),
             "info": ("files", "cmd_info"), "plot": ("files", "cmd_plot"),
             "bench": ("..bench.throughput", "main"), "params": ("files", "cmd_params")}
 
@@ -92,6 +94,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tcp://host:8786), or local:N for N local worker processes")
     e.add_argument("--max-trials", type=positive_int, default=None,
                    help="refuse edges that may need more trials than this (default 1e8)")
+
+    c = sub.add_parser("converge", help="is a study's dt fine enough? some cells rerun at "
+                       "dt/2 and dt/4, outcomes compared")
+    c.add_argument("study", type=Path, help="study file (TOML)")
+    c.add_argument("--cells", type=positive_int, default=8,  # engine.converge.DEFAULT_CELLS
+                   help="how many random cells (drawn from the study's seed) to rerun")
+    c.add_argument("-o", "--output", type=Path, default=None, metavar="OUT.json",
+                   help="also write the report as JSON")
+    c.add_argument("--set", **setter)
+    c.add_argument("--devices", type=positive_int, default=None,
+                   help="number of local devices to use (default: all)")
+    c.add_argument("--quiet", action="store_true", help="no progress line")
 
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")

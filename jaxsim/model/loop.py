@@ -127,7 +127,14 @@ class History(NamedTuple):
     stand in for sample k + 1 of their lines, and the first stage's w_k and the predicted
     w_{k+1} for samples k and k + 1 of the w line: a read at t_{k+1} − d whose taps reach
     past the stored samples takes them from these, exactly as :func:`delay_line.tap` does
-    at t_k."""
+    at t_k.
+
+    The reads at τ̂ are per-trial gathers, the largest cost of a step. At t_{k+1} they are
+    one step later than the first stage's (``first``): while τ̂'s whole part moved by 0 or
+    +1 step between the stages in every trial of the block, all but the newest sample are
+    the first stage's, and one gather per line replaces three (w) and two (q̂); otherwise
+    (``lax.cond`` on the block) every tap is gathered. Both branches read the same samples,
+    so the numbers do not depend on which one ran."""
 
     lines: Lines
     k: jnp.ndarray
@@ -135,6 +142,7 @@ class History(NamedTuple):
     q_next: Any = None  # [3, B]: predicted sample k + 1 of the pose line
     qh_next: Any = None  # [3, B]: predicted sample k + 1 of the estimate line
     w_k: Any = None  # sample k of the w line (the first stage's w)
+    first: Any = None  # HatTaps of the first stage
 
     def pose(self, whole, frac):
         """q(t − d), d = (whole + frac)·dt: what the camera sees."""
@@ -142,13 +150,6 @@ class History(NamedTuple):
             return delay_line.read_before_write(self.lines.q, self.k + 1, whole, frac,
                                                 self.q_next)
         return delay_line.read(self.lines.q, self.k, whole, frac)
-
-    def estimate(self, whole, frac):
-        """q̂(t − d) from the observer's own history."""
-        if self.ahead:
-            return delay_line.read_before_write(self.lines.qh, self.k + 1, whole, frac,
-                                                self.qh_next)
-        return delay_line.read(self.lines.qh, self.k, whole, frac)
 
     def w_taps(self, whole, w_now):
         """Samples n − whole, n − whole − 1, n − whole − 2 of the w line, n the current
@@ -161,6 +162,46 @@ class History(NamedTuple):
             return a, b, c
         return (delay_line.tap(lw, k, whole, w_now), delay_line.read_at(lw, k - whole - 1),
                 delay_line.read_at(lw, k - whole - 2))
+
+    def estimate_taps(self, whole):
+        """Samples n − whole and n − whole − 1 of the estimate line ([3, B] each)."""
+        lqh, k, w = self.lines.qh, self.k, _per_channel(whole)
+        if self.ahead:
+            return (delay_line.tap(lqh, k + 1, w, self.qh_next),
+                    delay_line.read_at(lqh, k - w))
+        return delay_line.read_at(lqh, k - w), delay_line.read_at(lqh, k - w - 1)
+
+    def hat_taps(self, whole, w_now) -> "HatTaps":
+        """The taps at τ̂ (``whole`` steps, per trial) of the estimate and w lines."""
+        if not self.ahead or self.first is None:
+            return HatTaps(whole, self.estimate_taps(whole), self.w_taps(whole, w_now))
+        f = self.first
+        lqh, lw, k, w1 = self.lines.qh, self.lines.w, self.k, f.whole
+
+        def reuse(_):  # whole ∈ {w1, w1 + 1}: one new sample, k + 1 − w1, per line
+            same, same3 = whole == w1, _per_channel(whole == w1)
+            qh_new = delay_line.tap(lqh, k + 1, _per_channel(w1), self.qh_next)
+            qa, qb = f.qh
+            w_new = jnp.where(w1 == 0, w_now, delay_line.tap(lw, k, w1 - 1, self.w_k))
+            wa, wb, wc = f.w
+            return ((jnp.where(same3, qh_new, qa), jnp.where(same3, qa, qb)),
+                    (jnp.where(same, w_new, wa), jnp.where(same, wa, wb),
+                     jnp.where(same, wb, wc)))
+
+        def gather(_):
+            return self.estimate_taps(whole), self.w_taps(whole, w_now)
+
+        fits = jnp.all((whole == w1) | (whole == w1 + 1))
+        qh, w = lax.cond(fits, reuse, gather, None)
+        return HatTaps(whole, qh, w)
+
+
+class HatTaps(NamedTuple):
+    """The samples an evaluation read at τ̂: the estimate line's two and the w line's three."""
+
+    whole: jnp.ndarray  # τ̂'s whole part, steps
+    qh: tuple  # samples n − whole, n − whole − 1 of q̂ ([3, B] each)
+    w: tuple  # samples n − whole, n − whole − 1, n − whole − 2 of w
 
 
 class Rates(NamedTuple):
@@ -183,6 +224,7 @@ class Seen(NamedTuple):
     dw_f: jnp.ndarray  # w'(t − τ̂) after the optional low-pass
     cos_h: jnp.ndarray
     sin_h: jnp.ndarray
+    taps: HatTaps  # what was read at τ̂
 
 
 def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est: EstimatorState,
@@ -205,7 +247,8 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
 
     # delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
     hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
-    w_a, w_b, w_c = h.w_taps(hat_whole, w)
+    taps = h.hat_taps(hat_whole, w)
+    w_a, w_b, w_c = taps.w
     w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
     dw = (w_hat - (w_b + hat_frac * (w_c - w_b))) / dt  # w'(t − τ̂), one-step difference
     alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
@@ -224,10 +267,11 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
     rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
 
     # predictor observer (16) and plant (2)
-    qh_delayed = Pose(*h.estimate(_per_channel(hat_whole), hat_frac))
+    qa, qb = taps.qh
+    qh_delayed = Pose(*(qa + hat_frac * (qb - qa)))
     dqh = predictor_observer(v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
     dq = unicycle(q, v, w)
-    return Rates(dq, dqh, dv, rate, dd0, dd1), Seen(w, w_m, dw, dw_f, cos_h, sin_h)
+    return Rates(dq, dqh, dv, rate, dd0, dd1), Seen(w, w_m, dw, dw_f, cos_h, sin_h, taps)
 
 
 def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype):
@@ -302,7 +346,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
         # second stage at t_{k+1} on the Euler prediction; z(t_{k+1}) = q(t_{k+1} − τ) + n_k
         t1 = (k + 1) * dt
         ref1 = paths.reference(static.trajectory, p, t1)
-        h1 = History(lines, k, True, jnp.stack(q), jnp.stack(qh), w)
+        h1 = History(lines, k, True, jnp.stack(q), jnp.stack(qh), w, seen.taps)
         if held_z:
             z1 = z
         else:
