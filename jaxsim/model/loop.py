@@ -8,13 +8,17 @@ and every parameter leaf is either a scalar (shared by the block, computed once 
 place where trials are vectorised; it replaces ``vmap``, which would turn the ring-buffer
 writes into per-trial scatters (2.6–5× slower, measured).
 
-Order of one step at t_k = k·dt (forward Euler throughout):
+Order of one step at t_k = k·dt (``integrator = "euler"``, forward Euler):
   1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n_k (held between frames)   (7)
   2. the estimate q̂_k enters its line; the controller gives v', w_k from q̂_k, v_k      (19)
   3. w_{k−1} enters the w line, w_k stands in for sample k; σ and w'(t_k − τ̂) update τ̂
                                                                                   (8), (10)
   4. q̂_{k+1} from (16) with q̂(t_k − τ̂_k);  q_{k+1} from (2);  v_{k+1} = v_k + dt·v'
   5. the metrics fold in sample k (the carried state only: see the note in `step`)
+Steps 2–4 are one function, :func:`rhs`, the right-hand side of the whole loop. With
+``integrator = "heun"`` (explicit trapezoidal rule, second order) step 4 is the prediction:
+:func:`rhs` is evaluated again at t_{k+1} on it, reading the delay lines at t_{k+1}
+(:class:`History`), and the state advances by dt times the mean of the two rates.
 """
 
 from __future__ import annotations
