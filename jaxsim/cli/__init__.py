@@ -1,5 +1,4 @@
-"""The command line: ``jaxsim simulate | reproduce | sweep | edge | converge | info | plot | bench |
-params``.
+"""The command line: jaxsim simulate, reproduce, sweep, edge, converge, info, plot, bench, params.
 
 Bad input exits with status 2 and one line on stderr; nothing else here raises to the user.
 The commands' modules are imported only after :func:`main` has configured the XLA CPU
