@@ -21,3 +21,5 @@ jaxsim plot results/frame_rate.h5
 jaxsim plot results/tau_jitter.h5 --metric t_tau_median
 jaxsim plot results/tau_jitter.h5
 jaxsim plot results/actuators.h5 --metric t_conv_median
+# the integrators' work–precision diagram (docs/accuracy.md; about 10 minutes on 2 cores)
+python benchmarks/work_precision.py -o results/work_precision.png
