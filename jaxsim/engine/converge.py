@@ -9,8 +9,9 @@ have a finite value. The study's dt is called *fine enough* when, from dt to dt/
 :data:`FLIP_MAX` of the trials change outcome and both medians are at most :data:`T_MAX`.
 
 A change that does not shrink from (dt → dt/2) to (dt/2 → dt/4) is not discretisation error:
-with measurement noise drawn per step, halving dt draws another noise signal, and the
-sliding-mode estimator is sensitive to it.
+with measurement noise drawn per step, halving dt draws another noise signal, and trials at
+the edge of stability (or of a band, or with the sliding-mode estimator running) are
+sensitive to it.
 """
 
 from __future__ import annotations
@@ -140,8 +141,9 @@ def verdict(ok: bool, shrinks: bool, dt) -> str:
                 f"{FLIP_MAX:.0%} of the outcomes and the convergence times by at most "
                 f"{T_MAX * 1e3:g} ms (median)")
     why = ("the changes shrink with dt: use a smaller dt (or integrator = \"heun\")"
-           if shrinks else "the changes do not shrink with dt: they come from the noise "
-           "drawn per step and the estimator's sensitivity to it, not from the integrator")
+           if shrinks else "the changes do not shrink as dt is halved again, so they are not "
+           "the integrator's error: the noise is drawn per step (a finer dt draws another "
+           "noise signal), and trials at the edge of stability or of a band flip with it")
     return f"dt = {dt_text} is NOT fine enough: {why}"
 
 
