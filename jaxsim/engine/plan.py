@@ -57,7 +57,10 @@ class Plan:
         s = self.study
         doc = {"name": self.study.name, "seed": self.study.seed,
                "trials_per_cell": self.study.trials_per_cell,
-               "base": {k: v for k, v in sorted(self.base.items()) if k not in self.axes},
+               # integrator = "euler" (the default) is left out: a study keeps the
+               # fingerprint it had before the choice of integrator existed
+               "base": {k: v for k, v in sorted(self.base.items()) if k not in self.axes
+                        and not (k == "integrator" and v == "euler")},
                "axes": {k: [str(x) if isinstance(x, str) else float(x) for x in v]
                         for k, v in self.axes.items()}}
         # the interval settings enter only where they differ from the defaults, so that a
