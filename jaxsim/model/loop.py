@@ -9,7 +9,7 @@ place where trials are vectorised; it replaces ``vmap``, which would turn the ri
 writes into per-trial scatters (2.6–5× slower, measured).
 
 Order of one step at t_k = k·dt (``integrator = "euler"``, forward Euler):
-  1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n_k (held between frames)   (7)
+  1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n(t_k) (held between frames) (7)
   2. the estimate q̂_k enters its line; the controller gives v', w_k from q̂_k, v_k      (19)
   3. w_{k−1} enters the w line, w_k stands in for sample k; σ and w'(t_k − τ̂) update τ̂
                                                                                   (8), (10)
@@ -30,8 +30,8 @@ from jax import lax
 
 from . import delay_line, metrics, noise, paths
 from .controller import flatness_controller
-from .delay_estimator import (EstimatorState, sliding_mode_rate, super_twisting_rates,
-                              update_tau_hat, update_tau_hat_heun)
+from .delay_estimator import (EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate,
+                              super_twisting_rates, update_tau_hat, update_tau_hat_heun)
 from .observer import predictor_observer
 from .params import Params, Static
 from .plant import Pose, euler, unicycle
@@ -66,6 +66,7 @@ class State(NamedTuple):
     w_prev: jnp.ndarray  # w of the previous step, not yet in the w line
     frame: jnp.ndarray  # index of the last camera frame (frame_rate > 0 or jitter only)
     z_held: Pose  # the measurement of that frame, held until the next
+    age: jnp.ndarray  # steps since that frame arrived (int32)
     w_m_held: jnp.ndarray  # the oracle's w(t − τ) of that frame
     est: EstimatorState
     lines: Lines
@@ -95,7 +96,7 @@ def init(static: Static, p: Params, keys) -> State:
     q = Pose(full(ref.x + p.e0_x), full(ref.y + p.e0_y),
              full(theta_r + jnp.deg2rad(p.e0_theta_deg)))
     # z(0) = q(−τ) + n_0 = q(0) + n_0 (constant history); q̂(0) = z(0) + ê
-    n0 = _noise(keys, 0, p, dtype)
+    n0 = _noise(keys, 0, p, dtype, static.noise_held)
     qh = Pose(q.x + n0.x + p.eh0_x, q.y + n0.y + p.eh0_y,
               q.theta + n0.theta + jnp.deg2rad(p.eh0_theta_deg))
     slots = static.slots
@@ -107,7 +108,8 @@ def init(static: Static, p: Params, keys) -> State:
     v0 = full(paths.speed(ref))
     if static.saturated:
         v0 = jnp.clip(v0, -p.v_max, p.v_max)
-    return State(jnp.zeros((), jnp.int32), q, qh, v0, full(0), full(-1), Pose(*qh), full(0),
+    return State(jnp.zeros((), jnp.int32), q, qh, v0, full(0), full(-1), Pose(*qh),
+                 jnp.zeros(shape, jnp.int32), full(0),
                  est, lines, jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype))
 
 
@@ -116,9 +118,11 @@ def _per_channel(whole):
     return whole if jnp.ndim(whole) == 0 else whole[None]
 
 
-def _noise(keys, k, p: Params, dtype) -> Pose:
+def _noise(keys, k, p: Params, dtype, held: bool) -> Pose:
+    """n at step k: sample k, or the held sample of the noise period at t_k (noise_rate)."""
     t = dtype.type
-    return Pose(*(noise.clipped_normal(keys, k, c, p.noise_std, p.noise_bound, t)
+    i = noise.sample_index(k, p.dt, p.noise_rate) if held else k
+    return Pose(*(noise.clipped_normal(keys, i, c, p.noise_std, p.noise_bound, t)
                   for c in range(noise.CHANNELS)))
 
 
@@ -136,9 +140,11 @@ class History(NamedTuple):
     The reads at τ̂ are per-trial gathers, the largest cost of a step. At t_{k+1} they are
     one step later than the first stage's (``first``): while τ̂'s whole part moved by 0 or
     +1 step between the stages in every trial of the block, all but the newest sample are
-    the first stage's, and one gather per line replaces three (w) and two (q̂); otherwise
-    (``lax.cond`` on the block) every tap is gathered. Both branches read the same samples,
-    so the numbers do not depend on which one ran."""
+    the first stage's, and one gather per line replaces three (w) and two (q̂) (the central
+    w' reads a fourth w sample, one step later: its first-stage value is the newest sample
+    the second stage needs, so the w line still costs one gather); otherwise (``lax.cond`` on
+    the block) every tap is gathered. Both branches read the same samples, so the numbers do
+    not depend on which one ran."""
 
     lines: Lines
     k: jnp.ndarray
@@ -167,6 +173,13 @@ class History(NamedTuple):
         return (delay_line.tap(lw, k, whole, w_now), delay_line.read_at(lw, k - whole - 1),
                 delay_line.read_at(lw, k - whole - 2))
 
+    def w_up(self, whole, w_now):
+        """Sample n − max(whole − 1, 0) of the w line: the later end of the central w'."""
+        lw, k, j = self.lines.w, self.k, jnp.maximum(whole - 1, 0)
+        if self.ahead:
+            return jnp.where(j == 0, w_now, delay_line.tap(lw, k, j - 1, self.w_k))
+        return delay_line.tap(lw, k, j, w_now)
+
     def estimate_taps(self, whole):
         """Samples n − whole and n − whole − 1 of the estimate line ([3, B] each)."""
         lqh, k, w = self.lines.qh, self.k, _per_channel(whole)
@@ -175,10 +188,15 @@ class History(NamedTuple):
                     delay_line.read_at(lqh, k - w))
         return delay_line.read_at(lqh, k - w), delay_line.read_at(lqh, k - w - 1)
 
-    def hat_taps(self, whole, w_now) -> "HatTaps":
-        """The taps at τ̂ (``whole`` steps, per trial) of the estimate and w lines."""
+    def hat_taps(self, whole, w_now, central: bool) -> "HatTaps":
+        """The taps at τ̂ (``whole`` steps, per trial) of the estimate and w lines; with
+        ``central`` also :meth:`w_up`."""
+        def gather(_):
+            up = self.w_up(whole, w_now) if central else None
+            return self.estimate_taps(whole), self.w_taps(whole, w_now), up
+
         if not self.ahead or self.first is None:
-            return HatTaps(whole, self.estimate_taps(whole), self.w_taps(whole, w_now))
+            return HatTaps(whole, *gather(None))
         f = self.first
         lqh, lw, k, w1 = self.lines.qh, self.lines.w, self.k, f.whole
 
@@ -186,26 +204,29 @@ class History(NamedTuple):
             same, same3 = whole == w1, _per_channel(whole == w1)
             qh_new = delay_line.tap(lqh, k + 1, _per_channel(w1), self.qh_next)
             qa, qb = f.qh
-            w_new = jnp.where(w1 == 0, w_now, delay_line.tap(lw, k, w1 - 1, self.w_k))
             wa, wb, wc = f.w
+            if central:  # the first stage's w_up is sample k + 1 − w1 (w1 ≥ 1)
+                w_new = jnp.where(w1 == 0, w_now, f.w_up)
+                up = jnp.where(same, self.w_up(whole, w_now), w_new)
+            else:
+                w_new = jnp.where(w1 == 0, w_now, delay_line.tap(lw, k, w1 - 1, self.w_k))
+                up = None
             return ((jnp.where(same3, qh_new, qa), jnp.where(same3, qa, qb)),
                     (jnp.where(same, w_new, wa), jnp.where(same, wa, wb),
-                     jnp.where(same, wb, wc)))
-
-        def gather(_):
-            return self.estimate_taps(whole), self.w_taps(whole, w_now)
+                     jnp.where(same, wb, wc)), up)
 
         fits = jnp.all((whole == w1) | (whole == w1 + 1))
-        qh, w = lax.cond(fits, reuse, gather, None)
-        return HatTaps(whole, qh, w)
+        return HatTaps(whole, *lax.cond(fits, reuse, gather, None))
 
 
 class HatTaps(NamedTuple):
-    """The samples an evaluation read at τ̂: the estimate line's two and the w line's three."""
+    """The samples an evaluation read at τ̂: the estimate line's two and the w line's three
+    (four with the central w')."""
 
-    whole: jnp.ndarray  # τ̂'s whole part, steps
+    whole: jnp.ndarray  # τ̂'s whole part (plus a held frame's age), steps
     qh: tuple  # samples n − whole, n − whole − 1 of q̂ ([3, B] each)
     w: tuple  # samples n − whole, n − whole − 1, n − whole − 2 of w
+    w_up: Any = None  # sample n − max(whole − 1, 0) of w (central w' only)
 
 
 class Rates(NamedTuple):
@@ -232,7 +253,7 @@ class Seen(NamedTuple):
 
 
 def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est: EstimatorState,
-        z: Pose, tau_split, w_m_hold, h: History) -> tuple[Rates, Seen]:
+        z: Pose, tau_split, w_m_hold, age, h: History) -> tuple[Rates, Seen]:
     """The right-hand side of the closed loop at time t (the integrators call it once per
     step, or twice).
 
@@ -240,7 +261,10 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
     measurement z(t) (read by the caller: noise and frames are held over a step), the delay
     of the measurement as (whole steps, fraction) (``tau_split``: the oracle reads w(t − τ)
     with it), ``w_m_hold`` = (new_frame, held w_m) where the oracle's w_m is seen at frames
-    only (None: read at every evaluation), and the delay lines ``h``.
+    only (None: read at every evaluation), ``age`` = how many steps before t the held frame
+    z was captured, where the estimator and the observer compare it with their history at
+    that capture time (None: with the live history, ``frame_age = "ignored"`` or no frames),
+    and the delay lines ``h``.
     """
     dt = p.dt
     # controller on the estimated pose (19)
@@ -251,10 +275,24 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
 
     # delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
     hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
-    taps = h.hat_taps(hat_whole, w)
+    if age is not None:
+        # a held frame was captured `age` steps before t: the estimator and the observer
+        # compare it with their history at that capture time, so the delay they estimate is
+        # τ itself, not τ plus the frame's age
+        hat_whole = hat_whole + age
+    central = static.dw_scheme == "central"
+    taps = h.hat_taps(hat_whole, w, central)
     w_a, w_b, w_c = taps.w
     w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
-    dw = (w_hat - (w_b + hat_frac * (w_c - w_b))) / dt  # w'(t − τ̂), one-step difference
+    w_before = w_b + hat_frac * (w_c - w_b)  # w(t − τ̂ − dt)
+    if central:  # w'(t − τ̂) over [t − τ̂ − dt, t − τ̂ + dt]
+        # the backward difference shares w(t − τ̂) with σ: noise in that sample then moves σ
+        # and w' together and biases τ̂' upwards (docs/estimator.md). Within a step of the
+        # present there is no later sample: the backward difference is used there.
+        w_after = taps.w_up + hat_frac * (w_a - taps.w_up)  # w(t − τ̂ + dt)
+        dw = jnp.where(hat_whole > 0, (w_after - w_before) / (2 * dt), (w_hat - w_before) / dt)
+    else:
+        dw = (w_hat - w_before) / dt  # w'(t − τ̂), one-step backward difference
     alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
     dw_f = est.dw_f + alpha * (dw - est.dw_f)
     if static.w_source == "oracle":
@@ -268,7 +306,10 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
         dd0, dd1 = super_twisting_rates(est.d0, est.d1, z.theta, p.diff_lipschitz)
         # forward Euler uses the estimate that already includes z_θ(t_k): d1 + dt·d1'
         w_m = est.d1 + dt * dd1 if static.integrator == "euler" else est.d1
-    rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
+    if static.sign_step == "implicit":  # chattering-free (Acary & Brogliato)
+        rate = implicit_sliding_mode_rate(w_m, w_hat, dw_f, p.G, dt)
+    else:  # (10) stepped literally
+        rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
 
     # predictor observer (16) and plant (2)
     qa, qb = taps.qh
@@ -279,9 +320,9 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
 
 
 def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype):
-    """z_k = q(t_k − τ) + n_k, held between frames (7); returns (z, n_k, frame, new_frame,
-    the delay of this sample as (whole steps, fraction))."""
-    n = _noise(keys, k, p, dtype)
+    """z_k = q(t_k − τ) + n(t_k), held between frames (7); returns (z, n(t_k), frame,
+    new_frame, the frame's age in steps, the delay of this sample as (whole steps, fraction))."""
+    n = _noise(keys, k, p, dtype, static.noise_held)
     dt = p.dt
     if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
         frame = jnp.broadcast_to(jnp.where(p.frame_rate > 0, jnp.floor(t * p.frame_rate),
@@ -296,12 +337,13 @@ def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype):
         tau_whole, tau_frac = delay_line.split_delay(delay / dt)
         zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
         z = Pose(*(jnp.where(new_frame, zq[c] + n[c], s.z_held[c]) for c in range(3)))
+        age = jnp.where(new_frame, 0, s.age + 1)
     else:
-        frame, new_frame = s.frame, True
+        frame, new_frame, age = s.frame, True, s.age
         tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
         zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
         z = Pose(*(zq[c] + n[c] for c in range(3)))
-    return z, n, frame, new_frame, (tau_whole, tau_frac)
+    return z, n, frame, new_frame, age, (tau_whole, tau_frac)
 
 
 def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]:
@@ -320,8 +362,9 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
 
     # 1. delayed, noisy measurement (7)
     lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
-    z, n, frame, new_frame, tau_split = _measure(static, p, keys, k, t, s, lq, dtype)
+    z, n, frame, new_frame, age, tau_split = _measure(static, p, keys, k, t, s, lq, dtype)
     held_z = static.framed or static.jittered
+    compensated = held_z and static.frame_age == "compensated"
 
     # 2.–4. the right-hand side at t_k: controller (19), estimator (8), (10), observer (16)
     # The w line lags one step: it receives w_{k-1} (carried) first, then is read, with the
@@ -333,7 +376,8 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     lines = Lines(lq, lqh, lw)
     est = s.est
     hold = (new_frame, s.w_m_held) if held_z else None
-    r1, seen = rhs(static, p, t, ref, s.q, s.qh, s.v, est, z, tau_split, hold, History(lines, k))
+    r1, seen = rhs(static, p, t, ref, s.q, s.qh, s.v, est, z, tau_split, hold,
+                   age if compensated else None, History(lines, k))
     w = seen.w
     if static.w_source == "oracle":
         d0, d1 = est.d0, est.d1
@@ -347,7 +391,8 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
         v = jnp.clip(v, -p.v_max, p.v_max)
 
     if static.integrator == "heun":
-        # second stage at t_{k+1} on the Euler prediction; z(t_{k+1}) = q(t_{k+1} − τ) + n_k
+        # second stage at t_{k+1} on the Euler prediction; z(t_{k+1}) = q(t_{k+1} − τ) + n(t_k)
+        # (the same noise sample), or the held frame, one step older
         t1 = (k + 1) * dt
         ref1 = paths.reference(static.trajectory, p, t1)
         h1 = History(lines, k, True, jnp.stack(q), jnp.stack(qh), w, seen.taps)
@@ -358,7 +403,8 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
             z1 = Pose(*(zq1[c] + n[c] for c in range(3)))
         est1 = EstimatorState(tau_hat, seen.dw_f, d0, d1)
         hold1 = (False, seen.w_m) if held_z else None  # a frame's w_m holds over the step
-        r2, seen2 = rhs(static, p, t1, ref1, q, qh, v, est1, z1, tau_split, hold1, h1)
+        r2, seen2 = rhs(static, p, t1, ref1, q, qh, v, est1, z1, tau_split, hold1,
+                        age + 1 if compensated else None, h1)
         half = 0.5 * dt
         qh = Pose(*(a + half * (b + c) for a, b, c in zip(s.qh, r1.qh, r2.qh)))
         q = Pose(*(a + half * (b + c) for a, b, c in zip(s.q, r1.q, r2.q)))
@@ -392,7 +438,7 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
-        k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z,
+        k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z, age=age,
         w_m_held=seen.w_m if static.w_source == "oracle" else s.w_m_held,
         est=EstimatorState(tau_hat, seen.dw_f, d0, d1),
         lines=lines, alive=s.alive & ~dies, acc=acc,
@@ -400,13 +446,25 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     return new, Observation(ref, z, w)
 
 
+def advance(static: Static, p: Params, keys, s: State, n) -> State:
+    """``n`` steps from ``s``. ``n`` is traced: one compiled program serves every n, so a run
+    cut into chunks of any length goes through the very same loop body as a run in one piece
+    and gives the same state to the last bit (recorded runs are made this way)."""
+    p = cast(p, static.dtype)
+    return lax.fori_loop(0, jnp.asarray(n, jnp.int32),
+                         lambda _, s: step(static, p, keys, s)[0], s)
+
+
+def outcome(static: Static, p: Params, s: State) -> metrics.Outcome:
+    """The per-trial outcome of a run that has reached state ``s``."""
+    return metrics.finalize(s.acc, cast(p, static.dtype))
+
+
+def start(static: Static, p: Params, keys) -> State:
+    """The initial state, from uncast parameters (as :func:`advance` takes them)."""
+    return init(static, cast(p, static.dtype), keys)
+
+
 def run(static: Static, p: Params, keys) -> metrics.Outcome:
     """Run a block for static.n_steps steps; returns the per-trial outcome."""
-    p = cast(p, static.dtype)
-    s0 = init(static, p, keys)
-
-    def body(s, _):
-        return step(static, p, keys, s)[0], None
-
-    s, _ = lax.scan(body, s0, None, length=static.n_steps)
-    return metrics.finalize(s.acc, p)
+    return outcome(static, p, advance(static, p, keys, start(static, p, keys), static.n_steps))
