@@ -259,32 +259,41 @@ def test_integrator_is_validated():
     assert "integrator" in params.STATIC_KEYS
 
 
-def test_heun_block_results_do_not_depend_on_the_read_path():
+@pytest.mark.parametrize("frame_rate", [0.0, 50.0])
+def test_heun_block_results_do_not_depend_on_the_read_path(frame_rate):
     """Heun's second stage reuses the first stage's taps while τ̂'s whole part moves by 0 or
     +1 step in every trial of the block, and gathers every tap otherwise (loop.History).
     A trial whose τ̂ jumps by many steps per step (G = 50, τ̂(0) = 0, noise) sends its block
-    down the gathering path at many steps: its neighbours' outcomes are the same, bit for
-    bit, as in a block without it."""
-    import jax
-
-    from jaxsim.model import loop
-
+    down the gathering path at some steps: its neighbours' outcomes are the same, bit for
+    bit, as in a block without it. With the defaults: implicit sign step and central w'
+    (whose fourth w sample the reuse takes from the first stage); with frame_rate = 50 Hz
+    also the held frames compared at their capture time (the second stage reads one step
+    further back)."""
     G = np.full(B, 0.02)
     jumpy = G.copy()
     jumpy[-1] = 50.0
     hat0 = np.full(B, 0.04)
     hat0[-1] = 0.0
-    r = params.resolve(dict(integrator="heun", duration=2.0, dtype="float64"))
-    outs = []
+    r = params.resolve(dict(integrator="heun", duration=2.0, dtype="float64",
+                            frame_rate=frame_rate))
+    assert (r["sign_step"], r["dw_scheme"], r["frame_age"]) == ("implicit", "central",
+                                                                "compensated")
+    outs, moves = [], []
     for g in (G, jumpy):
         arr = {**r, "G": g, "tau_hat0": hat0}
         static = params.static_for(arr)
         p = params.Params(*(np.broadcast_to(np.asarray(arr[k], float), (B,))
                             for k in params.TRACED_KEYS))
         keys = noise.trial_key(0, jnp.arange(B, dtype=jnp.uint32))
-        outs.append(jax.jit(lambda p, k: loop.run(static, p, k))(p, keys))
+        out, rec = record.record(static, 1, p, keys)
+        outs.append(out)
+        moves.append(np.abs(np.diff(np.asarray(rec.tau_hat), axis=0)) / r["dt"])  # steps
     a, b = ({k: np.asarray(v) for k, v in o._asdict().items()} for o in outs)
-    # the jumpy trial does jump: τ̂ moves far from τ̂(0) = 0 in steps of many dt
-    assert abs(b["final_tau_hat"][-1] - a["final_tau_hat"][-1]) > 0.01
+    # the jumpy trial moves τ̂ by more than 3 dt in one step, several times (the reuse path
+    # needs at most 1 dt between the stages); no trial of the other block does (measured,
+    # without / with frames: 8 / 9 such steps, up to 19 / 47 dt; the other block's largest
+    # move 1.1 / 1.5 dt)
+    assert moves[0].max() < 3
+    assert (moves[1][:, -1] > 3).sum() >= 3
     for k in a:
         np.testing.assert_array_equal(a[k][:-1], b[k][:-1], err_msg=k)
