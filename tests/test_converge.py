@@ -61,6 +61,20 @@ def test_compare_and_the_threshold():
     assert not converge.fine_enough(converge.compare(a, b))
 
 
+def test_verdict_names_the_noise_only_where_it_is_drawn_per_step():
+    """Changes that do not shrink are blamed on a new noise signal only where a cell draws
+    its noise every step (noise_rate = 0, noise on); with the held noise (the default) every
+    dt sees the same signal."""
+    held = study.from_dict({"name": "s", "grid": {"G": [0.01, 0.02]}})
+    per_step = study.from_dict({"name": "s", "params": {"noise_rate": 0.0}})
+    quiet = study.from_dict({"name": "s", "params": {"noise_rate": 0.0, "noise_std": 0.0}})
+    assert [converge._per_step_noise(x) for x in (held, per_step, quiet)] == [False, True, False]
+    assert "drawn per step" in converge.verdict(False, False, 1e-3, True)
+    text = converge.verdict(False, False, 1e-3, False)
+    assert "drawn per step" not in text and "the same at every dt" in text
+    assert "use a smaller dt" in converge.verdict(False, True, 1e-3, False)
+
+
 def test_converge_command_reruns_the_same_trials(tmp_path, capsys):
     """Noise off, τ̂ = τ, ê_θ = 2°: the observer of L = 40 (L·τ = 4) is unstable at every dt
     and L = 5, 10 converge, so no outcome changes; the t_conv of the same trials move by the

@@ -8,10 +8,11 @@ and the median absolute change of ``t_conv`` and ``t_tau`` over the trials where
 have a finite value. The study's dt is called *fine enough* when, from dt to dt/2, at most
 :data:`FLIP_MAX` of the trials change outcome and both medians are at most :data:`T_MAX`.
 
-A change that does not shrink from (dt → dt/2) to (dt/2 → dt/4) is not discretisation error:
-with measurement noise drawn per step, halving dt draws another noise signal, and trials at
-the edge of stability (or of a band, or with the sliding-mode estimator running) are
-sensitive to it.
+A change that does not shrink from (dt → dt/2) to (dt/2 → dt/4) is not the integrator's
+error alone. With ``noise_rate = 0`` the noise is drawn per step, so halving dt draws another
+noise signal; with ``noise_rate > 0`` (the default) every dt sees the same noise signal, and
+what flips are trials at the edge of stability (or of a band, or with the sliding-mode
+estimator running), where small changes of the trajectory decide.
 """
 
 from __future__ import annotations
@@ -130,11 +131,11 @@ def converge(study: Study, n_cells: int = DEFAULT_CELLS, n_devices: int | None =
         "integrator": _values(study, "integrator"), "dt": dts, "comparisons": comparisons,
         "thresholds": {"flip_max": FLIP_MAX, "t_max_s": T_MAX},
         "fine_enough": ok, "changes_shrink": bool(shrinks),
-        "verdict": verdict(ok, shrinks, dts[0]),
+        "verdict": verdict(ok, shrinks, dts[0], _per_step_noise(study)),
     }
 
 
-def verdict(ok: bool, shrinks: bool, dt) -> str:
+def verdict(ok: bool, shrinks: bool, dt, per_step_noise: bool = False) -> str:
     dt_text = _fmt_dt(dt)
     if ok:
         return (f"dt = {dt_text} is fine enough: halving it changes at most "
@@ -142,8 +143,13 @@ def verdict(ok: bool, shrinks: bool, dt) -> str:
                 f"{T_MAX * 1e3:g} ms (median)")
     why = ("the changes shrink with dt: use a smaller dt (or integrator = \"heun\")"
            if shrinks else "the changes do not shrink as dt is halved again, so they are not "
-           "the integrator's error: the noise is drawn per step (a finer dt draws another "
-           "noise signal), and trials at the edge of stability or of a band flip with it")
+           "the integrator's error alone: " + (
+               "the noise is drawn per step (noise_rate = 0: a finer dt draws another noise "
+               "signal), and trials at the edge of stability or of a band flip with it"
+               if per_step_noise else
+               "the noise signal is the same at every dt (noise_rate), and trials at the edge "
+               "of stability or of a band, or whose sliding-mode estimator is running, flip "
+               "on small changes of their trajectory"))
     return f"dt = {dt_text} is NOT fine enough: {why}"
 
 
@@ -161,6 +167,13 @@ def _fmt_dt(dt) -> str:
     if isinstance(dt, list):
         return f"{min(dt) * 1e3:g}–{max(dt) * 1e3:g} ms"
     return f"{dt * 1e3:g} ms"
+
+
+def _per_step_noise(s: Study) -> bool:
+    """Some cell draws its noise anew every step (noise_rate = 0) with noise on."""
+    rate = np.asarray(s.grid.get("noise_rate", s.resolved["noise_rate"]), float)
+    std = np.asarray(s.grid.get("noise_std", s.resolved["noise_std"]), float)
+    return bool((rate == 0).any() and (std > 0).any())
 
 
 def _values(s: Study, key: str):
