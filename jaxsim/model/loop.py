@@ -353,7 +353,9 @@ def step(static: Static, p: Params, keys, s: State) -> tuple[State, Observation]
     ``heun`` (explicit trapezoidal rule) a second time at t_{k+1} on the Euler prediction,
     reading the delay lines at t_{k+1} (:class:`History`), and advances with the mean of the
     two rates. Measurement noise and held frames are constant over a step (a zero-order
-    hold of their samples), so both stages see the same n_k.
+    hold of their samples), so both stages see the same n(t_k); both use the same estimator
+    law (``sign_step``, ``dw_scheme``), and compare a held frame with the histories at its
+    capture time (``frame_age``) as the first stage does.
     """
     dtype = jnp.dtype(static.dtype)
     k, dt = s.k, p.dt
