@@ -84,7 +84,7 @@ def no_unit_uniform(seed: int, n: int, n_steps: int) -> bool:
 STEPS_TOL = {"circle_f64": 3}
 
 
-def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
+def check_noise_off(name: str, got: dict, ref: dict, dt: float, growth: bool = True) -> None:
     np.testing.assert_array_equal(got["diverged"], ref["diverged"], err_msg=name)
     np.testing.assert_array_equal(got["stable"], ref["stable"], err_msg=name)
     for field in ("t_conv", "t_div"):
@@ -104,8 +104,11 @@ def check_noise_off(name: str, got: dict, ref: dict, dt: float) -> None:
     for field in ("peak_v", "peak_w", "peak_error"):
         np.testing.assert_allclose(got[field][ok], ref[field][ok], rtol=1e-3, err_msg=name)
     # growth_rate: the same windows and weights (rounding differs: f32 sums of logs)
-    np.testing.assert_allclose(got["growth_rate"][ok], ref["growth_rate"][ok], rtol=0.02,
-                               atol=1e-3, err_msg=name)
+    if growth:
+        np.testing.assert_allclose(got["growth_rate"][ok], ref["growth_rate"][ok], rtol=0.02,
+                                   atol=1e-3, err_msg=name)
+    else:  # only its sign: a decaying observer error decays in both
+        assert np.array_equal(got["growth_rate"][ok] < 0, ref["growth_rate"][ok] < 0), name
 
 
 def test_cases_cover_stable_and_diverged():
@@ -121,7 +124,7 @@ def test_numpy_matches_jax_noise_off(name):
     r = resolved(name)
     assert no_unit_uniform(0, N, int(DURATION / DT))
     got = baselines.numpy_run(r, N, seed=0)
-    assert set(got) == set(baselines.OUTCOME_FIELDS)
+    assert set(got) == set(baselines.FIELDS)
     assert got["t_conv"].dtype == np.dtype(r["dtype"])
     check_noise_off(name, got, jax_run(r, N), DT)
 
@@ -195,3 +198,51 @@ def test_float32_uniform_never_reaches_one():
     u = float(noise.uniform(key, 4475, 2, np.float32))
     n = float(noise.clipped_normal(key, 4475, 2, np.float32(0), np.float32(0.02), np.float32))
     assert u < 1.0 and n == 0.0
+
+
+def test_per_trial_delays_match_jax_noise_off():
+    """--axis tau: every trial its own τ (a per-trial gather of the measurement line in the
+    engine, per-trial taps in the baselines); same tolerances as with a shared τ. τ ≤ 0.11 s:
+    there τ̂ has settled within the 3 s (nearer tau_max it is still moving, and the final-τ̂
+    tolerance, made for settled estimates, does not apply). growth_rate by its sign only:
+    noise-free, the observer error of these runs decays to rounding level, where the rate
+    measures rounding residue (measured −2 … −22 /s, up to 15 /s apart between engines)."""
+    taus = np.linspace(0.05, 0.11, N)
+    r = resolved("bezier_f32")
+    ref = jax_run(dict(r, tau=taus.astype(np.float32)), N)
+    assert len(set(np.round(ref["final_tau_hat"], 3))) > 4  # the trials did differ
+    check_noise_off("numpy per-trial tau", baselines.numpy_run(r, N, per_trial={"tau": taus}),
+                    ref, DT, growth=False)
+    if baselines.HAVE_NUMBA:
+        for structure in baselines.STRUCTURES:
+            got = baselines.numba_run(r, N, 0, structure, "hash", per_trial={"tau": taus})
+            check_noise_off(f"numba {structure} per-trial tau", got, ref, DT, growth=False)
+
+
+def test_numba_loop_structures_agree_bit_for_bit_with_noise():
+    """Time outer with a prange over trials computes, trial by trial, the same operations as
+    trials outer: the same bits, paper noise on, per-trial G."""
+    pytest.importorskip("numba")
+    r = params.resolve(dict(duration=1.0, dt=DT, trajectory="eight"))
+    G = params.DEFAULT_G * np.geomspace(0.5, 2.0, 32)
+    a = baselines.numba_run(r, 32, 5, "trials", "hash", per_trial={"G": G})
+    b = baselines.numba_run(r, 32, 5, "steps", "hash", per_trial={"G": G})
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    baselines.numba_run(r, 16, 5, "steps", "hash")  # shared G, another trial count
+    for structure in baselines.STRUCTURES:  # the timed call never recompiles (bench)
+        assert len(baselines._kernel("float32", structure, "hash").signatures) == 1
+
+
+def test_numba_with_numpys_generator_has_the_engines_statistics():
+    """np.random is another stream of the same clipped normal: ensemble statistics only, with
+    the tolerances of test_noise_on_ensemble widened to sampling spread (64 trials: stable
+    fraction ± 0.1, median t_conv ± 20 ms, median final τ̂ ± 1 ms)."""
+    pytest.importorskip("numba")
+    n = 64
+    r = params.resolve(dict(duration=DURATION, dt=DT))
+    ref, got = jax_run(r, n, seed=3), baselines.numba_run(r, n, 3, "trials", "numpy")
+    assert abs(got["stable"].mean() - ref["stable"].mean()) <= 0.1
+    assert abs(np.median(got["t_conv"]) - np.median(ref["t_conv"])) <= 20 * DT
+    assert abs(np.median(got["final_tau_hat"]) - np.median(ref["final_tau_hat"])) <= 1e-3
+    assert np.std(got["final_tau_hat"]) > 0

@@ -1,4 +1,5 @@
-"""The command line: jaxsim simulate, reproduce, sweep, edge, converge, info, plot, bench, params.
+"""The command line: ``jaxsim simulate | reproduce | sweep | edge | falsify | converge | info |
+plot | bench | params``.
 
 Every error path prints one line on stderr and exits with a documented status (see
 ``docs/failures.md``): 2 bad input, 1 the system refused a write, 130 SIGINT, 143 SIGTERM,
@@ -21,6 +22,7 @@ from typing import Sequence
 from ..engine import outputs
 from ..engine.devices import configure_cpu_devices
 from ..errors import JaxsimError, ResourceFailure
+from ..model.params import SPECS
 from ..version import __version__
 from . import guard
 from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED,
@@ -29,9 +31,11 @@ from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPT
 __all__ = ["EXIT_BAD_INPUT", "EXIT_BROKEN_PIPE", "EXIT_FAILED", "EXIT_INTERRUPTED",
            "EXIT_TERMINATED", "build_parser", "main", "parse_sets", "run"]
 
+TRAJECTORY_CHOICES = SPECS["trajectory"].choices
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
             "sweep": ("sweep", "cmd_sweep"), "edge": ("edge", "cmd_edge"),
+            "falsify": ("falsify", "cmd_falsify"),
             "converge": ("converge", "cmd_converge"),
             "info": ("files", "cmd_info"), "plot": ("files", "cmd_plot"),
             "bench": ("..bench.throughput", "main"), "params": ("files", "cmd_params")}
@@ -67,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--every", type=positive_int, default=None,
                    help="record every N steps (default: every 10 ms)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing run file")
+    s.add_argument("--case", metavar="FILE.h5[:K]", default=None,
+                   help="replay case K (a restart; default the overall best) of a falsify file")
 
     r = sub.add_parser("reproduce", help="the paper's scenario: data, figures, outcomes")
     r.add_argument("-o", "--output", type=Path, default=Path("results/paper"),
@@ -117,6 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tcp://host:8786), or local:N for N local worker processes")
     e.add_argument("--max-trials", type=positive_int, default=None,
                    help="refuse edges that may need more trials than this (default 1e8)")
+    fz = sub.add_parser("falsify", help="search the worst case of a metric within bounds")
+    fz.add_argument("study", type=Path, help="study file with a [search] table")
+    fz.add_argument("-o", "--output", type=Path, default=None,
+                    help="output file (default: results/<name>.h5)")
+    fz.add_argument("--set", **setter)
+    g = fz.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="continue an interrupted search")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    fz.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
 
     c = sub.add_parser("converge", help="is a study's dt fine enough? some cells rerun at "
                        "dt/2 and dt/4, outcomes compared")
@@ -133,8 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")
 
-    p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep")
-    p.add_argument("file", type=Path, help="a jaxsim sweep file (.h5)")
+    p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep, or the "
+                       "traced edge of an edge file")
+    p.add_argument("file", type=Path, help="a jaxsim sweep or edge file (.h5)")
     p.add_argument("-o", "--output", type=Path, default=None,
                    help="figure file (default: beside the input, FILE.png or FILE_METRIC.png)")
     p.add_argument("--metric", default="stable_fraction",
@@ -145,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--select", action="append", type=key_value, default=[], metavar="AXIS=VALUE",
                    help="fix an axis at one of its values (repeatable), to draw the others")
     p.add_argument("--overwrite", action="store_true", help="replace an existing figure")
+    p.add_argument("--over", type=Path, default=None, metavar="MAP.h5",
+                   help="with an edge file: draw the edge over this sweep's map (--metric), "
+                   "whose axes are the edge's base axes and, for one base axis, its along")
 
     b = sub.add_parser("bench", help="throughput against NumPy and Numba baselines")
     b.add_argument("--trials", type=positive_int, default=4096, help="trials (default 4096)")
@@ -156,6 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="measurement noise on or off (default on)")
     b.add_argument("--repeats", type=positive_int, default=3,
                    help="interleaved repeats; medians are reported (default 3)")
+    b.add_argument("--axis", choices=("none", "tau", "G"), default="none",
+                   help="what the trials differ in besides their noise: nothing, their "
+                        "delay τ or their gain G (16 values, as the cells of a sweep)")
+    b.add_argument("--trajectory", choices=TRAJECTORY_CHOICES, default="bezier",
+                   help="the reference path (default bezier)")
 
     m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
     m.add_argument("--markdown", action="store_true",
