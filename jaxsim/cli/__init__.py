@@ -1,5 +1,5 @@
-"""The command line: ``jaxsim simulate | reproduce | sweep | edge | falsify | info | plot | bench |
-params``.
+"""The command line: ``jaxsim simulate | reproduce | sweep | edge | falsify | converge | info |
+plot | bench | params``.
 
 Every error path prints one line on stderr and exits with a documented status (see
 ``docs/failures.md``): 2 bad input, 1 the system refused a write, 130 SIGINT, 143 SIGTERM,
@@ -36,6 +36,7 @@ TRAJECTORY_CHOICES = SPECS["trajectory"].choices
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
             "sweep": ("sweep", "cmd_sweep"), "edge": ("edge", "cmd_edge"),
             "falsify": ("falsify", "cmd_falsify"),
+            "converge": ("converge", "cmd_converge"),
             "info": ("files", "cmd_info"), "plot": ("files", "cmd_plot"),
             "bench": ("..bench.throughput", "main"), "params": ("files", "cmd_params")}
 
@@ -131,6 +132,18 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--resume", action="store_true", help="continue an interrupted search")
     g.add_argument("--overwrite", action="store_true", help="replace an existing file")
     fz.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+
+    c = sub.add_parser("converge", help="is a study's dt fine enough? some cells rerun at "
+                       "dt/2 and dt/4, outcomes compared")
+    c.add_argument("study", type=Path, help="study file (TOML)")
+    c.add_argument("--cells", type=positive_int, default=8,  # engine.converge.DEFAULT_CELLS
+                   help="how many random cells (drawn from the study's seed) to rerun")
+    c.add_argument("-o", "--output", type=Path, default=None, metavar="OUT.json",
+                   help="also write the report as JSON")
+    c.add_argument("--set", **setter)
+    c.add_argument("--devices", type=positive_int, default=None,
+                   help="number of local devices to use (default: all)")
+    c.add_argument("--quiet", action="store_true", help="no progress line")
 
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")

@@ -8,18 +8,22 @@ and every parameter leaf is either a scalar (shared by the block, computed once 
 place where trials are vectorised; it replaces ``vmap``, which would turn the ring-buffer
 writes into per-trial scatters (2.6–5× slower, measured).
 
-Order of one step at t_k = k·dt (forward Euler throughout):
+Order of one step at t_k = k·dt (``integrator = "euler"``, forward Euler):
   1. the plant pose q_k enters its line; z_k = q(t_k − τ) + n(t_k) (held between frames) (7)
   2. the estimate q̂_k enters its line; the controller gives v', w_k from q̂_k, v_k      (19)
   3. w_{k−1} enters the w line, w_k stands in for sample k; σ and w'(t_k − τ̂) update τ̂
                                                                                   (8), (10)
   4. q̂_{k+1} from (16) with q̂(t_k − τ̂_k);  q_{k+1} from (2);  v_{k+1} = v_k + dt·v'
   5. the metrics fold in sample k (the carried state only: see the note in `step`)
+Steps 2–4 are one function, :func:`rhs`, the right-hand side of the whole loop. With
+``integrator = "heun"`` (explicit trapezoidal rule, second order) step 4 is the prediction:
+:func:`rhs` is evaluated again at t_{k+1} on it, reading the delay lines at t_{k+1}
+(:class:`History`), and the state advances by dt times the mean of the two rates.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 from jax import lax
@@ -27,7 +31,7 @@ from jax import lax
 from . import bounded_noise, delay_line, metrics, noise, paths
 from .controller import flatness_controller
 from .delay_estimator import (EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate,
-                              super_twisting, update_tau_hat)
+                              super_twisting_rates, update_tau_hat, update_tau_hat_heun)
 from .observer import predictor_observer
 from .params import Params, Static
 from .plant import Pose, euler, unicycle
@@ -125,16 +129,204 @@ def _noise(keys, k, p: Params, dtype, held: bool, table=None, n_steps=None) -> P
                   for c in range(noise.CHANNELS)))
 
 
-def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, Observation]:
-    """One closed-loop step of a block. Pure; never raises; diverged trials stay frozen."""
-    dtype = jnp.dtype(static.dtype)
-    k, dt = s.k, p.dt
-    t = k * dt
-    ref = paths.reference(static.trajectory, p, t)
+class History(NamedTuple):
+    """The delay lines as one evaluation of the right-hand side sees them.
 
-    # 1. delayed, noisy measurement (7)
-    lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
+    At t_k (``ahead`` False) the pose and estimate lines hold samples up to k and the w line
+    up to k − 1, the fresh w_k standing in for sample k (see `step`). At t_{k+1} (``ahead``
+    True: Heun's second stage) the predicted pose and estimate (``q_next``, ``qh_next``)
+    stand in for sample k + 1 of their lines, and the first stage's w_k and the predicted
+    w_{k+1} for samples k and k + 1 of the w line: a read at t_{k+1} − d whose taps reach
+    past the stored samples takes them from these, exactly as :func:`delay_line.tap` does
+    at t_k.
+
+    The reads at τ̂ are per-trial gathers, the largest cost of a step. At t_{k+1} they are
+    one step later than the first stage's (``first``): while τ̂'s whole part moved by 0 or
+    +1 step between the stages in every trial of the block, all but the newest sample are
+    the first stage's, and one gather per line replaces three (w) and two (q̂) (the central
+    w' reads a fourth w sample, one step later: its first-stage value is the newest sample
+    the second stage needs, so the w line still costs one gather); otherwise (``lax.cond`` on
+    the block) every tap is gathered. Both branches read the same samples, so the numbers do
+    not depend on which one ran."""
+
+    lines: Lines
+    k: jnp.ndarray
+    ahead: bool = False  # static: which of the two readings
+    q_next: Any = None  # [3, B]: predicted sample k + 1 of the pose line
+    qh_next: Any = None  # [3, B]: predicted sample k + 1 of the estimate line
+    w_k: Any = None  # sample k of the w line (the first stage's w)
+    first: Any = None  # HatTaps of the first stage
+
+    def pose(self, whole, frac):
+        """q(t − d), d = (whole + frac)·dt: what the camera sees."""
+        if self.ahead:
+            return delay_line.read_before_write(self.lines.q, self.k + 1, whole, frac,
+                                                self.q_next)
+        return delay_line.read(self.lines.q, self.k, whole, frac)
+
+    def w_taps(self, whole, w_now):
+        """Samples n − whole, n − whole − 1, n − whole − 2 of the w line, n the current
+        sample (k, or k + 1 ahead), ``w_now`` the current w."""
+        lw, k = self.lines.w, self.k
+        if self.ahead:
+            a = jnp.where(whole == 0, w_now, delay_line.tap(lw, k, whole - 1, self.w_k))
+            b = delay_line.tap(lw, k, whole, self.w_k)
+            c = delay_line.read_at(lw, k - whole - 1)
+            return a, b, c
+        return (delay_line.tap(lw, k, whole, w_now), delay_line.read_at(lw, k - whole - 1),
+                delay_line.read_at(lw, k - whole - 2))
+
+    def w_up(self, whole, w_now):
+        """Sample n − max(whole − 1, 0) of the w line: the later end of the central w'."""
+        lw, k, j = self.lines.w, self.k, jnp.maximum(whole - 1, 0)
+        if self.ahead:
+            return jnp.where(j == 0, w_now, delay_line.tap(lw, k, j - 1, self.w_k))
+        return delay_line.tap(lw, k, j, w_now)
+
+    def estimate_taps(self, whole):
+        """Samples n − whole and n − whole − 1 of the estimate line ([3, B] each)."""
+        lqh, k, w = self.lines.qh, self.k, _per_channel(whole)
+        if self.ahead:
+            return (delay_line.tap(lqh, k + 1, w, self.qh_next),
+                    delay_line.read_at(lqh, k - w))
+        return delay_line.read_at(lqh, k - w), delay_line.read_at(lqh, k - w - 1)
+
+    def hat_taps(self, whole, w_now, central: bool) -> "HatTaps":
+        """The taps at τ̂ (``whole`` steps, per trial) of the estimate and w lines; with
+        ``central`` also :meth:`w_up`."""
+        def gather(_):
+            up = self.w_up(whole, w_now) if central else None
+            return self.estimate_taps(whole), self.w_taps(whole, w_now), up
+
+        if not self.ahead or self.first is None:
+            return HatTaps(whole, *gather(None))
+        f = self.first
+        lqh, lw, k, w1 = self.lines.qh, self.lines.w, self.k, f.whole
+
+        def reuse(_):  # whole ∈ {w1, w1 + 1}: one new sample, k + 1 − w1, per line
+            same, same3 = whole == w1, _per_channel(whole == w1)
+            qh_new = delay_line.tap(lqh, k + 1, _per_channel(w1), self.qh_next)
+            qa, qb = f.qh
+            wa, wb, wc = f.w
+            if central:  # the first stage's w_up is sample k + 1 − w1 (w1 ≥ 1)
+                w_new = jnp.where(w1 == 0, w_now, f.w_up)
+                up = jnp.where(same, self.w_up(whole, w_now), w_new)
+            else:
+                w_new = jnp.where(w1 == 0, w_now, delay_line.tap(lw, k, w1 - 1, self.w_k))
+                up = None
+            return ((jnp.where(same3, qh_new, qa), jnp.where(same3, qa, qb)),
+                    (jnp.where(same, w_new, wa), jnp.where(same, wa, wb),
+                     jnp.where(same, wb, wc)), up)
+
+        fits = jnp.all((whole == w1) | (whole == w1 + 1))
+        return HatTaps(whole, *lax.cond(fits, reuse, gather, None))
+
+
+class HatTaps(NamedTuple):
+    """The samples an evaluation read at τ̂: the estimate line's two and the w line's three
+    (four with the central w')."""
+
+    whole: jnp.ndarray  # τ̂'s whole part (plus a held frame's age), steps
+    qh: tuple  # samples n − whole, n − whole − 1 of q̂ ([3, B] each)
+    w: tuple  # samples n − whole, n − whole − 1, n − whole − 2 of w
+    w_up: Any = None  # sample n − max(whole − 1, 0) of w (central w' only)
+
+
+class Rates(NamedTuple):
+    """The closed loop's right-hand side at one time: what the integrator advances."""
+
+    q: Pose  # plant (2)
+    qh: Pose  # predictor observer (16)
+    v: jnp.ndarray  # compensator v' (19)
+    tau_hat: jnp.ndarray  # τ̂' of (10), before the holds and the projection
+    d0: Any  # differentiator (Remark 3): d0', d1' (None for the oracle)
+    d1: Any
+
+
+class Seen(NamedTuple):
+    """What an evaluation of the right-hand side computed besides the rates."""
+
+    w: jnp.ndarray  # the controller's w (saturated where w_max is finite)
+    w_m: jnp.ndarray  # w_m(t − τ) of (8)
+    dw: jnp.ndarray  # w'(t − τ̂), unfiltered
+    dw_f: jnp.ndarray  # w'(t − τ̂) after the optional low-pass
+    cos_h: jnp.ndarray
+    sin_h: jnp.ndarray
+    taps: HatTaps  # what was read at τ̂
+
+
+def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est: EstimatorState,
+        z: Pose, tau_split, w_m_hold, age, h: History) -> tuple[Rates, Seen]:
+    """The right-hand side of the closed loop at time t (the integrators call it once per
+    step, or twice).
+
+    Inputs: the reference at t, the state (q, q̂, v, the estimator's state ``est``), the
+    measurement z(t) (read by the caller: noise and frames are held over a step), the delay
+    of the measurement as (whole steps, fraction) (``tau_split``: the oracle reads w(t − τ)
+    with it), ``w_m_hold`` = (new_frame, held w_m) where the oracle's w_m is seen at frames
+    only (None: read at every evaluation), ``age`` = how many steps before t the held frame
+    z was captured, where the estimator and the observer compare it with their history at
+    that capture time (None: with the live history, ``frame_age = "ignored"`` or no frames),
+    and the delay lines ``h``.
+    """
+    dt = p.dt
+    # controller on the estimated pose (19)
+    sin_h, cos_h = sincos(qh.theta)
+    dv, w = flatness_controller(ref, qh.x, qh.y, v, cos_h, sin_h, p.k1, p.k2, p.v_min)
+    if static.saturated:  # what the wheels really apply
+        w = jnp.clip(w, -p.w_max, p.w_max)
+
+    # delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
+    hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
+    if age is not None:
+        # a held frame was captured `age` steps before t: the estimator and the observer
+        # compare it with their history at that capture time, so the delay they estimate is
+        # τ itself, not τ plus the frame's age
+        hat_whole = hat_whole + age
+    central = static.dw_scheme == "central"
+    taps = h.hat_taps(hat_whole, w, central)
+    w_a, w_b, w_c = taps.w
+    w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
+    w_before = w_b + hat_frac * (w_c - w_b)  # w(t − τ̂ − dt)
+    if central:  # w'(t − τ̂) over [t − τ̂ − dt, t − τ̂ + dt]
+        # the backward difference shares w(t − τ̂) with σ: noise in that sample then moves σ
+        # and w' together and biases τ̂' upwards (docs/estimator.md). Within a step of the
+        # present there is no later sample: the backward difference is used there.
+        w_after = taps.w_up + hat_frac * (w_a - taps.w_up)  # w(t − τ̂ + dt)
+        dw = jnp.where(hat_whole > 0, (w_after - w_before) / (2 * dt), (w_hat - w_before) / dt)
+    else:
+        dw = (w_hat - w_before) / dt  # w'(t − τ̂), one-step backward difference
+    alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
+    dw_f = est.dw_f + alpha * (dw - est.dw_f)
+    if static.w_source == "oracle":
+        tau_whole, tau_frac = tau_split
+        a, b, _ = h.w_taps(tau_whole, w)
+        w_m = a + tau_frac * (b - a)  # the true w(t − τ)
+        if w_m_hold is not None:  # seen at frames only
+            w_m = jnp.where(w_m_hold[0], w_m, w_m_hold[1])
+        dd0 = dd1 = None
+    else:  # Remark 3: differentiate the noisy delayed heading
+        dd0, dd1 = super_twisting_rates(est.d0, est.d1, z.theta, p.diff_lipschitz)
+        # forward Euler uses the estimate that already includes z_θ(t_k): d1 + dt·d1'
+        w_m = est.d1 + dt * dd1 if static.integrator == "euler" else est.d1
+    if static.sign_step == "implicit":  # chattering-free (Acary & Brogliato)
+        rate = implicit_sliding_mode_rate(w_m, w_hat, dw_f, p.G, dt)
+    else:  # (10) stepped literally
+        rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
+
+    # predictor observer (16) and plant (2)
+    qa, qb = taps.qh
+    qh_delayed = Pose(*(qa + hat_frac * (qb - qa)))
+    dqh = predictor_observer(v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
+    dq = unicycle(q, v, w)
+    return Rates(dq, dqh, dv, rate, dd0, dd1), Seen(w, w_m, dw, dw_f, cos_h, sin_h, taps)
+
+
+def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype, table=None):
+    """z_k = q(t_k − τ) + n(t_k), held between frames (7); returns (z, n(t_k), frame,
+    new_frame, the frame's age in steps, the delay of this sample as (whole steps, fraction))."""
     n = _noise(keys, k, p, dtype, static.noise_held, table, static.n_steps)
+    dt = p.dt
     if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
         frame = jnp.broadcast_to(jnp.where(p.frame_rate > 0, jnp.floor(t * p.frame_rate),
                                            k.astype(dtype)), s.frame.shape)
@@ -154,64 +346,82 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
         tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
         zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
         z = Pose(*(zq[c] + n[c] for c in range(3)))
+    return z, n, frame, new_frame, age, (tau_whole, tau_frac)
 
-    # 2. controller on the estimated pose (19)
-    lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
-    sin_h, cos_h = sincos(s.qh.theta)
-    dv, w = flatness_controller(ref, s.qh.x, s.qh.y, s.v, cos_h, sin_h, p.k1, p.k2, p.v_min)
-    if static.saturated:  # what the wheels really apply
-        w = jnp.clip(w, -p.w_max, p.w_max)
 
-    # 3. delay estimator (8), (10); w(t − τ̂) and w'(t − τ̂) from the controller's w history
+def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, Observation]:
+    """One closed-loop step of a block. Pure; never raises; diverged trials stay frozen.
+
+    ``static.integrator`` picks the scheme: ``euler`` evaluates :func:`rhs` once, at t_k;
+    ``heun`` (explicit trapezoidal rule) a second time at t_{k+1} on the Euler prediction,
+    reading the delay lines at t_{k+1} (:class:`History`), and advances with the mean of the
+    two rates. Measurement noise and held frames are constant over a step (a zero-order
+    hold of their samples), so both stages see the same n(t_k); both use the same estimator
+    law (``sign_step``, ``dw_scheme``), and compare a held frame with the histories at its
+    capture time (``frame_age``) as the first stage does.
+    """
+    dtype = jnp.dtype(static.dtype)
+    k, dt = s.k, p.dt
+    t = k * dt
+    ref = paths.reference(static.trajectory, p, t)
+
+    # 1. delayed, noisy measurement (7)
+    lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
+    z, n, frame, new_frame, age, tau_split = _measure(static, p, keys, k, t, s, lq, dtype,
+                                                      table)
+    held_z = static.framed or static.jittered
+    compensated = held_z and static.frame_age == "compensated"
+
+    # 2.–4. the right-hand side at t_k: controller (19), estimator (8), (10), observer (16)
     # The w line lags one step: it receives w_{k-1} (carried) first, then is read, with the
     # fresh w_k standing in for sample k. Writing the carried value before any read is what
     # lets XLA update the line in place (writing w_k after its reads made it copy the whole
     # line every step: measured).
+    lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
     lw = delay_line.write(s.lines.w, k - 1, s.w_prev)
+    lines = Lines(lq, lqh, lw)
     est = s.est
-    hat_whole, hat_frac = delay_line.split_delay(est.tau_hat / dt)
-    if (static.framed or static.jittered) and static.frame_age == "compensated":
-        # a held frame was captured `age` steps before the current one would have been: the
-        # estimator and the observer compare it with their history at that capture time, so
-        # the delay they estimate is τ itself, not τ plus the frame's age
-        hat_whole = hat_whole + age
-    w_a = delay_line.tap(lw, k, hat_whole, w)
-    w_b = delay_line.read_at(lw, k - hat_whole - 1)
-    w_c = delay_line.read_at(lw, k - hat_whole - 2)
-    w_hat = w_a + hat_frac * (w_b - w_a)  # w(t − τ̂)
-    w_before = w_b + hat_frac * (w_c - w_b)  # w(t − τ̂ − dt)
-    if static.dw_scheme == "central":  # w'(t − τ̂) over [t − τ̂ − dt, t − τ̂ + dt]
-        # the backward difference shares w(t − τ̂) with σ: noise in that sample then moves σ
-        # and w' together and biases τ̂' upwards (docs/estimator.md). Within a step of the
-        # present there is no later sample: the backward difference is used there.
-        w_up = delay_line.tap(lw, k, jnp.maximum(hat_whole - 1, 0), w)
-        w_after = w_up + hat_frac * (w_a - w_up)  # w(t − τ̂ + dt)
-        dw = jnp.where(hat_whole > 0, (w_after - w_before) / (2 * dt), (w_hat - w_before) / dt)
-    else:
-        dw = (w_hat - w_before) / dt  # w'(t − τ̂), one-step backward difference
-    alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
-    dw_f = est.dw_f + alpha * (dw - est.dw_f)
+    hold = (new_frame, s.w_m_held) if held_z else None
+    r1, seen = rhs(static, p, t, ref, s.q, s.qh, s.v, est, z, tau_split, hold,
+                   age if compensated else None, History(lines, k))
+    w = seen.w
     if static.w_source == "oracle":
-        w_m = delay_line.read_before_write(lw, k, tau_whole, tau_frac, w)  # the true w(t − τ)
-        w_m = jnp.where(new_frame, w_m, s.w_m_held)  # seen at frames only
         d0, d1 = est.d0, est.d1
-    else:  # Remark 3: differentiate the noisy delayed heading
-        d0, d1 = super_twisting(est.d0, est.d1, z.theta, p.diff_lipschitz, dt)
-        w_m = d1  # the estimate of z_θ' = w(t − τ) that includes z_θ(t_k)
-    if static.sign_step == "implicit":  # chattering-free (Acary & Brogliato)
-        rate = implicit_sliding_mode_rate(w_m, w_hat, dw_f, p.G, dt)
-    else:  # (10) stepped literally
-        rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
-    tau_hat = update_tau_hat(est.tau_hat, rate, dw_f, t, p)
-
-    # 4. predictor observer (16), plant (2), compensator
-    qh_delayed = Pose(*delay_line.read(lqh, k, _per_channel(hat_whole), hat_frac))
-    dqh = predictor_observer(s.v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
-    qh = euler(s.qh, dqh, dt)
-    q = euler(s.q, unicycle(s.q, s.v, w), dt)
-    v = s.v + dt * dv
+    else:
+        d0, d1 = est.d0 + dt * r1.d0, est.d1 + dt * r1.d1
+    tau_hat = update_tau_hat(est.tau_hat, r1.tau_hat, seen.dw_f, t, p)
+    qh = euler(s.qh, r1.qh, dt)
+    q = euler(s.q, r1.q, dt)
+    v = s.v + dt * r1.v
     if static.saturated:  # the compensator state is what is applied
         v = jnp.clip(v, -p.v_max, p.v_max)
+
+    if static.integrator == "heun":
+        # second stage at t_{k+1} on the Euler prediction; z(t_{k+1}) = q(t_{k+1} − τ) + n(t_k)
+        # (the same noise sample), or the held frame, one step older
+        t1 = (k + 1) * dt
+        ref1 = paths.reference(static.trajectory, p, t1)
+        h1 = History(lines, k, True, jnp.stack(q), jnp.stack(qh), w, seen.taps)
+        if held_z:
+            z1 = z
+        else:
+            zq1 = h1.pose(_per_channel(tau_split[0]), tau_split[1])
+            z1 = Pose(*(zq1[c] + n[c] for c in range(3)))
+        est1 = EstimatorState(tau_hat, seen.dw_f, d0, d1)
+        hold1 = (False, seen.w_m) if held_z else None  # a frame's w_m holds over the step
+        r2, seen2 = rhs(static, p, t1, ref1, q, qh, v, est1, z1, tau_split, hold1,
+                        age + 1 if compensated else None, h1)
+        half = 0.5 * dt
+        qh = Pose(*(a + half * (b + c) for a, b, c in zip(s.qh, r1.qh, r2.qh)))
+        q = Pose(*(a + half * (b + c) for a, b, c in zip(s.q, r1.q, r2.q)))
+        v = s.v + half * (r1.v + r2.v)
+        if static.saturated:
+            v = jnp.clip(v, -p.v_max, p.v_max)
+        if static.w_source != "oracle":
+            d0 = est.d0 + half * (r1.d0 + r2.d0)
+            d1 = est.d1 + half * (r1.d1 + r2.d1)
+        tau_hat = update_tau_hat_heun(est.tau_hat, r1.tau_hat, seen.dw_f, t,
+                                      r2.tau_hat, seen2.dw_f, t1, p)
 
     # Metrics and divergence look at sample k only, i.e. at the carried state: nothing here
     # may depend on the *new* state, or XLA's CPU fusion recomputes the whole step inside
@@ -237,9 +447,9 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
         k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z, age=age,
-        w_m_held=w_m if static.w_source == "oracle" else s.w_m_held,
-        est=EstimatorState(tau_hat, dw_f, d0, d1),
-        lines=Lines(lq, lqh, lw), alive=s.alive & ~dies, acc=acc,
+        w_m_held=seen.w_m if static.w_source == "oracle" else s.w_m_held,
+        est=EstimatorState(tau_hat, seen.dw_f, d0, d1),
+        lines=lines, alive=s.alive & ~dies, acc=acc,
     )
     return new, Observation(ref, z, w)
 

@@ -64,7 +64,10 @@ DEFAULT_NOISE_RATE = 1000.0
 
 SPECS: dict[str, Spec] = {
     # --- integration and horizon
-    "dt": Spec(1e-3, "s", "integration step (forward Euler)", lo=0.0, hi=0.1, lo_open=True),
+    "dt": Spec(1e-3, "s", "integration step", lo=0.0, hi=0.1, lo_open=True),
+    "integrator": Spec("euler", "-", "time-stepping scheme of the whole loop: forward Euler "
+                       "(first order) or Heun's explicit trapezoidal rule (second order, two "
+                       "evaluations a step)", choices=("euler", "heun")),
     "duration": Spec(20.0, "s", "simulated time", lo=0.0, hi=3600.0, lo_open=True),
     # --- delay and its estimator (7), (8), (10)
     "tau": Spec(0.1, "s", "true measurement delay τ", lo=0.0, hi=10.0),
@@ -155,7 +158,8 @@ SPECS: dict[str, Spec] = {
 
 ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
 DERIVED = {"hold_until": "tau_max"}  # a parameter left unset takes another's value
-STATIC_KEYS = ("trajectory", "w_source", "dtype", "sign_step", "dw_scheme", "frame_age")
+STATIC_KEYS = ("trajectory", "w_source", "dtype", "sign_step", "dw_scheme", "frame_age",
+               "integrator")
 NON_TRACED = STATIC_KEYS + ("seed",)
 
 
@@ -226,6 +230,7 @@ class Static(NamedTuple):
     sign_step: str = "implicit"
     dw_scheme: str = "central"
     frame_age: str = "compensated"
+    integrator: str = "euler"  # "euler" or "heun"
 
 
 def known_keys() -> list[str]:
@@ -389,6 +394,7 @@ def static_for(p: Mapping[str, Any]) -> Static:
         sign_step=p.get("sign_step", "implicit"),
         dw_scheme=p.get("dw_scheme", "central"),
         frame_age=frame_age,
+        integrator=p.get("integrator", "euler"),
     )
 
 
