@@ -261,15 +261,16 @@ def test_special_files_as_output_are_refused_and_left_alone(command, special, fl
         os.mkfifo(target)
     else:
         target = special
-        if command == "plot":
-            pytest.skip("/dev/null has no figure extension; refused for that first")
     argv = {"sweep": ["sweep", tiny[0], "--quiet"],
             "simulate": ["simulate", "--set", "duration=0.05"],
             "plot": ["plot", tiny[1]]}[command]
     rc, _, err = jaxsim(capsys, *argv, "-o", target, *flag)
     assert rc == 2, err
     line = one_line(err)
-    assert ("not a regular file" in line) or ("exists" in line and not flag)
+    if command == "plot" and special == "/dev/null":  # no figure extension: refused first
+        assert "no extension" in line and ".png" in line
+    else:
+        assert ("not a regular file" in line) or ("exists" in line and not flag)
     assert stat.S_ISFIFO(os.stat(target).st_mode) or stat.S_ISCHR(os.stat(target).st_mode)
 
 
@@ -282,11 +283,14 @@ def test_a_fifo_or_directory_as_input_is_one_line_without_blocking(tmp_path, cap
             assert rc == 2 and str(path) in one_line(err)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root reads every file")
-def test_a_file_the_user_may_not_read_is_one_line(tiny, tmp_path, capsys):
+def test_a_file_the_user_may_not_read_is_one_line(tiny, tmp_path, capsys, monkeypatch):
     p = tmp_path / "secret.h5"
     shutil.copy(tiny[1], p)
     p.chmod(0)
+    if os.geteuid() == 0:  # root reads every file: let the check see what a user would
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda path, mode, *a, **k: False
+                            if os.fspath(path) == os.fspath(p) else real(path, mode, *a, **k))
     rc, _, err = jaxsim(capsys, "info", p)
     assert rc == 2 and "cannot read" in one_line(err)
 
