@@ -140,17 +140,7 @@ class Problem:
 
 def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Problem:
     """Read and check a falsify study; ``overrides`` (``--set``) replace ``[params]``."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise JaxsimError(f"{path}: no such study file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise JaxsimError(f"{path}: cannot read the study file ({e})") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise JaxsimError(f"{path}: not valid TOML ({e})") from None
+    doc, text = study_mod.read(path)
     return from_dict(doc, text=text, source=str(path), overrides=overrides)
 
 

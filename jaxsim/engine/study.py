@@ -122,8 +122,9 @@ def _close(key: str, options) -> str:
     return f"; did you mean {c[0]!r}?" if c else ""
 
 
-def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Study:
-    """Read and check a study file; ``overrides`` (from ``--set``) replace ``[params]``."""
+def read(path: str | Path) -> tuple[dict[str, Any], str]:
+    """A study file's TOML document and its text, or a one-line JaxsimError saying why not
+    (every kind of study file is read here: sweeps, edges, searches)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -132,9 +133,14 @@ def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Study:
     except (OSError, UnicodeDecodeError) as e:
         raise JaxsimError(f"{path}: cannot read the study file ({e})") from None
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as e:
         raise JaxsimError(f"{path}: not valid TOML ({e})") from None
+
+
+def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Study:
+    """Read and check a study file; ``overrides`` (from ``--set``) replace ``[params]``."""
+    doc, text = read(path)
     return from_dict(doc, text=text, source=str(path), overrides=overrides)
 
 
