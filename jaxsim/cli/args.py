@@ -29,21 +29,18 @@ def parse_sets(pairs: Sequence[tuple[str, str]]) -> dict[str, Any]:
     return {key: params.parse_value(key, text, where="--set") for key, text in pairs}
 
 
-def positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{n} must be at least 1")
-    return n
+def int_at_least(lo: int):
+    """An argparse type: an integer ≥ ``lo``, or one line saying what is wrong."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if n < lo:
+            raise argparse.ArgumentTypeError(f"{n} must be at least {lo}")
+        return n
+    return parse
 
 
-def nonnegative_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"{n} must be at least 0")
-    return n
+positive_int = int_at_least(1)
+nonnegative_int = int_at_least(0)
