@@ -6,6 +6,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 from jaxsim import cli
 from jaxsim.model import params
 
@@ -93,7 +95,40 @@ def test_the_tables_of_the_docs_are_the_committed_data():
     found = 0
     for page in PAGES:
         text = page.read_text(encoding="utf-8")
-        found += len(tables.MARKER.findall(text))
+        found += len(tables.MARKER.findall(text)) + len(tables.VALUE.findall(text))
         assert tables.refresh(text, ROOT) == text, (
-            f"{page.name}: a table differs from the data; run python -m jaxsim.analysis.tables")
+            f"{page.name}: a table or value differs from the data; run python -m "
+            f"jaxsim.analysis.tables")
     assert found > 0
+
+
+def test_a_number_in_the_prose_that_the_data_does_not_give_is_caught():
+    """A value marker regenerates its text from the file: a hand-edited number (here the
+    G_tau_hat0 claim the docs once got wrong, "0.37–0.64 s at G = 0.0069") is rewritten, and
+    the statistic is over the cells the conditions keep (min and max bracket the range)."""
+    from jaxsim.analysis import tables
+
+    args = "results/G_tau_hat0.h5 t_tau_median range select=G:0.00686654 where=tau_hat0!=0.1"
+    text = f"settles in <!-- value {args} -->0.37–0.64 s<!-- end value --> at G = 0.0069"
+    new = tables.refresh(text, ROOT)
+    assert new != text
+    got = tables.VALUE.search(new)["body"]
+    lo = tables.render_value(args.replace(" range ", " min "), ROOT)
+    hi = tables.render_value(args.replace(" range ", " max "), ROOT)
+    assert got == f"{lo.removesuffix(' s')}–{hi}"
+    assert tables.refresh(new, ROOT) == new  # regenerating is idempotent
+
+
+@pytest.mark.parametrize("args, words", [
+    ("results/G_tau_hat0.h5 t_tau_median mean", "choose one of min, max, range"),
+    ("results/G_tau_hat0.h5 t_tau_median max where=K>=1", "AXIS one of G, tau_hat0"),
+    ("results/G_tau_hat0.h5 t_tau_median max where=G>=5", "keeps no value"),
+    ("results/G_tau_hat0.h5 no_such max", "no dataset"),
+    ("results/G_tau_hat0.h5 t_tau_median max bogus", "unknown option"),
+    ("results/edge_G.h5 theory_deviation max", "only for an L-edge over tau"),
+])
+def test_a_bad_value_marker_says_what_is_wrong(args, words):
+    from jaxsim.analysis import tables
+
+    with pytest.raises(ValueError, match=words):
+        tables.render_value(args, ROOT)
