@@ -106,3 +106,28 @@ def test_converge_bad_input_exits_2(tmp_path, capsys):
     assert "no such directory" in capsys.readouterr().err
     assert main(["converge", str(path), "--set", "integrator=rk9"]) == 2
     assert "integrator must be one of" in capsys.readouterr().err
+
+
+def test_the_report_follows_the_output_rule(tmp_path, capsys):
+    """An existing report is replaced only with --overwrite, only if it is a JSON report, and
+    not while another jaxsim writes it (each refusal one line, the file untouched)."""
+    from jaxsim.engine import outputs
+
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY)
+    report = tmp_path / "r.json"
+    report.write_text("not json")
+    assert main(["converge", str(path), "-o", str(report), "--overwrite"]) == 2
+    err = capsys.readouterr().err
+    assert "not a JSON report" in err and len(err.strip().splitlines()) == 1
+    report.write_text("{}")
+    assert main(["converge", str(path), "-o", str(report)]) == 2
+    assert "use --overwrite" in capsys.readouterr().err
+    with outputs.WriterLock(report):
+        assert main(["converge", str(path), "--cells", "1", "-o", str(report), "--overwrite",
+                     "--quiet"]) == 2
+        assert "another jaxsim" in capsys.readouterr().err
+    assert report.read_text() == "{}"
+    assert main(["converge", str(path), "--cells", "1", "-o", str(report), "--overwrite",
+                 "--quiet"]) == 0
+    assert len(json.loads(report.read_text())["cells"]) == 1

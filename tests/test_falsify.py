@@ -306,3 +306,21 @@ def test_observer_error_metrics_on_cases_with_known_values():
     out = falsify.outcome_of(pb, np.full(pb.dim, 0.5))
     np.testing.assert_allclose(out["tau_error"], abs(P.SPECS["tau_hat0"].default - 0.1),
                                atol=1e-12)
+
+
+
+def test_falsify_takes_the_writer_lock(tmp_path, capsys):
+    """A second writer of the same output is refused in one line and nothing is written."""
+    from jaxsim.engine import outputs
+
+    study = tmp_path / "fz.toml"
+    study.write_text(STUDY)
+    out = tmp_path / "fz.h5"
+    with outputs.WriterLock(out):
+        assert cli.main(["falsify", str(study), "-o", str(out), "--quiet"]) == 2
+        assert "another jaxsim" in capsys.readouterr().err
+    assert not out.exists()
+    out.write_text("{}")  # another kind of file: --overwrite does not replace it
+    assert cli.main(["falsify", str(study), "-o", str(out), "--overwrite", "--quiet"]) == 2
+    assert "not a jaxsim falsify file" in capsys.readouterr().err
+    assert out.read_text() == "{}"

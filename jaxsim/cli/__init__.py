@@ -140,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how many random cells (drawn from the study's seed) to rerun")
     c.add_argument("-o", "--output", type=Path, default=None, metavar="OUT.json",
                    help="also write the report as JSON")
+    c.add_argument("--overwrite", action="store_true", help="replace an existing report")
     c.add_argument("--set", **setter)
     c.add_argument("--devices", type=positive_int, default=None,
                    help="number of local devices to use (default: all)")

@@ -3,24 +3,28 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 from pathlib import Path
 
-from ..engine import falsify, store
+from ..engine import falsify, outputs, store
 from ..engine.progress import Interrupt, Progress
 from ..errors import JaxsimError
-from .args import EXIT_INTERRUPTED, parse_sets
+from . import guard, resumable
+from .args import parse_sets
 
 
 def cmd_falsify(args) -> int:
     overrides = parse_sets(args.set)
     pb = falsify.load(args.study, overrides)
     out = args.output or Path("results") / f"{pb.study.name}.h5"
-    if out.exists() and not (args.resume or args.overwrite):
-        raise JaxsimError(f"{out}: exists; use --resume to continue it or --overwrite to "
-                          f"replace it")
-    if args.resume and not out.exists():
-        raise JaxsimError(f"{out}: no such file to resume")
+    resumable.check_output(out, args, "falsify")  # before the lock: a refused output gets no lock file
+    with outputs.WriterLock(out):  # one writer per file, for the whole search
+        resumable.check_output(out, args, "falsify")  # and again as the file is now
+        return _search(pb, out, args, overrides)
+
+
+def _search(pb, out: Path, args, overrides) -> int:
     if args.resume:
         with store.open_jaxsim(out, "falsify") as f:
             if f.attrs.get("fingerprint") != pb.fingerprint():
@@ -43,16 +47,23 @@ def cmd_falsify(args) -> int:
         store.create_falsify(out, pb, attrs)
     s = pb.search
     progress = not args.quiet and sys.stderr.isatty()
-    with store.open_jaxsim(out, "falsify", mode="r+") as f, Interrupt() as intr:
+    intr = Interrupt()
+    # under the command line the first signal asks the search to stop after the generation
+    # in flight and a second stops at once; in-process the Interrupt takes the signals itself
+    stops = (guard.soft(intr.request, lambda: resumable.stopped("falsify", args, out,
+                                                                "generation"))
+             if guard.active() else intr)
+    with store.open_jaxsim(out, "falsify", mode="r+") as f, stops:
         left = s.restarts * s.generations - int(f["generations_done"][()].sum())
         bar = Progress(left * s.population, progress)
         complete = falsify.run(pb, f, intr, lambda r, g: bar.update(s.population))
         bar.close()
         report = _report(f, pb) if complete else ""
     if not complete:
-        print(f"interrupted: {out} holds every finished generation; continue with\n"
-              f"  jaxsim falsify {args.study} -o {out} --resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        signum = intr.signum or signal.SIGINT
+        guard.say(f"jaxsim falsify: {guard.WORD.get(signum, 'interrupted')}: "
+                  f"{resumable.stopped('falsify', args, out, 'generation')}")
+        return guard.status(signum)
     if not args.quiet:
         print(report)
         print(f"wrote {out}")

@@ -86,8 +86,8 @@ def refusals(path: Path, doing: str = "cannot write here") -> Iterator[None]:
 
 
 def kind_of(path: Path) -> str | None:
-    """What an existing regular file holds: "sweep", "run" or "edge" (jaxsim HDF5), "hdf5"
-    (another HDF5 file), a figure format by its magic bytes ("png", "pdf", "svg", "ps", "jpg",
+    """What an existing regular file holds: "sweep", "run", "edge" or "falsify" (jaxsim
+    HDF5), "hdf5" (another HDF5 file), "json" (a JSON object), a figure format by its magic bytes ("png", "pdf", "svg", "ps", "jpg",
     "tif"), "empty", or None (unknown)."""
     path = Path(path)
     try:
@@ -106,7 +106,9 @@ def kind_of(path: Path) -> str | None:
         except Exception:
             return "hdf5"
         k = k.decode() if isinstance(k, bytes) else k
-        return k if k in ("sweep", "run", "edge") else "hdf5"
+        return k if k in ("sweep", "run", "edge", "falsify") else "hdf5"
+    if head.lstrip().startswith(b"{"):
+        return "json"
     for magic, kind in ((b"\x89PNG", "png"), (b"%PDF", "pdf"), (b"%!PS", "ps"),
                         (b"\xff\xd8\xff", "jpg"), (b"II*\x00", "tif"), (b"MM\x00*", "tif"),
                         (b"\x1f\x8b", "svgz")):
@@ -119,6 +121,9 @@ def kind_of(path: Path) -> str | None:
     return None
 
 
+KINDS = {"sweep": "a jaxsim sweep file", "run": "a jaxsim run file",
+         "edge": "a jaxsim edge file", "falsify": "a jaxsim falsify file",
+         "json": "a JSON report"}
 SAME = {"eps": "ps", "jpeg": "jpg", "tiff": "tif"}  # extensions of one format
 
 
@@ -151,12 +156,9 @@ def check_output(path: Path, kind: str, overwrite: bool, flag: str = "--overwrit
     found = kind_of(path)
     if found == "empty" or SAME.get(found or "", found) == SAME.get(kind, kind):
         return
-    what = {"sweep": "a jaxsim sweep file", "run": "a jaxsim run file",
-            "edge": "a jaxsim edge file",
-            "hdf5": "an HDF5 file jaxsim did not write"}.get(found or "", f"a {found} file"
-                                                             if found else "of unknown kind")
-    want = {"sweep": "a jaxsim sweep file", "run": "a jaxsim run file",
-            "edge": "a jaxsim edge file"}.get(kind, f"a {kind} file")
+    what = {**KINDS, "hdf5": "an HDF5 file jaxsim did not write"}.get(
+        found or "", f"a {found} file" if found else "of unknown kind")
+    want = KINDS.get(kind, f"a {kind} file")
     raise JaxsimError(f"{path}: is {what}, not {want}; --overwrite replaces only a file of the "
                       f"same kind: remove it yourself or choose another output")
 
