@@ -19,7 +19,7 @@ A number in the prose is written the same way, inline::
 
     settles in <!-- value results/G_tau_hat0.h5 t_tau_median range where=G>=0.018 -->0.15–0.29 s<!-- end value -->
 
-with a statistic (``min``, ``max`` or ``range``) over the done cells left after ``select=`` and
+with a statistic (``min``, ``max`` or ``range``; of a run file's metric, any) over the done cells left after ``select=`` and
 ``where=AXIS OP VALUE`` (OP one of ``>= <= > < = !=``; repeatable), and ``pct`` to write fractions
 as percentages. ``python -m jaxsim.analysis.tables`` rewrites every table and value of README.md
 and docs/*.md from the files; ``--check`` only says which pages are stale (tests/test_docs.py
@@ -97,11 +97,16 @@ def map_table(path: Path, metric: str, rows: str | None = None,
 def _map(path: Path, metric: str) -> tuple[dict, np.ndarray]:
     """The axes of a sweep file and ``metric`` over them (NaN where a cell is not done); of an
     edge file, its axis and the traced ``edge`` or its ``theory_deviation`` (%, from the
-    forward-Euler boundary)."""
+    forward-Euler boundary); of a run file, no axis and the stored metric."""
     with store.open_jaxsim(path) as f:
-        edge = f.attrs.get("jaxsim_kind") == "edge"
-    if edge:
+        kind = f.attrs.get("jaxsim_kind")
+    if kind == "edge":
         return _edge(path, metric)
+    if kind == "run":
+        with store.open_jaxsim(path, "run") as f:
+            if f"metric_{metric}" not in f.attrs:
+                raise ValueError(f"{path}: a run file stores no metric {metric!r}")
+            return {}, np.array(float(f.attrs[f"metric_{metric}"]))
     with store.open_jaxsim(path, "sweep") as f:
         axes = store.axis_values(f)
         if metric not in f:
