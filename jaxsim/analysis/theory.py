@@ -65,8 +65,9 @@ from ..model import params, paths
 
 __all__ = [
     "lambert_w0", "rightmost_root", "decay_rate", "continuous_boundary", "discrete_roots",
-    "discrete_rate", "euler_boundary_LT", "euler_boundary_L",
+    "discrete_rate", "euler_boundary_LT", "euler_boundary_L", "euler_boundary_tau",
     "heun_boundary_LT", "heun_boundary_L", "lemma1_bound", "PathRho", "path_rho",
+    "PathExtremes", "path_extremes",
 ]
 
 _INV_E = math.exp(-1.0)
@@ -349,6 +350,17 @@ def euler_boundary_L(tau: Any, dt: Any) -> np.ndarray:
     return _boundary_a(tau / dt) / dt
 
 
+def euler_boundary_tau(L: Any, dt: float, tau_max: float = 10.0) -> np.ndarray:
+    """Critical delay τ (s) of the forward-Euler scheme for a gain ``L`` at step ``dt``: the
+    inverse of :func:`euler_boundary_L`, which falls monotonically in τ; stable iff
+    τ < the returned value (NaN where L lies outside the boundary over [dt, tau_max])."""
+    L = np.asarray(L, float)
+    taus = np.geomspace(dt, tau_max, 4000)
+    crit = euler_boundary_L(taus, dt)
+    order = np.argsort(crit)
+    return np.interp(L, crit[order], taus[order], left=np.nan, right=np.nan)
+
+
 # --------------------------------------------------------------------------- Heun
 def _heun_char_poly(a: float, N: float) -> np.ndarray:
     """Coefficients (highest power first) of Heun's characteristic polynomial (see
@@ -533,3 +545,25 @@ def path_rho(trajectory: str = "bezier", params_dict: Mapping[str, Any] | None =
     active = dw > threshold
     rho1 = float(dw[active].min()) if active.any() else math.nan
     return PathRho(rho1=rho1, rho2=float(dw.max()), active_fraction=float(active.mean()))
+
+
+class PathExtremes(NamedTuple):
+    """The reference path's top speed and yaw rate: what an actuator limit must allow."""
+
+    v_max: float  # max v_r, m/s
+    w_max: float  # max |w_r|, rad/s
+
+
+def path_extremes(trajectory: str = "bezier", params_dict: Mapping[str, Any] | None = None,
+                  duration: float | None = None, dt: float = 1e-3) -> PathExtremes:
+    """max v_r and max |w_r| of the reference path over [0, duration) (default 20 s, one
+    period of the bezier path), sampled every ``dt`` s (0.88 m/s and 1.22 rad/s on the
+    default path)."""
+    r = params.resolve(dict(params_dict or {}, trajectory=trajectory))
+    p = params.Params(*(np.float64(r[k]) for k in params.TRACED_KEYS))
+    t = np.arange(0.0, float(paths.BEZIER_PERIOD if duration is None else duration), float(dt))
+    with x64():
+        f = paths.reference(trajectory, p, t)
+        v = np.asarray(paths.speed(f), float)
+        w = np.asarray(paths.yaw_rate(f), float)
+    return PathExtremes(v_max=float(v.max()), w_max=float(np.abs(w).max()))
