@@ -228,7 +228,7 @@ def test_plot_hatches_uncertain_cells_and_shows_where_the_trials_went(files, tmp
     with h5py.File(out) as f:
         np.testing.assert_array_equal(d.uncertain, f["decision"][()] == 0)
     fig = plots.figure(d)
-    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
     assert ("undecided" in labels) == bool(d.uncertain.any())
     plt.close(fig)
     n = plots.load(out, "n_trials")
@@ -243,8 +243,8 @@ def test_plot_hatches_uncertain_cells_and_shows_where_the_trials_went(files, tmp
     assert d4.uncertain.all()  # 4 of 4 stable: [0.40, 1]; 0 of 4: [0, 0.60]
     assert (plots.load(out4, "n_trials").value == 4).all()
     fig = plots.figure(d4)
-    assert "95 % interval holds 0.5" in [t.get_text() for t in
-                                         fig.axes[0].get_legend().get_texts()]
+    assert "95 % interval holds 0.5" in [t.get_text() for leg in fig.legends for t in
+                                         leg.get_texts()]
     plt.close(fig)
 
 

@@ -618,7 +618,7 @@ DAMAGE = {  # name → (how, what the single error line must contain)
     "empty-run-file": (_run_file_without_data, ""),  # (per command: FRAGMENT below)
 }
 FRAGMENT = {("empty-run-file", "resume"): "not a jaxsim sweep file",
-            ("empty-run-file", "plot"): "not a jaxsim sweep file"}
+            ("empty-run-file", "plot"): "damaged jaxsim run file: no dataset 't'"}
 
 
 def _bug(reason):

@@ -65,8 +65,8 @@ def files(tmp_path_factory):
 
 
 def texts(ax):
-    leg = ax.get_legend()
-    return [t.get_text() for t in leg.get_texts()] if leg else []
+    """The labels of the figure's legend (one, below the panels, for all of them)."""
+    return [t.get_text() for leg in ax.figure.legends for t in leg.get_texts()]
 
 
 def test_one_base_axis_draws_the_edge_with_its_bracket_and_theory(files):

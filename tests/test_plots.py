@@ -34,9 +34,17 @@ def result(tmp_path_factory):
     return d, p
 
 
+@pytest.fixture(autouse=True)
+def close_figures():
+    import matplotlib.pyplot as plt
+
+    yield
+    plt.close("all")
+
+
 def legend_texts(ax):
-    leg = ax.get_legend()
-    return [t.get_text() for t in leg.get_texts()] if leg else []
+    """The labels of the figure's legend (one, below the panels, for all of them)."""
+    return [t.get_text() for leg in ax.figure.legends for t in leg.get_texts()]
 
 
 def test_heat_map_has_labels_colour_bar_boundaries_and_title(result):
@@ -103,7 +111,7 @@ def test_three_axes_make_small_multiples(tmp_path):
     assert cli.main(["sweep", str(p), "-o", str(out), "--quiet"]) == 0
     fig = plots.figure(plots.load(out))
     titles = [a.get_title() for a in fig.axes if a.get_title()]
-    assert titles == ["G = 0.01", "G = 0.02", "G = 0.04"]
+    assert titles == ["G = 0.01 s²/rad", "G = 0.02 s²/rad", "G = 0.04 s²/rad"]
     assert cli.main(["plot", str(out), "--select", "G=0.02"]) == 0
     assert (tmp_path / "three.png").exists()
 
@@ -139,3 +147,181 @@ def test_files_that_are_not_jaxsim_results(tmp_path, capsys):
         assert fragment in capsys.readouterr().err
         assert cli.main(["info", str(path)]) == 2
         capsys.readouterr()
+
+
+# --- figures fit for a paper ------------------------------------------------------------------
+# Synthetic maps (no sweep: fast) over the committed studies' own grids.
+
+from jaxsim.analysis import figstyle, paper, theory  # noqa: E402
+from jaxsim.model import params as P  # noqa: E402
+
+L_GRID = np.array([2, 5, 8, 11, 14, 15, 16, 17, 20, 25], float)  # studies/L_channels.toml
+SIGMA = np.array([0.0, 0.003, 0.01, 0.02, 0.0316, 0.05, 0.1])  # studies/noise_tau.toml
+G12 = np.geomspace(1e-3, 0.2, 12)  # studies/G_tau_hat0.toml: six-digit values
+
+
+def synthetic(axes, metric="stable_fraction", value=None, **params):
+    shape = tuple(len(v) for v in axes.values())
+    rng = np.random.default_rng(0)
+    if value is None:
+        value = rng.uniform(0.2, 8.0, shape) if metric in plots.LOG_METRICS else \
+            rng.uniform(0, 1, shape)
+    attrs = {**P.resolve({"duration": 10.0, **params}), "trials_per_cell": 16}
+    for a in axes:
+        attrs.pop(a, None)
+    return plots.MapData("synthetic", metric, dict(axes), value, None, None,
+                         np.ones(shape, bool), attrs=attrs)
+
+
+def lines(ax, fragment):
+    return [l for l in ax.get_lines() if fragment in l.get_label()]
+
+
+def assert_no_overlapping_tick_labels(fig):
+    fig.canvas.draw()
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            assert not figstyle.overlapping(axis.get_ticklabels()), (
+                ax.get_xlabel() or ax.get_ylabel(),
+                [t.get_text() for t in axis.get_ticklabels()])
+
+
+@pytest.mark.parametrize("axes, metric", [
+    ({"L1": L_GRID, "L3": L_GRID}, "stable_fraction"),  # L_channels
+    ({"G": G12, "tau_hat0": np.array([0, .02, .04, .06, .08, .1, .12, .15])}, "t_tau_median"),
+    ({"w_source": np.array(["oracle", "differentiator"], object),  # w_source: 3 panels
+      "G": np.geomspace(1e-3, 0.2, 8), "noise_std": np.array([0, 0.01, 0.0316])}, "t_tau_median"),
+    ({"tau": np.linspace(0.02, 0.3, 29), "L": np.array([2, 5, 8, 10, 12, 15, 20.])},
+     "stable_fraction"),  # tau_L
+])
+def test_tick_labels_of_every_axis_do_not_overlap(axes, metric):
+    fig = plots.figure(synthetic(axes, metric))
+    assert_no_overlapping_tick_labels(fig)
+    # and the labels are short plain numbers: no six-digit G values
+    texts = [t.get_text() for ax in fig.axes for t in ax.get_yticklabels() + ax.get_xticklabels()]
+    assert not any(len(t.replace("0.", "")) > 5 for t in texts if t[:1].isdigit()), texts
+
+
+def test_an_uneven_grid_is_drawn_as_evenly_spaced_categories():
+    fig = plots.figure(synthetic({"noise_std": SIGMA, "tau": np.linspace(0.0203, 0.3003, 15)}))
+    ax = fig.axes[0]
+    np.testing.assert_array_equal(ax.get_yticks(), np.arange(len(SIGMA)))
+    assert [t.get_text() for t in ax.get_yticklabels()] == \
+        ["0", "0.003", "0.01", "0.02", "0.0316", "0.05", "0.1"]
+    assert ax.get_yscale() == "linear" and ax.get_ylim() == (-0.5, len(SIGMA) - 0.5)
+    assert ax.get_xscale() == "linear"  # an even grid stays a linear axis
+    # a geometric grid is a log axis, each cell labelled
+    g = plots.figure(synthetic({"G": G12, "tau_hat0": np.linspace(0, 0.14, 8)})).axes[0]
+    assert g.get_yscale() == "log"
+
+
+def test_log_colour_bar_is_labelled_in_plain_numbers():
+    fig = plots.figure(synthetic({"G": G12, "tau_hat0": np.linspace(0, 0.14, 8)},
+                                 "t_tau_median"))
+    bar = [a for a in fig.axes if a.get_label() == "<colorbar>"][0]
+    labels = [t.get_text() for t in bar.get_yticklabels() if t.get_text()]
+    assert len(labels) >= 3
+    values = [float(t) for t in labels]  # plain numbers: "0.5", "2", not "$10^{0}$"
+    assert all(0.2 <= v <= 8 for v in values) and "[s]" in bar.get_ylabel()
+
+
+def test_title_names_the_horizon_the_trials_per_cell_and_the_fixed_delay_and_noise(result):
+    d, _ = result
+    title = plots.figure(plots.load(d / "tl.h5")).texts[0].get_text()
+    assert "horizon 2 s" in title and "4 trials per cell" in title
+    assert "noise_std = 0.0316 [m, rad]" in title  # the paper's noise, fixed
+    title = plots.figure(synthetic({"noise_std": SIGMA, "L": L_GRID})).texts[0].get_text()
+    assert "tau = 0.1 s (estimated)" in title and "noise_std =" not in title
+
+
+def test_lemma2_line_on_gain_axes_at_the_fixed_delay():
+    """L_channels: L·τ = π/2 per channel at τ = 0.1 s, i.e. L = 15.71 /s, which lies 0.71 of
+    the way from the cell of 15 to the cell of 16 (cells 5 and 6)."""
+    fig = plots.figure(synthetic({"L1": L_GRID, "L3": L_GRID}))
+    ax = fig.axes[0]
+    lemma = lines(ax, "Lemma 2")
+    assert len(lemma) == 2  # one per axis
+    positions = sorted(float(l.get_xdata()[0]) if l.get_xdata()[0] == l.get_xdata()[1]
+                       else float(l.get_ydata()[0]) for l in lemma)
+    np.testing.assert_allclose(positions, 5 + (np.pi / 0.2 - 15), rtol=1e-9)
+    assert len(lines(ax, "forward Euler")) == 2
+
+
+def test_lemma2_line_on_the_delay_axis_at_the_fixed_gain():
+    """noise_tau: τ = π/(2L) = 0.1571 s at the default L = 10 /s, a vertical line."""
+    fig = plots.figure(synthetic({"noise_std": SIGMA, "tau": np.linspace(0.0203, 0.3003, 15)}))
+    (line,) = lines(fig.axes[0], "Lemma 2")
+    np.testing.assert_allclose(line.get_xdata(), np.pi / 20, rtol=1e-12)
+    assert "L = 10 1/s" in line.get_label()
+
+
+def test_actuator_axes_carry_the_paths_top_speed_and_yaw_rate():
+    top = theory.path_extremes("bezier", duration=20.0)
+    # the default path as documented in model/paths.py (0.48–0.88 m/s, |w_r| ≤ 1.22 rad/s);
+    # sampled every 1 ms, so within 0.005 of the two-digit figures
+    assert abs(top.v_max - 0.88) < 0.005 and abs(top.w_max - 1.22) < 0.005
+    v = np.array([0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.5, 3.0])
+    w = np.array([0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 5.0, 20.0])
+    fig = plots.figure(synthetic({"v_max": v, "w_max": w}, "t_conv_median", duration=20.0))
+    ax = fig.axes[0]
+    (speed,), (yaw,) = lines(ax, "top speed"), lines(ax, "top yaw rate")
+    # v_max, w_max are uneven: category axes, the value placed between the cells around it
+    np.testing.assert_allclose(speed.get_ydata(), 3 + (top.v_max - 0.8) / 0.1, rtol=1e-9)
+    np.testing.assert_allclose(yaw.get_xdata(), 2 + (top.w_max - 1.0) / 0.25, rtol=1e-9)
+    assert f"{top.v_max:.3g} m/s" in speed.get_label()
+
+
+def test_the_legend_is_below_the_panels_and_its_samples_show(result):
+    d, _ = result
+    fig = plots.figure(plots.load(d / "tl.h5"))
+    fig.canvas.draw()
+    (leg,) = fig.legends
+    box = leg.get_window_extent()
+    for ax in fig.axes:
+        assert not box.overlaps(ax.get_window_extent())
+    assert box.x0 >= 0 and box.x1 <= fig.bbox.width  # within the figure
+    # the white dashed Euler line has a dark outline, and so has its legend sample
+    (euler,) = [h for h in leg.legend_handles if "Euler" in h.get_label()]
+    assert euler.get_path_effects()
+
+
+def test_a_1d_cut_starts_at_zero_and_marks_the_boundary(result):
+    d, _ = result
+    fig = plots.figure(plots.load(d / "tl.h5", "t_conv", {"L": "10"}))
+    ax = fig.axes[0]
+    assert ax.get_ylim()[0] == 0 and ax.get_yscale() == "linear"
+    (line,) = lines(ax, "Lemma 2")
+    np.testing.assert_allclose(line.get_xdata(), np.pi / 20, rtol=1e-12)
+    fig = plots.figure(plots.load(d / "tl.h5", "stable_fraction", {"tau": "0.1"}))
+    assert fig.axes[0].get_ylim() == (0, 1.05)
+    (line,) = lines(fig.axes[0], "Lemma 2")  # L = π/(2τ) on the gain axis
+    np.testing.assert_allclose(line.get_xdata(), np.pi / 0.2, rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def run_file(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "run.h5"
+    assert cli.main(["simulate", "--set", "duration=1", "-o", str(out)]) == 0
+    return out
+
+
+def test_plot_of_a_simulate_file_draws_its_time_series(run_file, capsys):
+    assert cli.main(["plot", str(run_file)]) == 0
+    png = run_file.with_suffix(".png")
+    assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
+    fig = plots.build(run_file)
+    titles = " ".join(a.get_title() for a in fig.axes) + " ".join(
+        t.get_text() for sub in fig.subfigs for t in sub.texts)
+    for fragment in ("Paths", "Tracking errors", "velocities", "Delay estimate"):
+        assert fragment in titles
+    assert cli.main(["plot", str(run_file), "--metric", "t_conv_median",
+                     "-o", str(png.with_name("x.png"))]) == 2
+    assert "a run file is drawn as its time series" in capsys.readouterr().err
+
+
+def test_velocities_do_not_clip_the_transient(run_file):
+    s, p = plots.load_run(run_file)
+    fig = paper.fig_velocities(s, p)
+    for ax, data in ((fig.axes[1], s["w"]), (fig.axes[3], s["w"] - s["w_ref"])):
+        lo, hi = ax.get_ylim()
+        assert lo <= data.min() and hi >= data.max()

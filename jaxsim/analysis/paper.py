@@ -47,10 +47,16 @@ def _errors(s):
             np.asarray(wrap_angle(s["theta"] - s["theta_ref"])))
 
 
-def fig_paths(s, p):
+def _canvas(fig, size: tuple[float, float]):
+    """``fig`` (a Figure or a SubFigure of :func:`run_figure`), or a new Figure of ``size``."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    return plt.figure(figsize=size, layout="constrained") if fig is None else fig
+
+
+def fig_paths(s, p, fig=None):
+    fig = _canvas(fig, (6, 5))
+    ax = fig.subplots()
     ax.plot(s["x_ref"], s["y_ref"], "k--", lw=1.2, label="reference $(x_r, y_r)$")
     ax.plot(s["x"], s["y"], color="#0072B2", lw=1.2, label="robot $(x, y)$")
     ax.plot(s["x_hat"], s["y_hat"], color="#E69F00", lw=0.8, alpha=0.8,
@@ -62,11 +68,10 @@ def fig_paths(s, p):
     return fig
 
 
-def fig_tracking(s, p):
-    import matplotlib.pyplot as plt
-
+def fig_tracking(s, p, fig=None):
     ex, ey, eth = _errors(s)
-    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True, constrained_layout=True)
+    fig = _canvas(fig, (7, 6))
+    axs = fig.subplots(3, 1, sharex=True)
     for ax, e, lab in zip(axs, (ex, ey, eth), ("$x - x_r$ [m]", "$y - y_r$ [m]",
                                                 r"$\theta - \theta_r$ [rad]")):
         ax.plot(s["t"], e, color="#0072B2", lw=0.8)
@@ -77,10 +82,11 @@ def fig_tracking(s, p):
     return fig
 
 
-def fig_velocities(s, p):
-    import matplotlib.pyplot as plt
-
-    fig, axs = plt.subplots(2, 2, figsize=(9, 5.5), sharex=True, constrained_layout=True)
+def fig_velocities(s, p, fig=None):
+    """v, w against their references and the errors, on the full range of the data: the
+    transient of the first second (|w| up to peak_w) is not clipped."""
+    fig = _canvas(fig, (9, 5.5))
+    axs = fig.subplots(2, 2, sharex=True)
     for col, (a, ar, unit) in enumerate((("v", "v_ref", "m/s"), ("w", "w_ref", "rad/s"))):
         axs[0, col].plot(s["t"], s[a], color="#0072B2", lw=0.8, label=a)
         axs[0, col].plot(s["t"], s[ar], "k--", lw=1, label=f"{a}_r")
@@ -89,17 +95,13 @@ def fig_velocities(s, p):
         axs[1, col].plot(s["t"], s[a] - s[ar], color="#D55E00", lw=0.8)
         axs[1, col].set_ylabel(f"{a} − {a}_r [{unit}]")
         axs[1, col].set_xlabel("t [s]")
-    lim = np.percentile(np.abs(s["w"] - s["w_ref"]), 99.5) * 1.5
-    axs[1, 1].set_ylim(-lim, lim)
-    axs[0, 1].set_ylim(min(s["w_ref"].min(), -lim) - 0.5, max(s["w_ref"].max(), lim) + 0.5)
     fig.suptitle("Linear and angular velocities and their errors (paper Figs. 6–8)")
     return fig
 
 
-def fig_tau(s, p):
-    import matplotlib.pyplot as plt
-
-    fig, axs = plt.subplots(1, 2, figsize=(9, 3.5), constrained_layout=True)
+def fig_tau(s, p, fig=None):
+    fig = _canvas(fig, (9, 3.5))
+    axs = fig.subplots(1, 2)
     for ax, t_end in zip(axs, (s["t"][-1], 1.0)):
         m = s["t"] <= t_end
         ax.plot(s["t"][m], s["tau_hat"][m], color="#0072B2", lw=1, label=r"$\hat\tau$")
@@ -115,3 +117,21 @@ def fig_tau(s, p):
 
 FIGURES = {"paths": fig_paths, "tracking_errors": fig_tracking, "velocities": fig_velocities,
            "tau_hat": fig_tau}
+
+
+def run_figure(s, p):
+    """A recorded run (``jaxsim simulate``, ``reproduce``) on one page, as ``jaxsim plot`` draws
+    it: the four figures of :data:`FIGURES`, each a panel of its own."""
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(16, 11.5), layout="constrained")
+    (a, b), (c, d) = fig.subfigures(2, 2, width_ratios=(6.5, 9), height_ratios=(6, 5))
+    fig_paths(s, p, a)
+    fig_velocities(s, p, b)
+    fig_tracking(s, p, c)
+    fig_tau(s, p, d)
+    head = (f"run: {p.get('trajectory', 'bezier')} path, horizon {p['duration']:g} s, "
+            f"tau = {p['tau']:g} s, noise_std = {p['noise_std']:.3g} [m, rad], "
+            f"G = {p['G']:g}, L = {p['L1']:g}, {p['L2']:g}, {p['L3']:g} 1/s")
+    fig.suptitle(head, fontsize=11)
+    return fig

@@ -1,11 +1,15 @@
-"""``jaxsim plot``: stability and convergence-time maps of a sweep file.
+"""``jaxsim plot``: stability and convergence-time maps of a sweep file, the traced edge of an
+edge file, the time series of a run file.
 
 :func:`load` reads what to draw (a metric over the axes left after ``--select``) into a
 :class:`MapData`; :func:`figure` draws it and returns the matplotlib Figure (tests inspect it);
 :func:`main` writes the PNG. Colour maps are viridis/cividis (colour-blind safe); cells where no
 trial converged are hatched and labelled "never", unfinished cells are marked "unfinished";
 on a stable-fraction map, cells whose interval contains 0.5 (or, for a ``decide`` study, that
-the test left undecided) are hatched "//" as not known to be stable or unstable.
+the test left undecided) are hatched "//" as not known to be stable or unstable. Axis scales,
+tick labels, the legend and the subtitle follow :mod:`jaxsim.analysis.figstyle`; the theory
+(Lemma 2's L·τ = π/2, the forward-Euler boundary) and the path's top speed and yaw rate are
+drawn where an axis is a delay, a gain or an actuator limit (:func:`marks`).
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from ..model.maps import INTERVAL_FIELDS
 from ..model.maps import MAP_FIELDS as MAPS
 from ..model.maps import quantile
 from ..model.metrics import OUTCOME_FIELDS
-from . import theory
+from . import figstyle as S
+from . import paper, theory
 from .summary import differs
 
 SOURCE = {"t_conv_median": "t_conv", "t_conv_p90": "t_conv", "t_tau_median": "t_tau"}
@@ -53,6 +58,8 @@ class MapData:
     uncertain: np.ndarray | None = None  # (*axes) bool: hatched (stable_fraction maps only)
     uncertain_label: str = ""
     ci: tuple[np.ndarray, np.ndarray] | None = None  # the map's interval, where the file has it
+    attrs: dict[str, Any] = field(default_factory=dict)  # the parameters, trials per cell
+    selected: dict[str, Any] = field(default_factory=dict)  # the values --select fixed
 
 
 def label(name: str) -> str:
@@ -78,13 +85,16 @@ def load(path: Path, metric: str = "stable_fraction",
         index: list[Any] = [slice(None)] * len(axes)
         fixed = {k: f.attrs[k] for k in P.SPECS if k in f.attrs and k != "seed"
                  and differs(k, f.attrs[k])}
+        attrs = figure_attrs(f.attrs)
+        selected = {}
         for name, text in select.items():
             if name not in axes:
                 raise JaxsimError(f"{path}: --select {name}: no such axis; axes: "
                                   f"{', '.join(axes) or '(none)'}")
             i = list(axes).index(name)
             index[i] = _position(path, name, text, axes[name])
-            fixed[name] = axes[name][index[i]]
+            fixed[name] = selected[name] = axes[name][index[i]]
+            attrs[name] = axes[name][index[i]]
         key = tuple(index)
         done = f["done"][()][key].astype(bool)
         source = metric if metric in OUTCOME_FIELDS else SOURCE.get(metric)
@@ -116,7 +126,14 @@ def load(path: Path, metric: str = "stable_fraction",
     left = {a: v for i, (a, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     value = np.where(done, value, np.nan)
     return MapData(name, metric, left, value, lo, hi, done, fixed, dt, uncertain,
-                   uncertain_label, ci)
+                   uncertain_label, ci, attrs, selected)
+
+
+def figure_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
+    """What a figure reads of a file's attributes: the parameters (text decoded), the trials
+    per cell and the adaptive rule."""
+    out = {k: attrs[k] for k in (*P.SPECS, "trials_per_cell", "adaptive") if k in attrs}
+    return {k: v.decode() if isinstance(v, bytes) else v for k, v in out.items()}
 
 
 def _position(path, name: str, text: str, values: np.ndarray) -> int:
@@ -138,32 +155,6 @@ def _position(path, name: str, text: str, values: np.ndarray) -> int:
     return i
 
 
-def _edges(values: np.ndarray) -> np.ndarray:
-    """Cell edges for pcolormesh: midpoints, geometric on log-spaced axes."""
-    v = np.asarray(values, float)
-    if len(v) == 1:
-        return np.array([v[0] - 0.5, v[0] + 0.5]) if v[0] == 0 else v[0] * np.array([0.8, 1.2])
-    logish = _is_log_axis(v)
-    w = np.log(v) if logish else v
-    mid = (w[1:] + w[:-1]) / 2
-    e = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
-    return np.exp(e) if logish else e
-
-
-def _is_log_axis(values) -> bool:
-    """Log-spaced, or positive, unevenly spaced and spanning a decade (15, 30, …, 1000 Hz):
-    such an axis is drawn on a log scale so that every cell gets a readable width."""
-    v = np.asarray(values)
-    if v.dtype.kind == "O" or len(v) < 3 or np.any(v <= 0):
-        return False
-    v = v.astype(float)
-    d = np.diff(np.log(v))
-    if np.allclose(d, d[0], rtol=1e-6):
-        return True
-    uniform = np.allclose(np.diff(v), np.diff(v)[0], rtol=1e-6)
-    return bool(not uniform and v.max() / v.min() >= 10)
-
-
 def figure(d: MapData):
     import matplotlib.pyplot as plt
 
@@ -174,7 +165,7 @@ def figure(d: MapData):
         raise JaxsimError(f"{d.study}: {len(names)} axes; fix all but three with "
                           f"--select AXIS=VALUE (axes: {', '.join(names)})")
     if len(names) == 1:
-        fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(6.4, 4.6), layout="constrained")
         _line(ax, d)
     else:
         panels = [()] if len(names) == 2 else [(i,) for i in range(len(d.axes[names[2]]))]
@@ -183,25 +174,33 @@ def figure(d: MapData):
                               f"--select {names[2]}=VALUE")
         cols = min(len(panels), 3)
         rows = -(-len(panels) // cols)
-        fig, axs = plt.subplots(rows, cols, figsize=(5.2 * cols + 1.2, 4.2 * rows),
-                                squeeze=False, constrained_layout=True)
+        fig, axs = plt.subplots(rows, cols, figsize=(5.2 * cols + 1.2, 4.2 * rows + 0.6),
+                                squeeze=False, layout="constrained")
         for k, sub in enumerate(panels):
             ax = axs.flat[k]
             mesh = _heat(ax, d, sub)
             if sub:
-                ax.set_title(f"{names[2]} = {_fmt(d.axes[names[2]][sub[0]])}", fontsize=10)
+                v = d.axes[names[2]][sub[0]]
+                ax.set_title(f"{names[2]} = {S.fmt(v)}{_unit(names[2], v)}", fontsize=10)
         for ax in list(axs.flat)[len(panels):]:
             ax.set_visible(False)
         cb = fig.colorbar(mesh, ax=axs, shrink=0.9)
         cb.set_label(label(d.metric))
-    fig.suptitle(_title(d), fontsize=10)
+        if d.metric in LOG_METRICS:
+            S.plain_log_colorbar(cb)
+    fig.suptitle(_title(d, fig), fontsize=10)
+    S.finish(fig)
     return fig
 
 
-def _title(d: MapData) -> str:
-    fixed = ", ".join(f"{k} = {_fmt(v)}" for k, v in d.fixed.items())
-    return f"study {d.study!r}: {LABELS.get(d.metric, d.metric)}" + (f"\n{fixed}" if fixed
-                                                                        else "")
+def _unit(name: str, v) -> str:
+    u = S.unit(name)
+    return f" {u}" if u and isinstance(v, (float, int, np.floating, np.integer)) else ""
+
+
+def _title(d: MapData, fig, extra: str = "") -> str:
+    head = f"study {d.study!r}: {LABELS.get(d.metric, d.metric)}{extra}"
+    return "\n".join([head, *S.subtitle(d.attrs, d.axes, d.selected, S.chars(fig, 10))])
 
 
 def _fmt(v) -> str:
@@ -225,91 +224,145 @@ def _norm(d: MapData):
     return mcolors.Normalize(vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1), "viridis"
 
 
+def map_scales(d: MapData) -> tuple[S.Scale, S.Scale]:
+    """The (x, y) scales of a map: its second and first axes."""
+    names = list(d.axes)
+    return S.scale(d.axes[names[1]]), S.scale(d.axes[names[0]])
+
+
 def _heat(ax, d: MapData, sub: tuple):
     import matplotlib.colors as mcolors
-    from matplotlib.patches import Patch
 
     names = list(d.axes)
     y_name, x_name = names[0], names[1]
     z = d.value[(slice(None), slice(None)) + sub]
     done = d.done[(slice(None), slice(None)) + sub]
-    xv, yv = d.axes[x_name], d.axes[y_name]
-    xs = np.arange(len(xv)) if xv.dtype.kind == "O" else xv.astype(float)
-    ys = np.arange(len(yv)) if yv.dtype.kind == "O" else yv.astype(float)
-    xe, ye = _edges(xs), _edges(ys)
+    sx, sy = map_scales(d)
+    xe, ye = sx.edges(), sy.edges()
     log = d.metric in LOG_METRICS
     norm, cmap = _norm(d)
     vmin = norm.vmin
     # on a log scale a time of 0 (settled from the start) is drawn at the bottom of the scale
     masked = np.ma.masked_invalid(np.where(z > 0, z, vmin) if log else z)
     mesh = ax.pcolormesh(xe, ye, masked, cmap=cmap, norm=norm, shading="flat")
-    extra = []
     never = np.isinf(z) & done
     if never.any():
         ax.pcolor(xe, ye, np.ma.masked_where(~never, np.ones_like(z)), hatch="xx",
                   cmap=mcolors.ListedColormap(["0.75"]), edgecolor="0.4", lw=0, shading="flat")
-        extra.append(Patch(facecolor="0.75", hatch="xx", edgecolor="0.4", label="never"))
+        ax.fill([], [], facecolor="0.75", hatch="xx", edgecolor="0.4", label="never")
     if (~done).any():
         ax.pcolor(xe, ye, np.ma.masked_where(done, np.ones_like(z)), hatch="..",
                   cmap=mcolors.ListedColormap(["white"]), edgecolor="0.3", lw=0, shading="flat")
-        extra.append(Patch(facecolor="white", hatch="..", edgecolor="0.3", label="unfinished"))
+        ax.fill([], [], facecolor="white", hatch="..", edgecolor="0.3", label="unfinished")
     if d.uncertain is not None:
         unsure = d.uncertain[(slice(None), slice(None)) + sub]
         if unsure.any():
             ax.pcolor(xe, ye, np.ma.masked_where(~unsure, np.ones_like(z)), hatch="//",
                       facecolor="none", edgecolor="0.15", lw=0, shading="flat", alpha=None,
                       cmap=mcolors.ListedColormap([(0, 0, 0, 0)]))
-            extra.append(Patch(facecolor="none", hatch="//", edgecolor="0.15",
-                               label=d.uncertain_label))
-    for axis, vals, setter, scale in ((ax.xaxis, xv, ax.set_xticks, "x"),
-                                      (ax.yaxis, yv, ax.set_yticks, "y")):
-        if vals.dtype.kind == "O":
-            setter(np.arange(len(vals)), [str(v) for v in vals])
-        elif _is_log_axis(vals):
-            from matplotlib.ticker import NullFormatter
-
-            (ax.set_xscale if scale == "x" else ax.set_yscale)("log")
-            axis.set_minor_formatter(NullFormatter())
-            if len(vals) <= 12:  # label the cells themselves, not the decades
-                setter(vals.astype(float), [_fmt(float(v)) for v in vals])
+            ax.fill([], [], facecolor="none", hatch="//", edgecolor="0.15",
+                    label=d.uncertain_label)
+    sx.apply(ax, "x")
+    sy.apply(ax, "y")
     ax.set_xlabel(label(x_name))
     ax.set_ylabel(label(y_name))
-    _boundaries(ax, d, x_name, y_name, xe, ye)
+    _theory(ax, d.attrs, (x_name, sx), (y_name, sy))
     ax.set_xlim(xe[0], xe[-1])
     ax.set_ylim(ye[0], ye[-1])
-    handles, _ = ax.get_legend_handles_labels()
-    if handles or extra:
-        ax.legend(handles=handles + extra, fontsize=7, loc="best", framealpha=0.85)
     return mesh
 
 
-def _boundaries(ax, d: MapData, x_name: str, y_name: str, xe, ye) -> None:
-    """Lemma 2's L·τ = π/2 and the exact boundary of the forward-Euler scheme at the study's
-    dt, when one axis is a delay and the other an observer gain."""
-    pair = {x_name, y_name}
-    delay = next((a for a in DELAYS if a in pair), None)
-    gain = next((a for a in GAINS if a in pair), None)
-    if delay is None or gain is None:
-        return
-    tau_lo, tau_hi = (xe[0], xe[-1]) if x_name == delay else (ye[0], ye[-1])
-    tau = np.linspace(max(tau_lo, 1e-4), tau_hi, 400)
-    curves = [(theory.continuous_boundary() / tau, "k-", r"$L\tau = \pi/2$ (Lemma 2)")]
-    if d.dt:
-        curves.append((theory.euler_boundary_L(tau, d.dt), "w--",
-                       f"exact boundary of forward Euler, dt = {d.dt:g} s"))
-    for L, style, text in curves:
-        if x_name == delay:
-            ax.plot(tau, L, style, lw=1.6, label=text)
+LEMMA2 = {"color": "k", "ls": "-", "lw": 1.6}
+EULER = {"color": "white", "ls": "--", "lw": 1.6}
+REFERENCE = {"v_max": {"color": "#D55E00", "ls": "-.", "lw": 1.6},
+             "w_max": {"color": "#CC79A7", "ls": "-.", "lw": 1.6}}
+
+
+def _line_style(style: Mapping[str, Any]) -> dict[str, Any]:
+    return {**style, "path_effects": S.halo(style["color"])}
+
+
+def marks(attrs: Mapping[str, Any], name: str, other: str | None = None) -> list:
+    """The values on axis ``name`` that the theory or the path single out, as (value, style,
+    label): Lemma 2's L·τ = π/2 (and the forward-Euler boundary at dt) at the file's τ on a
+    gain axis, at its largest gain on the delay axis ``tau`` (unless ``other`` is the
+    partner, when :func:`_theory` draws the curve); the path's top speed on ``v_max`` and top
+    yaw rate on ``w_max``."""
+    out: list = []
+    dt = float(attrs["dt"]) if "dt" in attrs else None
+    if name in GAINS and other not in DELAYS and "tau" in attrs:
+        tau = float(attrs["tau"])
+        if tau > 0:
+            out.append((theory.continuous_boundary() / tau, LEMMA2,
+                        rf"$L\tau = \pi/2$ at tau = {S.fmt(tau)} s (Lemma 2)"))
+            if dt:
+                out.append((float(theory.euler_boundary_L(tau, dt)), EULER,
+                            f"exact boundary of forward Euler, dt = {dt:g} s"))
+    elif name == "tau" and other not in GAINS and all(g in attrs for g in GAINS[1:]) | (
+            "L" in attrs):
+        # the largest gain: its channel is the first to cross (an `L` axis sets all three)
+        L = max(float(attrs.get("L", attrs.get(g))) for g in GAINS[1:])
+        if L > 0:
+            out.append((theory.continuous_boundary() / L, LEMMA2,
+                        rf"$L\tau = \pi/2$ at L = {S.fmt(L)} 1/s (Lemma 2)"))
+            if dt:
+                out.append((float(theory.euler_boundary_tau(L, dt)), EULER,
+                            f"exact boundary of forward Euler, dt = {dt:g} s"))
+    elif name in REFERENCE and "trajectory" in attrs:
+        path = {k: attrs[k] for k in PATH_KEYS if k in attrs}
+        top = theory.path_extremes(str(attrs["trajectory"]), path,
+                                   float(attrs.get("duration", 20.0)))
+        if name == "v_max":
+            out.append((top.v_max, REFERENCE[name],
+                        f"top speed of the path, max v_r = {top.v_max:.3g} m/s"))
         else:
-            ax.plot(L, tau, style, lw=1.6, label=text)
+            out.append((top.w_max, REFERENCE[name],
+                        f"top yaw rate of the path, max |w_r| = {top.w_max:.3g} rad/s"))
+    return [m for m in out if np.isfinite(m[0])]
+
+
+PATH_KEYS = ("eight_A", "eight_omega", "circle_R", "circle_omega")
+
+
+def _theory(ax, attrs: Mapping[str, Any], x: tuple[str, S.Scale], y: tuple[str, S.Scale]):
+    """Lemma 2's L·τ = π/2 and the exact boundary of the forward-Euler scheme at the study's
+    dt as curves when one axis is a delay and the other an observer gain, else the lines of
+    :func:`marks` on each axis; drawn through the axes' scales."""
+    (x_name, sx), (y_name, sy) = x, y
+    pair = _pair(x_name, y_name)
+    if pair is not None and sx.numeric and sy.numeric:
+        delay = pair[0]
+        st = sx if x_name == delay else sy
+        v = st.values.astype(float)
+        lo, hi = (v.min() / 2, v.max() * 2) if st.kind == "log" else (
+            v.min() - (np.ptp(v) or 1.0), v.max() + (np.ptp(v) or 1.0))
+        tau = np.linspace(max(lo, 1e-4), hi, 800)
+        curves = [(theory.continuous_boundary() / tau, LEMMA2, r"$L\tau = \pi/2$ (Lemma 2)")]
+        dt = float(attrs["dt"]) if "dt" in attrs else None
+        if dt:
+            curves.append((theory.euler_boundary_L(tau, dt), EULER,
+                           f"exact boundary of forward Euler, dt = {dt:g} s"))
+        for L, style, text in curves:
+            px, py = (tau, L) if x_name == delay else (L, tau)
+            ax.plot(sx.pos(px), sy.pos(py), label=text, **_line_style(style))
+        return
+    for name, s, line in ((x_name, sx, ax.axvline), (y_name, sy, ax.axhline)):
+        if not s.numeric:
+            continue
+        other = y_name if name == x_name else x_name
+        lo, hi = sorted(s.edges()[[0, -1]])
+        for value, style, text in marks(attrs, name, other):
+            if lo <= s.pos(value) <= hi:  # a line off the map is not drawn, nor listed
+                line(float(s.pos(value)), label=text, **_line_style(style))
 
 
 def _line(ax, d: MapData) -> None:
+    """A 1-D cut: the metric against the one axis left, y from 0 on a linear scale, the
+    boundary or the path's limit on that axis marked (:func:`marks`)."""
     (name,) = d.axes
     v = d.axes[name]
     x = np.arange(len(v)) if v.dtype.kind == "O" else v.astype(float)
     y = d.value
-    log = d.metric in LOG_METRICS
     finite = np.isfinite(y)
     ax.plot(x[finite], y[finite], "o-", color="#0072B2", label="median over trials"
             if d.metric not in MAPS or d.lo is not None else d.metric)
@@ -333,15 +386,38 @@ def _line(ax, d: MapData) -> None:
         for xi in x[~d.done]:
             ax.axvspan(xi - 0.5 * _step(x), xi + 0.5 * _step(x), color="0.9", hatch="..",
                        label="unfinished" if xi == x[~d.done][0] else None)
-    if log:
-        ax.set_yscale("log")
     if v.dtype.kind == "O":
         ax.set_xticks(x, [str(s) for s in v])
-    elif _is_log_axis(v):
-        ax.set_xscale("log")
+    else:
+        if S.log_line_axis(v):
+            ax.set_xscale("log")
+        _mark_cut(ax, d.attrs, name, x)
+    if "fraction" in d.metric:
+        ax.set_ylim(0, 1.05)
+    else:
+        ax.set_ylim(bottom=0)
     ax.set_xlabel(label(name))
     ax.set_ylabel(label(d.metric))
-    ax.legend(fontsize=8)
+
+
+def _mark_cut(ax, attrs: Mapping[str, Any], name: str, x: np.ndarray) -> None:
+    """The :func:`marks` of axis ``name`` on a line over grid values ``x``, as vertical lines;
+    the x range is the grid's, widened to show a mark that lies within one grid span of it
+    (others are left out)."""
+    log = ax.get_xscale() == "log"
+    w = np.log(x) if log else x
+    lo, hi = float(w.min()), float(w.max())
+    span = hi - lo or 1.0
+    for value, style, text in marks(attrs, name):
+        if log and value <= 0:
+            continue
+        wv = float(np.log(value) if log else value)
+        if lo - span <= wv <= hi + span:
+            ax.axvline(value, label=text, **_line_style(style))
+            lo, hi = min(lo, wv), max(hi, wv)
+    m = 0.05 * (hi - lo or 1.0)
+    ends = np.array([lo - m, hi + m])
+    ax.set_xlim(*(np.exp(ends) if log else ends))
 
 
 def _step(x) -> float:
@@ -356,15 +432,32 @@ def default_output(path: Path, metric: str) -> Path:
 
 def build(path: Path, metric: str = "stable_fraction",
           select: Mapping[str, str] | None = None, over: Path | None = None):
-    """The Figure of ``path``: a sweep file's map, or an edge file's edge (dispatched on its
-    ``jaxsim_kind``), the latter over the sweep map ``over`` if given."""
+    """The Figure of ``path``: a sweep file's map, an edge file's edge (the latter over the
+    sweep map ``over`` if given), or a run file's time series (dispatched on its
+    ``jaxsim_kind``)."""
     select = dict(select or {})
-    if file_kind(path) == "edge":
+    kind = file_kind(path)
+    if kind == "edge":
         return _edge_main(path, metric, select, over)
+    if kind == "run":
+        given = [f for f, on in (("--metric", metric != "stable_fraction"),
+                                 ("--select", bool(select)), ("--over", over is not None)) if on]
+        if given:
+            raise JaxsimError(f"{path}: a run file is drawn as its time series; {given[0]} "
+                              f"applies to sweep and edge files")
+        return paper.run_figure(*load_run(path))
     if over is not None:
         raise JaxsimError(f"{path}: --over draws an edge over a map; give the edge file "
                           f"first: jaxsim plot EDGE.h5 --over MAP.h5")
     return figure(load(path, metric, select))
+
+
+def load_run(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The time series of a run file (``jaxsim simulate``, ``reproduce``) and its parameters."""
+    with store.open_jaxsim(path, "run") as f:
+        series = {k: f[k][()] for k in f}
+        params = figure_attrs(f.attrs)
+    return series, params
 
 
 def main(path: Path, output: Path | None, metric: str, select: Mapping[str, str],
@@ -432,6 +525,8 @@ class EdgeData:
     span: tuple[float, float]  # the range searched, [lo, hi] of the [edge] table
     fixed: dict[str, Any] = field(default_factory=dict)
     dt: float | None = None
+    attrs: dict[str, Any] = field(default_factory=dict)  # the parameters, trials per cell
+    selected: dict[str, Any] = field(default_factory=dict)  # the values --select fixed
 
 
 def file_kind(path: Path) -> str | None:
@@ -464,13 +559,15 @@ def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
         index: list[Any] = [slice(None)] * len(axes)
         fixed = {k: a[k] for k in P.SPECS if k in a and k != "seed" and k != along
                  and k not in axes and differs(k, a[k])}
+        attrs = figure_attrs(a)
+        selected = {}
         for name, text in select.items():
             if name not in axes:
                 raise JaxsimError(f"{path}: --select {name}: no such base axis; base axes: "
                                   f"{', '.join(axes) or '(none)'}")
             i = list(axes).index(name)
             index[i] = _position(path, name, text, axes[name])
-            fixed[name] = axes[name][index[i]]
+            fixed[name] = selected[name] = attrs[name] = axes[name][index[i]]
         key = tuple(index)
         edge, lo, hi = (f[k][()][key].astype(float) for k in ("edge", "edge_lo", "edge_hi"))
         found = f["found"][()][key].astype(bool)
@@ -485,7 +582,8 @@ def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
     finished = np.where(found, narrow, rounds > 0)
     left = {n: v for i, (n, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     return EdgeData(name, along, spec.criterion, spec.level, spec.log, left, edge, lo, hi,
-                    found, np.asarray(finished, bool), monotone, (spec.lo, spec.hi), fixed, dt)
+                    found, np.asarray(finished, bool), monotone, (spec.lo, spec.hi), fixed, dt,
+                    attrs, selected)
 
 
 def _pair(a: str, b: str) -> tuple[str, str] | None:
@@ -523,79 +621,99 @@ def edge_figure(e: EdgeData, over: MapData | None = None):
         fig = figure(over)
         ax = fig.axes[0]
         y_name, x_name = list(over.axes)[:2]
+        scales = map_scales(over)
         if len(names) == 1:
-            _edge_line(ax, e, flip=(x_name == e.along), over=True)
+            _edge_line(ax, e, flip=(x_name == e.along), over=True, scales=scales)
         else:
-            _edge_contour(ax, e, x_name, y_name, lines_only=True)
-        ax.legend(fontsize=7, loc="best", framealpha=0.85)
-        fig._suptitle.set_text(fig._suptitle.get_text().split("\n")[0]
-                               + f"; edge of {e.along} from {e.study!r}")
+            _edge_contour(ax, e, x_name, y_name, lines_only=True, scales=scales)
+        fig.suptitle(_title(over, fig, f"; edge of {e.along} from {e.study!r}"), fontsize=10)
+        S.finish(fig)
         return fig
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
     if len(names) == 1:
         _edge_line(ax, e, flip=False, over=False)
     else:
         y_name, x_name = names
         mesh = _edge_contour(ax, e, x_name, y_name, lines_only=False)
         if mesh is not None:
-            fig.colorbar(mesh, ax=ax, shrink=0.9, format="%.3g").set_label(
-                f"edge of {label(e.along)}")
-        _boundaries(ax, MapData(e.study, "edge", e.axes, e.edge, None, None, e.finished,
-                                e.fixed, e.dt), x_name, y_name,
-                    _edges(e.axes[x_name].astype(float)), _edges(e.axes[y_name].astype(float)))
-    handles, _ = ax.get_legend_handles_labels()
-    if handles:
-        ax.legend(fontsize=7, loc="best", framealpha=0.85)
-    import textwrap
-
-    fixed = ", ".join(f"{k} = {_fmt(v)}" for k, v in e.fixed.items())
+            cb = fig.colorbar(mesh, ax=ax, shrink=0.9, format="%.3g")
+            cb.set_label(f"edge of {label(e.along)}")
+            if e.log:
+                S.plain_log_colorbar(cb)
+        _theory(ax, e.attrs, (x_name, _line_scale(e.axes[x_name])),
+                (y_name, _line_scale(e.axes[y_name])))
     head = f"study {e.study!r}: edge of {e.along} ({e.criterion!r}, level {e.level:g})"
-    fig.suptitle("\n".join([head, *textwrap.wrap(fixed, 90)]), fontsize=9)
+    skip = {e.along} | ({"tau_known"} if e.along == "tau" else set())
+    fig.suptitle("\n".join([head, *S.subtitle(e.attrs, e.axes, e.selected, S.chars(fig, 9), skip)]),
+                 fontsize=9)
+    S.finish(fig)
     return fig
 
 
-def _edge_line(ax, e: EdgeData, flip: bool, over: bool) -> None:
+def _line_scale(values: np.ndarray) -> S.Scale:
+    """A continuous axis (an edge's contour, a line): log or linear, never categories."""
+    return S.Scale("log" if S.log_line_axis(values) else "linear", np.asarray(values))
+
+
+def _edge_line(ax, e: EdgeData, flip: bool, over: bool, scales=None) -> None:
     """The edge over one base axis, its bracket as error bars; ``flip`` puts ``along`` on
-    the x axis. ``over``: drawn over a map, whose scales, labels and theory curves stay."""
+    the x axis. ``over``: drawn over a map (through its ``scales``, x and y), whose scales,
+    labels and theory curves stay. Alone, y runs from 0 on a linear scale unless both the
+    base axis and the search are logarithmic (a power law), and the boundary on the base
+    axis is marked (:func:`marks`)."""
     (name,) = e.axes
     v = e.axes[name]
     x = np.arange(len(v)) if v.dtype.kind == "O" else v.astype(float)
     ok = e.found & np.isfinite(e.edge)
-    err = np.vstack([e.edge - e.lo, e.hi - e.edge])[:, ok]
+    sx, sy = scales if scales is not None else (None, None)
+
+    def at(px, py):  # data coordinates: through the map's scales, if over one
+        if sx is None:
+            return px, py
+        return sx.pos(px), sy.pos(py)
+
     colour = "#D55E00" if over else "#0072B2"  # orange over a viridis map
     plot = {"fmt": "o-", "color": colour, "ms": 4, "lw": 1.4, "capsize": 3,
             "label": f"edge of {e.along} (bracket: error bars)"}
     if flip:
-        ax.errorbar(e.edge[ok], x[ok], xerr=err, **plot)
+        cx, lo_, hi_ = at(e.edge[ok], x[ok])[0], at(e.lo[ok], x[ok])[0], at(e.hi[ok], x[ok])[0]
+        ax.errorbar(cx, at(e.edge[ok], x[ok])[1], xerr=[cx - lo_, hi_ - cx], **plot)
     else:
-        ax.errorbar(x[ok], e.edge[ok], yerr=err, **plot)
+        cy, lo_, hi_ = at(x[ok], e.edge[ok])[1], at(x[ok], e.lo[ok])[1], at(x[ok], e.hi[ok])[1]
+        ax.errorbar(at(x[ok], e.edge[ok])[0], cy, yerr=[cy - lo_, hi_ - cy], **plot)
     flips = ok & ~e.monotone
     if flips.any():
         px, py = (e.edge[flips], x[flips]) if flip else (x[flips], e.edge[flips])
-        ax.plot(px, py, "s", mfc="none", mec="0.2", ms=9,
+        ax.plot(*at(px, py), "s", mfc="none", mec="0.2", ms=9,
                 label="not monotone: a round saw the criterion flip more than once")
     open_ = ok & ~e.finished
     if open_.any():
         px, py = (e.edge[open_], x[open_]) if flip else (x[open_], e.edge[open_])
-        ax.plot(px, py, "o", mfc="white", mec=colour, ms=8, label="unfinished (bracket open)")
+        ax.plot(*at(px, py), "o", mfc="white", mec=colour, ms=8,
+                label="unfinished (bracket open)")
     none = ~e.found & e.finished
     if none.any():
         # no change of the criterion in [lo, hi]: marked at the top of the range searched
         top = np.full(none.sum(), e.span[1])
         px, py = (top, x[none]) if flip else (x[none], top)
-        ax.plot(px, py, "x", color="0.35", ms=8,
+        ax.plot(*at(px, py), "x", color="0.35", ms=8,
                 label=f"no edge in [{_fmt(e.span[0])}, {_fmt(e.span[1])}]")
     if over:
         return
     pair = _pair(name, e.along) if v.dtype.kind != "O" else None
     if pair is not None:
         _edge_theory(ax, e, name, x, ok)
-    if e.log:
-        ax.set_yscale("log")
+    log_x = v.dtype.kind != "O" and S.log_line_axis(v)
     if v.dtype.kind == "O":
         ax.set_xticks(x, [str(s) for s in v])
-    elif _is_log_axis(v):
+    elif log_x:
         ax.set_xscale("log")
+    if e.log and log_x:
+        ax.set_yscale("log")
+    else:
+        ax.set_ylim(bottom=0)
+    if pair is None and v.dtype.kind != "O":
+        _mark_cut(ax, e.attrs, name, x)
     ax.set_xlabel(label(name))
     ax.set_ylabel(f"edge of {label(e.along)}")
 
@@ -621,15 +739,17 @@ def _edge_theory(ax, e: EdgeData, name: str, x: np.ndarray, ok: np.ndarray) -> N
             lw=1.2, label=text)
 
 
-def _edge_contour(ax, e: EdgeData, x_name: str, y_name: str, lines_only: bool):
-    """The edge over two base axes: filled contours (or, over a map, labelled lines); cells
-    without an edge in [lo, hi] hatched."""
+def _edge_contour(ax, e: EdgeData, x_name: str, y_name: str, lines_only: bool, scales=None):
+    """The edge over two base axes: filled contours (or, over a map, labelled lines drawn
+    through its ``scales``); cells without an edge in [lo, hi] hatched."""
     import matplotlib.colors as mcolors
 
     names = list(e.axes)
     z = e.edge if names == [y_name, x_name] else e.edge.T
     found = e.found if names == [y_name, x_name] else e.found.T
     xs, ys = e.axes[x_name].astype(float), e.axes[y_name].astype(float)
+    sx, sy = scales if scales is not None else (_line_scale(xs), _line_scale(ys))
+    px, py = sx.pos(xs), sy.pos(ys)
     finite = z[np.isfinite(z)]
     mesh = None
     if finite.size and (z.shape[0] < 2 or z.shape[1] < 2):
@@ -647,22 +767,22 @@ def _edge_contour(ax, e: EdgeData, x_name: str, y_name: str, lines_only: bool):
             norm = mcolors.Normalize(vmin=lo_, vmax=hi_)
         zm = np.ma.masked_invalid(z)
         if lines_only:
-            cs = ax.contour(xs, ys, zm, levels=levels, colors="#D55E00", linewidths=1.2)
+            cs = ax.contour(px, py, zm, levels=levels, colors="#D55E00", linewidths=1.2)
             ax.clabel(cs, fontsize=7, fmt="%.3g")
             ax.plot([], [], "-", color="#D55E00", label=f"edge of {e.along} (contours)")
         else:
-            mesh = ax.contourf(xs, ys, zm, levels=levels, cmap="viridis", norm=norm)
-            ax.contour(xs, ys, zm, levels=levels, colors="k", linewidths=0.5)
+            mesh = ax.contourf(px, py, zm, levels=levels, cmap="viridis", norm=norm)
+            ax.contour(px, py, zm, levels=levels, colors="k", linewidths=0.5)
     none = ~found & np.isnan(z)
     if none.any():
-        xe, ye = _edges(xs), _edges(ys)
+        xe, ye = sx.edges(), sy.edges()
         ax.pcolor(xe, ye, np.ma.masked_where(~none, np.ones_like(z)), hatch="xx",
                   cmap=mcolors.ListedColormap(["0.85"]), edgecolor="0.4", lw=0, shading="flat")
         ax.fill([], [], facecolor="0.85", hatch="xx", edgecolor="0.4",  # its legend entry
                 label=f"no edge in [{_fmt(e.span[0])}, {_fmt(e.span[1])}]")
     if not lines_only:
-        for vals, setter in ((xs, ax.set_xscale), (ys, ax.set_yscale)):
-            if _is_log_axis(vals):
+        for s_, setter in ((sx, ax.set_xscale), (sy, ax.set_yscale)):
+            if s_.kind == "log":
                 setter("log")
         ax.set_xlabel(label(x_name))
         ax.set_ylabel(label(y_name))
