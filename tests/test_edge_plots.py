@@ -184,13 +184,13 @@ def synthetic(**kw):
             "edge": np.array([0.3, 0.156, 0.078]), "lo": np.array([0.299, 0.1559, 0.0779]),
             "hi": np.array([0.301, 0.1561, 0.0781]), "found": np.ones(3, bool),
             "finished": np.ones(3, bool), "monotone": np.array([True, False, True]),
-            "span": (0.01, 0.5), "fixed": {}, "dt": 1e-3}
+            "span": (0.01, 0.5), "dt": 1e-3}
     return plots.EdgeData(**{**base, **kw})
 
 
 def test_delay_edge_over_a_gain_inverts_the_theory_and_flags_non_monotone_cells():
     """along = tau over a base axis L: the curves are τ(L), L·τ = π/2 and the Euler boundary
-    inverted (it falls monotonically in τ); to 1e-3, the interpolation's error on 2 000 points."""
+    inverted (it falls monotonically in τ); to 1e-3, the interpolation's error on 4 000 points."""
     fig = plots.edge_figure(synthetic())
     ax = fig.axes[0]
     assert ax.get_xlabel() == "L [1/s]" and ax.get_ylabel() == "edge of tau [s]"

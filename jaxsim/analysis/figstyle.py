@@ -183,7 +183,7 @@ def subtitle(attrs: Mapping[str, Any], axes: Iterable[str], selected: Mapping[st
     if "tau" not in shown and "tau" in attrs:
         known = float(attrs.get("tau_known", 0)) != 0
         parts.append(f"tau = {fmt(attrs['tau'])} s ("
-                     + ("known to the observer, tau_known = 1)" if known else "estimated)"))
+                     + ("known, tau_known = 1)" if known else "estimated)"))
         shown |= {"tau", "tau_known"}
     if "noise_std" not in shown and "noise_std" in attrs:
         parts.append(f"noise_std = {fmt(attrs['noise_std'], 3)} {unit('noise_std')}")

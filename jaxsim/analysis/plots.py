@@ -9,7 +9,7 @@ on a stable-fraction map, cells whose interval contains 0.5 (or, for a ``decide`
 the test left undecided) are hatched "//" as not known to be stable or unstable. Axis scales,
 tick labels, the legend and the subtitle follow :mod:`jaxsim.analysis.figstyle`; the theory
 (Lemma 2's L·τ = π/2, the forward-Euler boundary) and the path's top speed and yaw rate are
-drawn where an axis is a delay, a gain or an actuator limit (:func:`marks`).
+drawn where an axis is a delay, a gain or an actuator limit (:mod:`jaxsim.analysis.overlays`).
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from ..model.maps import MAP_FIELDS as MAPS
 from ..model.maps import quantile
 from ..model.metrics import OUTCOME_FIELDS
 from . import figstyle as S
-from . import paper, theory
-from .summary import differs
+from . import overlays as O
+from . import paper
 
 SOURCE = {"t_conv_median": "t_conv", "t_conv_p90": "t_conv", "t_tau_median": "t_tau"}
 LOG_METRICS = {"t_conv_median", "t_conv_p90", "t_tau_median", "t_conv", "t_tau", "t_div"}
@@ -39,8 +39,6 @@ LABELS = {"stable_fraction": "stable fraction", "diverged_fraction": "diverged f
           "t_conv_p90": "90th percentile of t_conv [s]",
           "t_tau_median": "median delay-estimate settling time t_tau [s]",
           "n_trials": "trials run per cell"}
-DELAYS = ("tau", "tau_max")
-GAINS = ("L", "L1", "L2", "L3")
 MAX_PANELS = 12
 
 
@@ -53,7 +51,6 @@ class MapData:
     lo: np.ndarray | None  # 10 % and 90 % over trials (per-trial sources), else None
     hi: np.ndarray | None
     done: np.ndarray  # (*axes) bool
-    fixed: dict[str, Any] = field(default_factory=dict)  # parameters ≠ default, and selections
     dt: float | None = None
     uncertain: np.ndarray | None = None  # (*axes) bool: hatched (stable_fraction maps only)
     uncertain_label: str = ""
@@ -83,8 +80,6 @@ def load(path: Path, metric: str = "stable_fraction",
         if metric not in available:
             raise JaxsimError(f"{path}: no metric {metric!r}; available: {', '.join(available)}")
         index: list[Any] = [slice(None)] * len(axes)
-        fixed = {k: f.attrs[k] for k in P.SPECS if k in f.attrs and k != "seed"
-                 and differs(k, f.attrs[k])}
         attrs = figure_attrs(f.attrs)
         selected = {}
         for name, text in select.items():
@@ -93,7 +88,7 @@ def load(path: Path, metric: str = "stable_fraction",
                                   f"{', '.join(axes) or '(none)'}")
             i = list(axes).index(name)
             index[i] = _position(path, name, text, axes[name])
-            fixed[name] = selected[name] = axes[name][index[i]]
+            selected[name] = axes[name][index[i]]
             attrs[name] = axes[name][index[i]]
         key = tuple(index)
         done = f["done"][()][key].astype(bool)
@@ -125,7 +120,7 @@ def load(path: Path, metric: str = "stable_fraction",
         name = str(f.attrs.get("study_name", Path(path).stem))
     left = {a: v for i, (a, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     value = np.where(done, value, np.nan)
-    return MapData(name, metric, left, value, lo, hi, done, fixed, dt, uncertain,
+    return MapData(name, metric, left, value, lo, hi, done, dt, uncertain,
                    uncertain_label, ci, attrs, selected)
 
 
@@ -266,99 +261,15 @@ def _heat(ax, d: MapData, sub: tuple):
     sy.apply(ax, "y")
     ax.set_xlabel(label(x_name))
     ax.set_ylabel(label(y_name))
-    _theory(ax, d.attrs, (x_name, sx), (y_name, sy))
+    O.on_map(ax, d.attrs, (x_name, sx), (y_name, sy))
     ax.set_xlim(xe[0], xe[-1])
     ax.set_ylim(ye[0], ye[-1])
     return mesh
 
 
-LEMMA2 = {"color": "k", "ls": "-", "lw": 1.6}
-EULER = {"color": "white", "ls": "--", "lw": 1.6}
-REFERENCE = {"v_max": {"color": "#D55E00", "ls": "-.", "lw": 1.6},
-             "w_max": {"color": "#CC79A7", "ls": "-.", "lw": 1.6}}
-
-
-def _line_style(style: Mapping[str, Any]) -> dict[str, Any]:
-    return {**style, "path_effects": S.halo(style["color"])}
-
-
-def marks(attrs: Mapping[str, Any], name: str, other: str | None = None) -> list:
-    """The values on axis ``name`` that the theory or the path single out, as (value, style,
-    label): Lemma 2's L·τ = π/2 (and the forward-Euler boundary at dt) at the file's τ on a
-    gain axis, at its largest gain on the delay axis ``tau`` (unless ``other`` is the
-    partner, when :func:`_theory` draws the curve); the path's top speed on ``v_max`` and top
-    yaw rate on ``w_max``."""
-    out: list = []
-    dt = float(attrs["dt"]) if "dt" in attrs else None
-    if name in GAINS and other not in DELAYS and "tau" in attrs:
-        tau = float(attrs["tau"])
-        if tau > 0:
-            out.append((theory.continuous_boundary() / tau, LEMMA2,
-                        rf"$L\tau = \pi/2$ at tau = {S.fmt(tau)} s (Lemma 2)"))
-            if dt:
-                out.append((float(theory.euler_boundary_L(tau, dt)), EULER,
-                            f"exact boundary of forward Euler, dt = {dt:g} s"))
-    elif name == "tau" and other not in GAINS and all(g in attrs for g in GAINS[1:]) | (
-            "L" in attrs):
-        # the largest gain: its channel is the first to cross (an `L` axis sets all three)
-        L = max(float(attrs.get("L", attrs.get(g))) for g in GAINS[1:])
-        if L > 0:
-            out.append((theory.continuous_boundary() / L, LEMMA2,
-                        rf"$L\tau = \pi/2$ at L = {S.fmt(L)} 1/s (Lemma 2)"))
-            if dt:
-                out.append((float(theory.euler_boundary_tau(L, dt)), EULER,
-                            f"exact boundary of forward Euler, dt = {dt:g} s"))
-    elif name in REFERENCE and "trajectory" in attrs:
-        path = {k: attrs[k] for k in PATH_KEYS if k in attrs}
-        top = theory.path_extremes(str(attrs["trajectory"]), path,
-                                   float(attrs.get("duration", 20.0)))
-        if name == "v_max":
-            out.append((top.v_max, REFERENCE[name],
-                        f"top speed of the path, max v_r = {top.v_max:.3g} m/s"))
-        else:
-            out.append((top.w_max, REFERENCE[name],
-                        f"top yaw rate of the path, max |w_r| = {top.w_max:.3g} rad/s"))
-    return [m for m in out if np.isfinite(m[0])]
-
-
-PATH_KEYS = ("eight_A", "eight_omega", "circle_R", "circle_omega")
-
-
-def _theory(ax, attrs: Mapping[str, Any], x: tuple[str, S.Scale], y: tuple[str, S.Scale]):
-    """Lemma 2's L·τ = π/2 and the exact boundary of the forward-Euler scheme at the study's
-    dt as curves when one axis is a delay and the other an observer gain, else the lines of
-    :func:`marks` on each axis; drawn through the axes' scales."""
-    (x_name, sx), (y_name, sy) = x, y
-    pair = _pair(x_name, y_name)
-    if pair is not None and sx.numeric and sy.numeric:
-        delay = pair[0]
-        st = sx if x_name == delay else sy
-        v = st.values.astype(float)
-        lo, hi = (v.min() / 2, v.max() * 2) if st.kind == "log" else (
-            v.min() - (np.ptp(v) or 1.0), v.max() + (np.ptp(v) or 1.0))
-        tau = np.linspace(max(lo, 1e-4), hi, 800)
-        curves = [(theory.continuous_boundary() / tau, LEMMA2, r"$L\tau = \pi/2$ (Lemma 2)")]
-        dt = float(attrs["dt"]) if "dt" in attrs else None
-        if dt:
-            curves.append((theory.euler_boundary_L(tau, dt), EULER,
-                           f"exact boundary of forward Euler, dt = {dt:g} s"))
-        for L, style, text in curves:
-            px, py = (tau, L) if x_name == delay else (L, tau)
-            ax.plot(sx.pos(px), sy.pos(py), label=text, **_line_style(style))
-        return
-    for name, s, line in ((x_name, sx, ax.axvline), (y_name, sy, ax.axhline)):
-        if not s.numeric:
-            continue
-        other = y_name if name == x_name else x_name
-        lo, hi = sorted(s.edges()[[0, -1]])
-        for value, style, text in marks(attrs, name, other):
-            if lo <= s.pos(value) <= hi:  # a line off the map is not drawn, nor listed
-                line(float(s.pos(value)), label=text, **_line_style(style))
-
-
 def _line(ax, d: MapData) -> None:
     """A 1-D cut: the metric against the one axis left, y from 0 on a linear scale, the
-    boundary or the path's limit on that axis marked (:func:`marks`)."""
+    boundary or the path's limit on that axis marked (:func:`~jaxsim.analysis.overlays.marks`)."""
     (name,) = d.axes
     v = d.axes[name]
     x = np.arange(len(v)) if v.dtype.kind == "O" else v.astype(float)
@@ -391,33 +302,13 @@ def _line(ax, d: MapData) -> None:
     else:
         if S.log_line_axis(v):
             ax.set_xscale("log")
-        _mark_cut(ax, d.attrs, name, x)
+        O.on_cut(ax, d.attrs, name, x)
     if "fraction" in d.metric:
         ax.set_ylim(0, 1.05)
     else:
         ax.set_ylim(bottom=0)
     ax.set_xlabel(label(name))
     ax.set_ylabel(label(d.metric))
-
-
-def _mark_cut(ax, attrs: Mapping[str, Any], name: str, x: np.ndarray) -> None:
-    """The :func:`marks` of axis ``name`` on a line over grid values ``x``, as vertical lines;
-    the x range is the grid's, widened to show a mark that lies within one grid span of it
-    (others are left out)."""
-    log = ax.get_xscale() == "log"
-    w = np.log(x) if log else x
-    lo, hi = float(w.min()), float(w.max())
-    span = hi - lo or 1.0
-    for value, style, text in marks(attrs, name):
-        if log and value <= 0:
-            continue
-        wv = float(np.log(value) if log else value)
-        if lo - span <= wv <= hi + span:
-            ax.axvline(value, label=text, **_line_style(style))
-            lo, hi = min(lo, wv), max(hi, wv)
-    m = 0.05 * (hi - lo or 1.0)
-    ends = np.array([lo - m, hi + m])
-    ax.set_xlim(*(np.exp(ends) if log else ends))
 
 
 def _step(x) -> float:
@@ -523,7 +414,6 @@ class EdgeData:
     finished: np.ndarray  # (*axes) bool: the cell's search is over (found or not)
     monotone: np.ndarray  # (*axes) bool: no round saw the criterion flip more than once
     span: tuple[float, float]  # the range searched, [lo, hi] of the [edge] table
-    fixed: dict[str, Any] = field(default_factory=dict)
     dt: float | None = None
     attrs: dict[str, Any] = field(default_factory=dict)  # the parameters, trials per cell
     selected: dict[str, Any] = field(default_factory=dict)  # the values --select fixed
@@ -557,8 +447,6 @@ def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
                           criterion=str(a["edge_criterion"]), level=float(a["edge_level"]),
                           probes=int(a["edge_probes"]))
         index: list[Any] = [slice(None)] * len(axes)
-        fixed = {k: a[k] for k in P.SPECS if k in a and k != "seed" and k != along
-                 and k not in axes and differs(k, a[k])}
         attrs = figure_attrs(a)
         selected = {}
         for name, text in select.items():
@@ -567,7 +455,7 @@ def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
                                   f"{', '.join(axes) or '(none)'}")
             i = list(axes).index(name)
             index[i] = _position(path, name, text, axes[name])
-            fixed[name] = selected[name] = attrs[name] = axes[name][index[i]]
+            selected[name] = attrs[name] = axes[name][index[i]]
         key = tuple(index)
         edge, lo, hi = (f[k][()][key].astype(float) for k in ("edge", "edge_lo", "edge_hi"))
         found = f["found"][()][key].astype(bool)
@@ -582,16 +470,8 @@ def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
     finished = np.where(found, narrow, rounds > 0)
     left = {n: v for i, (n, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     return EdgeData(name, along, spec.criterion, spec.level, spec.log, left, edge, lo, hi,
-                    found, np.asarray(finished, bool), monotone, (spec.lo, spec.hi), fixed, dt,
+                    found, np.asarray(finished, bool), monotone, (spec.lo, spec.hi), dt,
                     attrs, selected)
-
-
-def _pair(a: str, b: str) -> tuple[str, str] | None:
-    """(delay, gain) when one of the names is a delay and the other an observer gain."""
-    pair = {a, b}
-    delay = next((x for x in DELAYS if x in pair), None)
-    gain = next((x for x in GAINS if x in pair), None)
-    return (delay, gain) if delay and gain else None
 
 
 def edge_figure(e: EdgeData, over: MapData | None = None):
@@ -640,8 +520,8 @@ def edge_figure(e: EdgeData, over: MapData | None = None):
             cb.set_label(f"edge of {label(e.along)}")
             if e.log:
                 S.plain_log_colorbar(cb)
-        _theory(ax, e.attrs, (x_name, _line_scale(e.axes[x_name])),
-                (y_name, _line_scale(e.axes[y_name])))
+        O.on_map(ax, e.attrs, (x_name, _line_scale(e.axes[x_name])),
+                 (y_name, _line_scale(e.axes[y_name])))
     head = f"study {e.study!r}: edge of {e.along} ({e.criterion!r}, level {e.level:g})"
     skip = {e.along} | ({"tau_known"} if e.along == "tau" else set())
     fig.suptitle("\n".join([head, *S.subtitle(e.attrs, e.axes, e.selected, S.chars(fig, 9), skip)]),
@@ -660,7 +540,7 @@ def _edge_line(ax, e: EdgeData, flip: bool, over: bool, scales=None) -> None:
     the x axis. ``over``: drawn over a map (through its ``scales``, x and y), whose scales,
     labels and theory curves stay. Alone, y runs from 0 on a linear scale unless both the
     base axis and the search are logarithmic (a power law), and the boundary on the base
-    axis is marked (:func:`marks`)."""
+    axis is marked (:func:`~jaxsim.analysis.overlays.marks`)."""
     (name,) = e.axes
     v = e.axes[name]
     x = np.arange(len(v)) if v.dtype.kind == "O" else v.astype(float)
@@ -700,9 +580,9 @@ def _edge_line(ax, e: EdgeData, flip: bool, over: bool, scales=None) -> None:
                 label=f"no edge in [{_fmt(e.span[0])}, {_fmt(e.span[1])}]")
     if over:
         return
-    pair = _pair(name, e.along) if v.dtype.kind != "O" else None
+    pair = O.pair(name, e.along) if v.dtype.kind != "O" else None
     if pair is not None:
-        _edge_theory(ax, e, name, x, ok)
+        O.on_edge(ax, name, x, e.dt)
     log_x = v.dtype.kind != "O" and S.log_line_axis(v)
     if v.dtype.kind == "O":
         ax.set_xticks(x, [str(s) for s in v])
@@ -713,30 +593,9 @@ def _edge_line(ax, e: EdgeData, flip: bool, over: bool, scales=None) -> None:
     else:
         ax.set_ylim(bottom=0)
     if pair is None and v.dtype.kind != "O":
-        _mark_cut(ax, e.attrs, name, x)
+        O.on_cut(ax, e.attrs, name, x)
     ax.set_xlabel(label(name))
     ax.set_ylabel(f"edge of {label(e.along)}")
-
-
-def _edge_theory(ax, e: EdgeData, name: str, x: np.ndarray, ok: np.ndarray) -> None:
-    """Lemma 2's L·τ = π/2 and the exact forward-Euler boundary at the file's dt, drawn in
-    the edge's own axes: L over τ (an L-edge per delay) or τ over L (a delay-edge per gain,
-    inverting the Euler boundary, which falls monotonically in τ)."""
-    grid = np.linspace(max(float(x.min()), 1e-4), float(x.max()), 400)
-    ax.plot(grid, theory.continuous_boundary() / grid, "k-", lw=1.2,
-            label=r"$L\tau = \pi/2$ (Lemma 2)")
-    if not e.dt:
-        return
-    text = f"exact boundary of forward Euler, dt = {e.dt:g} s"
-    if name in DELAYS:
-        ax.plot(grid, theory.euler_boundary_L(grid, e.dt), "k--", lw=1.2, label=text)
-        return
-    top = max(float(np.nanmax(e.hi[ok])) if ok.any() else e.span[1], e.dt) * 1.5
-    taus = np.linspace(e.dt, top, 2000)
-    L = theory.euler_boundary_L(taus, e.dt)
-    order = np.argsort(L)
-    ax.plot(grid, np.interp(grid, L[order], taus[order], left=np.nan, right=np.nan), "k--",
-            lw=1.2, label=text)
 
 
 def _edge_contour(ax, e: EdgeData, x_name: str, y_name: str, lines_only: bool, scales=None):
