@@ -149,9 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")
 
-    p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep, or the "
-                       "traced edge of an edge file")
-    p.add_argument("file", type=Path, help="a jaxsim sweep or edge file (.h5)")
+    p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep, the "
+                       "traced edge of an edge file, or the time series of a run file")
+    p.add_argument("file", type=Path, help="a jaxsim sweep, edge or run file (.h5)")
     p.add_argument("-o", "--output", type=Path, default=None,
                    help="figure file (default: beside the input, FILE.png or FILE_METRIC.png)")
     p.add_argument("--metric", default="stable_fraction",
