@@ -32,7 +32,7 @@ def test_bench_rejects_an_unknown_axis_or_path_in_one_line(capsys):
     args = cli.build_parser().parse_args(["bench"])
     args.trajectory = "square"
     with pytest.raises(JaxsimError, match="--trajectory square"):
-        T.main(args)
+        T.check(args)
     # the parser's choices are the parameter table's
     action = next(a for a in cli.build_parser()._subparsers._group_actions[0]
                   .choices["bench"]._actions if a.dest == "trajectory")

@@ -163,6 +163,39 @@ def test_two_signals_20_ms_apart_stop_at_once_with_one_line(tmp_path):
     assert r.returncode == 0 and "incomplete" in r.stdout  # the file stays valid
 
 
+def test_the_first_signal_is_acknowledged_at_once_and_the_stop_still_says_how_to_resume(
+        tmp_path):
+    """Without --quiet a sweep names its output when it starts, and the first Ctrl-C is
+    answered at once (stopping after this block; press again to stop now), before the sweep
+    ends with status 130 and its one-line resume command; the command resumes it."""
+    src = tmp_path / "long.toml"
+    src.write_text(LONG)
+    out = tmp_path / "o.h5"
+    p = proc("sweep", src, "-o", out, "--block", "16", "--devices", "1")
+    _wait_for(out, p)
+    time.sleep(0.3)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    if p.returncode == 0:
+        pytest.skip("the sweep ended before the signal")
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert lines[0] == f"writing {out}"
+    ack = ("jaxsim sweep: Ctrl-C heard: stopping after this block; press Ctrl-C again to stop "
+           "now (the file stays valid)")
+    assert ack in lines, err
+    assert lines[-1].startswith("jaxsim sweep: interrupted: ") and "--resume" in lines[-1]
+    assert lines.index(ack) < len(lines) - 1  # said before the stop, not with it
+    assert len(lines) == 3, err  # nothing else: stderr is not a terminal, so no bar
+    r = subprocess.run(lines[-1].split("continue with: ", 1)[1], shell=True, env=ENV,
+                       capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines()[0] == f"resuming {out}"
+    with h5py.File(out, "r") as f:
+        assert f.attrs["complete"]
+
+
 @pytest.mark.parametrize("delay", np.random.default_rng(14).uniform(0.0, 2.5, 4).round(2))
 def test_a_signal_at_any_moment_of_simulate_ends_it_in_one_line(delay, tmp_path):
     """Drawn moments cover Python starting, NumPy and JAX importing, compiling and running:

@@ -221,9 +221,10 @@ def test_progress_summary_and_info(study_file, tmp_path, capsys):
 def test_progress_bar_only_when_enabled(capsys):
     bar = progress.Progress(total=100, enabled=True)
     bar.update(40)
+    bar.update(10)  # the rate is measured from the end of the first block
     bar.close()
     err = capsys.readouterr().err
-    assert "40/100 trials" in err and "trials/s" in err and "ETA" in err
+    assert "40/100 trials" in err and "50/100 trials" in err and "trials/s" in err and "ETA" in err
     quiet = progress.Progress(total=100, enabled=False)
     quiet.update(40)
     quiet.close()

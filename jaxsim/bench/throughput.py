@@ -208,7 +208,8 @@ def implementations(gpu: bool | None = None) -> list[str]:
     return out
 
 
-def main(args) -> int:
+def check(args) -> None:
+    """Refuse, in one line, options the parser cannot check."""
     if not (0 < args.duration <= 3600):
         raise JaxsimError(f"--duration {args.duration}: must be in (0, 3600] s")
     axis, trajectory = getattr(args, "axis", "none"), getattr(args, "trajectory", "bezier")
@@ -217,28 +218,82 @@ def main(args) -> int:
     if trajectory not in params.SPECS["trajectory"].choices:
         raise JaxsimError(f"--trajectory {trajectory}: must be one of "
                           f"{', '.join(params.SPECS['trajectory'].choices)}")
-    impls = implementations()
-    results: dict[str, list[dict]] = {i: [] for i in impls}
-    n = trial_count(args.trials, axis)
+
+
+def settings(args, impls: list[str]) -> dict:
+    """What a bench measures (the head of its report)."""
+    axis = getattr(args, "axis", "none")
+    return {"trials": trial_count(args.trials, axis), "duration": float(args.duration),
+            "dt": float(scenario(args.duration, args.dtype, args.noise)["dt"]),
+            "dtype": args.dtype, "noise": args.noise,
+            "trajectory": getattr(args, "trajectory", "bezier"), "axis": axis,
+            "cores": devices.usable_cores(), "repeats": args.repeats,
+            "numba": bool(baselines.HAVE_NUMBA), "gpu": "jaxsim-gpu" in impls}
+
+
+def heading(d: dict) -> str:
     differ = {"none": "their noise only", "tau": f"τ ({AXIS_CELLS} values) and noise",
-              "G": f"G ({AXIS_CELLS} values) and noise"}[axis]
-    print(f"jaxsim bench: {n} trials × {args.duration:g} s at dt = 1 ms, {args.dtype}, "
-          f"noise {args.noise}, path {trajectory}, trials differ in {differ}; "
-          f"{devices.usable_cores()} cores; median of {args.repeats} interleaved runs",
-          flush=True)
+              "G": f"G ({AXIS_CELLS} values) and noise"}[d["axis"]]
+    return (f"jaxsim bench: {d['trials']} trials × {d['duration']:g} s at dt = "
+            f"{1000 * d['dt']:g} ms, {d['dtype']}, noise {d['noise']}, path {d['trajectory']}, "
+            f"trials differ in {differ}; {d['cores']} cores; median of {d['repeats']} "
+            f"interleaved runs")
+
+
+def measure_all(args, impls: list[str], log) -> dict[str, list[dict]]:
+    """Every row, ``args.repeats`` times, interleaved; ``log`` hears each run's line."""
+    axis, trajectory = getattr(args, "axis", "none"), getattr(args, "trajectory", "bezier")
+    results: dict[str, list[dict]] = {i: [] for i in impls}
     for r in range(args.repeats):
         for impl in impls:
             results[impl].append(measure(impl, args.trials, args.duration, args.dtype,
                                          args.noise, axis=axis, trajectory=trajectory))
-            print(f"  run {r + 1}/{args.repeats} {impl}: "
-                  f"{_short(results[impl][-1])}", file=sys.stderr, flush=True)
-    print(table(results))
-    print(targets(results))
-    if not baselines.HAVE_NUMBA:
-        print("Numba baselines skipped: numba is not installed (pip install '.[bench]')")
-    if "jaxsim-gpu" not in impls:
-        print("no GPU row: JAX sees no GPU here (pip install '.[cuda]' on a CUDA machine)")
-    return 0
+            log(f"  run {r + 1}/{args.repeats} {impl}: {_short(results[impl][-1])}")
+    return results
+
+
+def report(head: dict, results: dict[str, list[dict]]) -> dict:
+    """The bench as data: its settings, one row per implementation (medians, every rate,
+    the speed-up of the reference) and the targets; :func:`text` renders it."""
+    med = medians(results)
+    ref_impl = REFERENCE if REFERENCE in med else "jaxsim"
+    ref = med.get(ref_impl, {}).get("rate")
+    rows = []
+    for impl, runs in results.items():
+        m = med.get(impl)
+        row = {"impl": impl, "description": IMPLS[impl],
+               "error": None if m else runs[-1].get("error") if runs else "not run",
+               "rates": [r["rate"] for r in runs if "error" not in r]}
+        row.update({k: (m[k] if m else None) for k in ("rate", "wall", "compile", "rss_mb",
+                                                       "stable")})
+        row["ref_speedup"] = ref / m["rate"] if m and ref else None
+        rows.append(row)
+    return {**head, "reference": ref_impl, "rows": rows, "targets": target_data(results)}
+
+
+def text(d: dict) -> str:
+    """The table, the targets and what was skipped, as ``jaxsim bench`` prints them."""
+    lines = [f"{'implementation':<54} {'trial-steps/s':>13} {'wall s':>8} {'compile s':>9} "
+             f"{'peak RSS MB':>11} {'stable':>6} {'ref ×':>6}"]
+    for r in d["rows"]:
+        if r["rate"] is None:
+            continue
+        ratio = "-" if r["ref_speedup"] is None else f"{r['ref_speedup']:.2f}"
+        lines.append(f"{r['description']:<54} {r['rate']:>13.3g} {r['wall']:>8.2f} "
+                     f"{r['compile']:>9.2f} {r['rss_mb']:>11.0f} {r['stable']:>6.3f} "
+                     f"{ratio:>6}")
+    for r in d["rows"]:
+        if r["rate"] is None:
+            lines.append(f"{r['description']:<54} failed: {r['error']}")
+    lines.append(f"(ref × = how many times faster the reference row, "
+                 f"{IMPLS[d['reference']]!r}, is)")
+    lines += target_lines(d["targets"])
+    if not d["numba"]:
+        lines.append("Numba baselines skipped: numba is not installed (pip install '.[bench]')")
+    if not d["gpu"]:
+        lines.append("no GPU row: JAX sees no GPU here (pip install '.[cuda]' on a CUDA "
+                     "machine)")
+    return "\n".join(lines)
 
 
 def _short(r: dict) -> str:
@@ -255,42 +310,35 @@ def medians(results: dict[str, list[dict]]) -> dict[str, dict[str, float]]:
     return med
 
 
-def table(results: dict[str, list[dict]]) -> str:
-    med = medians(results)
-    ref_impl = REFERENCE if REFERENCE in med else "jaxsim"
-    ref = med.get(ref_impl, {}).get("rate")
-    rows = [f"{'implementation':<54} {'trial-steps/s':>13} {'wall s':>8} {'compile s':>9} "
-            f"{'peak RSS MB':>11} {'stable':>6} {'ref ×':>6}"]
-    for impl, m in med.items():
-        ratio = f"{ref / m['rate']:.2f}" if ref else "-"
-        rows.append(f"{IMPLS[impl]:<54} {m['rate']:>13.3g} {m['wall']:>8.2f} "
-                    f"{m['compile']:>9.2f} {m['rss_mb']:>11.0f} {m['stable']:>6.3f} {ratio:>6}")
-    for impl, runs in results.items():
-        if impl not in med:
-            rows.append(f"{IMPLS[impl]:<54} failed: {runs[-1].get('error')}")
-    rows.append(f"(ref × = how many times faster the reference row, {IMPLS[ref_impl]!r}, is)")
-    return "\n".join(rows)
-
-
-def targets(results: dict[str, list[dict]]) -> str:
-    """The issue's targets, each with its measured ratio."""
+def target_data(results: dict[str, list[dict]]) -> list[dict]:
+    """The issue's targets, each with its measured value and whether it is met."""
     med = medians(results)
     rate = {k: m["rate"] for k, m in med.items()}
-    lines = []
+    out = []
+
+    def target(name, value, unit, op, goal):
+        met = value >= goal if op == "≥" else value <= goal
+        out.append({"name": name, "value": value, "unit": unit, "op": op, "target": goal,
+                    "met": bool(met)})
+
     eng = rate.get(REFERENCE) or rate.get("jaxsim")
     nb = {k: v for k, v in rate.items() if k.startswith("numba")}
     if eng and nb:
         best = max(nb, key=nb.get)
-        x = eng / nb[best]
-        lines.append(f"engine / strongest Numba ({best}): {x:.2f}× (target ≥ 1.5: "
-                     f"{'met' if x >= 1.5 else 'NOT met'})")
+        target(f"engine / strongest Numba ({best})", eng / nb[best], "×", "≥", 1.5)
     if rate.get(REFERENCE) and rate.get("jaxsim-core"):
         n = devices.usable_cores()
-        x = rate[REFERENCE] / rate["jaxsim-core"]
-        lines.append(f"{n} cores / one pinned core: {x:.2f}× (target ≥ {0.9 * n:.1f}: "
-                     f"{'met' if x >= 0.9 * n else 'NOT met'})")
+        target(f"{n} cores / one pinned core", rate[REFERENCE] / rate["jaxsim-core"], "×", "≥",
+               round(0.9 * n, 1))
     if REFERENCE in med:
-        c = med[REFERENCE]["compile"]
-        lines.append(f"worker start + compile: {c:.2f} s (target ≤ 3: "
-                     f"{'met' if c <= 3 else 'NOT met'})")
-    return "\n".join(lines)
+        target("worker start + compile", med[REFERENCE]["compile"], "s", "≤", 3.0)
+    return out
+
+
+def target_lines(targets: list[dict]) -> list[str]:
+    return [f"{t['name']}: {t['value']:.2f}{'×' if t['unit'] == '×' else ' s'} (target "
+            f"{t['op']} {t['target']:g}: {'met' if t['met'] else 'NOT met'})" for t in targets]
+
+
+def targets(results: dict[str, list[dict]]) -> str:
+    return "\n".join(target_lines(target_data(results)))

@@ -38,7 +38,7 @@ COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_repro
             "falsify": ("falsify", "cmd_falsify"),
             "converge": ("converge", "cmd_converge"),
             "info": ("files", "cmd_info"), "plot": ("files", "cmd_plot"),
-            "bench": ("..bench.throughput", "main"), "params": ("files", "cmd_params")}
+            "bench": ("bench", "cmd_bench"), "params": ("files", "cmd_params")}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="replace an existing run file")
     s.add_argument("--case", metavar="FILE.h5[:K]", default=None,
                    help="replay case K (a restart; default the overall best) of a falsify file")
+    s.add_argument("--json", action="store_true", help="the metrics as one JSON document on "
+                   "stdout (docs/json.md)")
 
     r = sub.add_parser("reproduce", help="the paper's scenario: data, figures, outcomes")
     r.add_argument("-o", "--output", type=Path, default=Path("results/paper"),
@@ -103,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tcp://host:8786), or local:N for N local worker processes")
     w.add_argument("--max-trials", type=positive_int, default=None,
                    help="refuse studies with more trials than this (default 1e8)")
+    w.add_argument("--json", action="store_true", help="the summary as one JSON document on "
+                   "stdout (docs/json.md); progress and messages stay on stderr")
 
     e = sub.add_parser("edge", help="trace a study's stability edge by k-section (its [edge] "
                        "table) into HDF5")
@@ -148,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")
+    i.add_argument("--json", action="store_true", help="the description as one JSON document "
+                   "(docs/json.md)")
 
     p = sub.add_parser("plot", help="stability and convergence-time maps of a sweep, the "
                        "traced edge of an edge file, or the time series of a run file")
@@ -181,6 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "delay τ or their gain G (16 values, as the cells of a sweep)")
     b.add_argument("--trajectory", choices=TRAJECTORY_CHOICES, default="bezier",
                    help="the reference path (default bezier)")
+    b.add_argument("--json", action="store_true", help="the measurements as one JSON document "
+                   "on stdout (docs/json.md); the header and notes go to stderr")
 
     m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
     m.add_argument("--markdown", action="store_true",

@@ -37,9 +37,12 @@ def cmd_edge(args) -> int:
         engine = cluster.connect(dask, n_devices) if dask else contextlib.nullcontext()
         progress = not args.quiet and sys.stderr.isatty()
         # under the command line the first signal asks the trace to stop after the block in
-        # flight and a second stops at once; in-process the Interrupt takes the signals itself
-        stops = (guard.soft(intr.request, lambda: resumable.stopped("edge", args, out, "round")) if guard.active()
-                 else intr)
+        # flight (said at once) and a second stops at once; in-process the Interrupt takes
+        # the signals itself
+        ack = None if args.quiet else guard.acknowledgement("edge", progress)
+        stops = (guard.soft(intr.request, lambda: resumable.stopped("edge", args, out, "round"),
+                            ack) if guard.active() else intr)
+        resumable.starting(out, args)
         with engine as executor, stops:
             complete = execute(ep, out, args.resume, per_device, n_devices, progress, intr,
                                executor)

@@ -12,7 +12,7 @@ from ..analysis import plots, summary
 from ..engine import outputs, store
 from ..errors import JaxsimError
 from ..model import params
-from . import guard
+from . import guard, jsonout
 
 
 def _in_progress(path: Path) -> None:
@@ -24,9 +24,12 @@ def _in_progress(path: Path) -> None:
 
 def cmd_info(args) -> int:
     with store.reading(args.file):
-        text = summary.info(args.file)
+        data = summary.info_data(args.file)
     _in_progress(args.file)
-    print(text)
+    if args.json:
+        jsonout.emit(f"info.{data['kind']}", data)
+    else:
+        print(summary.info_text(data))
     return 0
 
 

@@ -42,6 +42,7 @@ class _State:
     command = "jaxsim"
     soft: Callable[[int], None] | None = None  # first signal of a sweep: ask it to stop
     message: Callable[[], str] | None = None  # what a hard stop during a sweep says
+    ack: Callable[[int], str] | None = None  # what the first signal of a sweep says at once
     heard: int | None = None
     cleanups: list[Callable[[], None]] = []
     lock = threading.Lock()
@@ -105,6 +106,7 @@ def _heard(signum: int) -> None:
         soft = _State.soft
     if soft is not None and first:
         soft(signum)
+        _acknowledge(signum)
         return
     stop_now(_State.heard)
 
@@ -133,19 +135,40 @@ def stop_now(signum: int) -> None:
 
 
 @contextlib.contextmanager
-def soft(request: Callable[[int], None], message: Callable[[], str]):
-    """During a sweep: the first signal calls ``request(signum)``; a second stops at once
-    with ``message()`` (how to resume). A signal heard before entering is passed on."""
+def soft(request: Callable[[int], None], message: Callable[[], str],
+         ack: Callable[[int], str] | None = None):
+    """During a sweep: the first signal calls ``request(signum)`` and prints ``ack(signum)``
+    at once (that the signal was heard and what happens next); a second stops at once with
+    ``message()`` (how to resume). A signal heard before entering is passed on."""
     with _State.lock:
-        _State.soft, _State.message = request, message
+        _State.soft, _State.message, _State.ack = request, message, ack
         early = _State.heard
     if early is not None:
         request(early)
+        _acknowledge(early)
     try:
         yield
     finally:
         with _State.lock:
-            _State.soft = _State.message = None
+            _State.soft = _State.message = _State.ack = None
+
+
+def _acknowledge(signum: int) -> None:
+    ack = _State.ack
+    if ack is not None:
+        with contextlib.suppress(Exception):
+            say(ack(signum))
+
+
+def acknowledgement(command: str, progress: bool) -> Callable[[int], str]:
+    """What a sweep or an edge trace says when the first signal is heard: that it stops after
+    the block in flight, and how to stop at once (over the progress bar's line, if drawn)."""
+    def ack(signum: int) -> str:
+        name = "Ctrl-C" if signum == signal.SIGINT else "SIGTERM"
+        again = "press Ctrl-C again" if signum == signal.SIGINT else "send it again"
+        return (("\r\x1b[K" if progress else "") + f"jaxsim {command}: {name} heard: stopping "
+                f"after this block; {again} to stop now (the file stays valid)")
+    return ack
 
 
 def on_exit(fn: Callable[[], None]) -> Callable[[], None]:

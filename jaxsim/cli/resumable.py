@@ -34,6 +34,14 @@ def check_output(out: Path, args, kind: str) -> None:
         store.open_jaxsim(out, kind).close()
 
 
+def starting(out: Path, args) -> None:
+    """The line that starts a run on stderr, unless ``--quiet``: the file it writes (shown
+    whether or not stderr is a terminal, so that a log names it)."""
+    if not args.quiet:
+        sys.stderr.write(f"{'resuming' if args.resume else 'writing'} {out}\n")
+        sys.stderr.flush()
+
+
 def resume_command(command: str, args, out: Path) -> str:
     """The command that continues this run, runnable as printed: every option that shapes
     the results (``--set``, ``--max-trials``) or the run, paths quoted for the shell."""

@@ -10,6 +10,7 @@ from ..analysis import paper, summary
 from ..engine import falsify, outputs, record, store, study
 from ..errors import JaxsimError
 from ..model import params
+from . import guard, jsonout
 from .args import parse_sets
 
 
@@ -35,9 +36,18 @@ def cmd_simulate(args) -> int:
         outputs.check_output(args.output, "run", args.overwrite)  # as it is now, locked
         outcome, series = record.simulate(resolved, every)
         store.write_run(args.output, series, resolved, outcome, every)
-    print(summary.outcome_table(outcome))
-    print(f"wrote {args.output}")
+    report(args, summary.run_data(args.output, every, outcome))
     return 0
+
+
+def report(args, data: dict) -> None:
+    """The run's metrics on stdout, as text or (``--json``) as the one JSON document."""
+    if args.json:
+        jsonout.emit("simulate", data)
+        guard.say(f"wrote {data['output']}")
+        return
+    print(summary.run_text(data))
+    print(f"wrote {data['output']}")
 
 
 def _simulate_case(args) -> int:
@@ -64,11 +74,8 @@ def _simulate_case(args) -> int:
     with outputs.WriterLock(args.output):
         outputs.check_output(args.output, "run", args.overwrite)
         store.write_run(args.output, series, {**resolved, **extra}, outcome, every)
-    print(summary.outcome_table(outcome))
-    same = "equal to" if outcome[metric] == stored else "DIFFERENT from"
-    print(f"case {k} of {text}: {metric} = {outcome[metric]:.17g}, {same} the stored "
-          f"objective {stored:.17g}")
-    print(f"wrote {args.output}")
+    report(args, summary.run_data(args.output, every, outcome, {
+        "file": text, "case": k, "maximize": metric, "objective": stored}))
     return 0
 
 

@@ -6,13 +6,13 @@ import contextlib
 import sys
 from pathlib import Path
 
-from ..analysis.summary import sweep_summary
+from ..analysis.summary import sweep_data, sweep_text
 from ..engine import cluster, devices, outputs, study, workers
 from ..engine.plan import DEFAULT_MAX_TRIALS, block_size, configurations, plan
 from ..engine.progress import Interrupt
 from ..engine.sweep import execute
 from ..errors import JaxsimError
-from . import guard, resumable
+from . import guard, jsonout, resumable
 from .args import parse_sets
 
 
@@ -42,8 +42,10 @@ def cmd_sweep(args) -> int:
         else:
             engine = contextlib.nullcontext()
         progress = not args.quiet and sys.stderr.isatty()
-        stops = (guard.soft(intr.request, lambda: resumable.stopped("sweep", args, out, "cell")) if guard.active()
-                 else intr)
+        ack = None if args.quiet else guard.acknowledgement("sweep", progress)
+        stops = (guard.soft(intr.request, lambda: resumable.stopped("sweep", args, out, "cell"),
+                            ack) if guard.active() else intr)
+        resumable.starting(out, args)
         with engine as executor, stops:
             complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,
                                executor)
@@ -53,9 +55,12 @@ def cmd_sweep(args) -> int:
             what = f"{out} is complete" if complete else resumable.stopped("sweep", args, out, "cell")
             guard.say(f"jaxsim sweep: {word}: {what}")
             return guard.status(signum)
+        if args.json:
+            jsonout.emit("sweep", sweep_data(out))
+        elif not args.quiet:
+            print(sweep_text(sweep_data(out)))
         if not args.quiet:
-            print(sweep_summary(out))
-            print(f"wrote {out}")
+            (guard.say if args.json else print)(f"wrote {out}")
     return 0
 
 

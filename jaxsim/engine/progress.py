@@ -7,6 +7,7 @@ import math
 import signal
 import sys
 import time
+from typing import Callable
 
 
 class Interrupt:
@@ -42,25 +43,63 @@ class Interrupt:
 
 
 class Progress:
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled, self.done, self.t0 = total, enabled, 0, time.perf_counter()
+    """A progress bar on ``stream`` (default stderr) that tells the truth about compilation.
+
+    The first block of a run is mostly XLA compiling it, so until it ends the bar says
+    ``compiling…``; the rate and the ETA are measured from the end of the first block, over
+    the trials finished since, and are shown from the second update on. A run of one block
+    (``total <= block``) is one XLA call that cannot report from inside, so it says that no
+    progress comes until it ends. ``clock`` and ``stream`` are for tests."""
+
+    def __init__(self, total: int, enabled: bool, block: int | None = None, stream=None,
+                 clock: Callable[[], float] = time.perf_counter):
+        self.total, self.enabled, self.block = total, enabled, block
+        self.stream, self.clock = stream, clock
+        self.done, self.t0 = 0, clock()
+        self.first: tuple[float, int] | None = None  # (time, trials) when the first block ended
+        self.drawn = False
+        if enabled and total > 0:
+            self._write(self.opening() + "\n")
+
+    def opening(self) -> str:
+        if self.block is not None and self.total <= self.block:
+            return (f"compiling… then one block of {self.total} trials: no progress until it "
+                    f"ends")
+        what = f"the first block of {self.block} trials" if self.block else "the first block"
+        return f"compiling… ({what}; the rate and ETA start when it ends)"
+
+    def rate(self) -> float | None:
+        """Trials per second since the first block ended (None until a later one has)."""
+        if self.first is None or self.done <= self.first[1]:
+            return None
+        return (self.done - self.first[1]) / max(self.clock() - self.first[0], 1e-9)
 
     def update(self, n: int) -> None:
         self.done += n
+        if self.first is None:
+            self.first = (self.clock(), self.done)
         if not self.enabled:
             return
-        dt = max(time.perf_counter() - self.t0, 1e-9)
-        rate = self.done / dt
-        eta = (self.total - self.done) / rate if rate > 0 else math.inf
-        frac = self.done / max(self.total, 1)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r[{bar:<30}] {self.done}/{self.total} trials  {rate:,.0f} trials/s"
-                         f"  ETA {_duration(eta)}   ")
-        sys.stderr.flush()
+        rate = self.rate()
+        if rate is None:
+            speed = f"first block {self.first[0] - self.t0:.1f} s, compiling included"
+            eta = "--"
+        else:
+            speed = f"{rate:,.0f} trials/s"
+            eta = _duration((self.total - self.done) / rate if rate > 0 else math.inf)
+        bar = "#" * int(30 * min(self.done / max(self.total, 1), 1.0))
+        self._write(f"\r[{bar:<30}] {self.done}/{self.total} trials  {speed}  ETA {eta}\x1b[K")
+        self.drawn = True
 
     def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
+        if self.enabled and self.drawn:
+            self._write("\n")
+            self.drawn = False
+
+    def _write(self, text: str) -> None:
+        stream = self.stream or sys.stderr
+        stream.write(text)
+        stream.flush()
 
 
 def _duration(s: float) -> str:

@@ -58,7 +58,8 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
             return rounds(f, pl, per_device, n_devices, progress, interrupt)
         done = f["done"][()].astype(bool)
         todo = work(pl, done)
-        bar = Progress(int(sum(len(c) for _, c in todo)) * tpc, progress)
+        bar = Progress(int(sum(len(c) for _, c in todo)) * tpc, progress,
+                       block=per_device * n_devices)
         size = per_device * n_devices
         if executor is not None:  # another engine runs and writes the blocks
             finished = executor(f, pl, todo, per_device, n_devices, bar, interrupt)
@@ -161,7 +162,8 @@ def rounds(f, pl: Plan, per_device: int, n_devices: int, progress: bool,
     if stale.size:
         settle(f, pl, stale, n_run)
         done = f["done"][()].reshape(-1).astype(bool)
-    bar = Progress(int((tpc - n_run[~done]).sum()), progress)  # at most: cells close early
+    bar = Progress(int((tpc - n_run[~done]).sum()), progress,  # at most: cells close early
+                   block=per_device * n_devices)
     finished = True
     while finished and not done.all():
         target = np.where(done, n_run, np.minimum(n_run + ad.round, tpc))
