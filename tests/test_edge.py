@@ -212,7 +212,7 @@ def test_one_progress_bar_over_the_whole_trace(tmp_path, monkeypatch):
     bars = []
 
     class Recorder(trace.Progress):
-        def __init__(self, total, enabled, **kw):
+        def __init__(self, total, enabled):
             super().__init__(total, False)
             self.totals = [total]
             bars.append(self)

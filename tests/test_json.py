@@ -227,3 +227,38 @@ def test_bench_json_is_the_measurements_their_medians_and_the_targets(monkeypatc
     assert "worker start + compile: 2.50 s (target ≤ 3: met)" in text
     assert f"{T.IMPLS['numba-steps-hash']:<54} failed: boom" in text
     assert f"{6e7:>13.3g}" in text and "60.00" in text
+
+
+def test_adaptive_and_old_files_are_documented_too(tmp_path, capsys):
+    """An adaptive study (rule decide, Bonferroni) fills the certainty's adaptive table; a file
+    from before confidence intervals empties it. Both as documented, both as the text says."""
+    src = tmp_path / "ad.toml"
+    src.write_text(TINY.replace("trials_per_cell = 4\n", "bonferroni = true\n")
+                   + "[adaptive]\ndecide = 0.5\nindifference = 0.2\nalpha = 0.05\n"
+                   "beta = 0.05\nround = 4\nmax_trials_per_cell = 12\n")
+    out = tmp_path / "ad.h5"
+    rc, text_out, _ = jaxsim(capsys, "sweep", src, "-o", out, "--devices", "1", "--json")
+    assert rc == 0
+    doc = document(text_out)
+    rc, out_info, _ = jaxsim(capsys, "info", out, "--json")
+    info = document(out_info)
+    assert info["certainty"] == doc["certainty"] and info["adaptive"] is True
+    ad = doc["certainty"]["adaptive"]
+    with h5py.File(out) as f:
+        n, decision = f["n_trials"][()], f["decision"][()]
+    assert ad["rule"] == "decide" and ad["trials_run"] == n.sum() and ad["round"] == 4
+    assert (ad["trials_per_cell_min"], ad["trials_per_cell_max"]) == (n.min(), n.max())
+    c = ad["decisions"]
+    assert (c["above"], c["below"], c["undecided"]) == (
+        (decision > 0).sum(), (decision < 0).sum(), (decision == 0).sum())
+    assert ad["half_width"] is None and doc["certainty"]["bonferroni"] is True
+    rc, text, _ = jaxsim(capsys, "info", out)
+    assert f"decisions: {c['above']} above, {c['below']} below" in text and "Bonferroni" in text
+    with h5py.File(out, "r+") as f:  # a file from before intervals
+        for k in [k for k in f if k.endswith(("_lo", "_hi"))]:
+            del f[k]
+        del f.attrs["confidence"]
+    rc, out_info, _ = jaxsim(capsys, "info", out, "--json")
+    assert rc == 0 and document(out_info)["certainty"] == {
+        "intervals": False, "confidence": None, "cell_confidence": None, "bonferroni": False,
+        "adaptive": None, "widest": None}

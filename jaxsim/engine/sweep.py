@@ -162,8 +162,8 @@ def rounds(f, pl: Plan, per_device: int, n_devices: int, progress: bool,
     if stale.size:
         settle(f, pl, stale, n_run)
         done = f["done"][()].reshape(-1).astype(bool)
-    bar = Progress(int((tpc - n_run[~done]).sum()), progress,  # at most: cells close early
-                   block=per_device * n_devices)
+    # at most (cells close early), in rounds of at least one block each
+    bar = Progress(int((tpc - n_run[~done]).sum()), progress)
     finished = True
     while finished and not done.all():
         target = np.where(done, n_run, np.minimum(n_run + ad.round, tpc))

@@ -139,8 +139,7 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
         per_round = spec.probes * ep.plan.study.trials_per_cell  # trials per open cell
         # one bar over the whole trace: its total is what is run plus what is left, exact
         # from round 1 on (before, the bound on rounds)
-        bar = Progress(int(E.rounds_left(b, first, spec).sum()) * per_round, progress,
-                       block=per_device * n_devices)
+        bar = Progress(int(E.rounds_left(b, first, spec).sum()) * per_round, progress)
         for r in range(first, ep.rounds):
             if not b.open.any():
                 break
