@@ -262,3 +262,18 @@ def test_adaptive_and_old_files_are_documented_too(tmp_path, capsys):
     assert rc == 0 and document(out_info)["certainty"] == {
         "intervals": False, "confidence": None, "cell_confidence": None, "bonferroni": False,
         "adaptive": None, "widest": None}
+
+
+def test_a_replayed_case_is_documented_and_says_what_the_text_says():
+    outcome = {k: 0.25 for k in summary.OUTCOME_META} | {"stable": True, "diverged": False,
+                                                         "t_conv": math.inf}
+    case = {"file": "f.h5", "case": 2, "maximize": "peak_error", "objective": 0.25}
+    data = summary.run_data(Path("r.h5"), 5, outcome, case)
+    doc = jsonout.document("simulate", data)
+    assert jsonout.problems(doc) == [] and doc["case"]["equal"] is True
+    assert doc["outcome"]["t_conv"] is None  # inf: never
+    text = summary.run_text(data)
+    assert text.endswith("case 2 of f.h5: peak_error = 0.25, equal to the stored objective 0.25")
+    other = summary.run_data(Path("r.h5"), 5, outcome, {**case, "objective": 0.5})
+    assert "DIFFERENT from" in summary.run_text(other)
+    assert jsonout.document("simulate", other)["case"]["equal"] is False

@@ -22,7 +22,9 @@ class Clock:
 
 def bar(total, block=16, enabled=True):
     clock, stream = Clock(), io.StringIO()
-    return Progress(total, enabled, block=block, stream=stream, clock=clock), clock, stream
+    blocks = None if block is None else -(-total // block)
+    return (Progress(total, enabled, block=block, blocks=blocks, stream=stream, clock=clock),
+            clock, stream)
 
 
 def last(stream: io.StringIO) -> str:
@@ -96,3 +98,26 @@ def test_the_acknowledgement_says_what_happens_and_how_to_stop_now():
     # over a drawn bar, the line first clears the bar's line
     assert guard.acknowledgement("edge", progress=True)(signal.SIGINT).startswith(
         "\r\x1b[Kjaxsim edge: Ctrl-C heard")
+
+
+def test_a_sweep_tells_its_bar_how_many_blocks_it_runs(tmp_path, monkeypatch):
+    """Blocks do not span the values of a choice-valued axis (each is its own program), so a
+    small sweep over two of them is two blocks, not one; one over a numeric axis is one."""
+    from jaxsim import cli
+    from jaxsim.engine import sweep
+
+    seen = []
+
+    class Recorder(Progress):
+        def __init__(self, total, enabled, **kw):
+            super().__init__(total, False, **kw)
+            seen.append((total, kw["block"], kw["blocks"]))
+
+    monkeypatch.setattr(sweep, "Progress", Recorder)
+    src = tmp_path / "s.toml"
+    for grid, blocks in (('w_source = ["oracle", "differentiator"]', 2), ("L = [5, 10]", 1)):
+        src.write_text(f'name = "s"\ntrials_per_cell = 3\n[params]\nduration = 0.05\n[grid]\n'
+                       f'{grid}\n')
+        assert cli.main(["sweep", str(src), "-o", str(tmp_path / f"{blocks}.h5"), "--quiet",
+                         "--devices", "1", "--block", "16"]) == 0
+        assert seen[-1] == (6, 16, blocks)

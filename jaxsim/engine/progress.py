@@ -47,13 +47,15 @@ class Progress:
 
     The first block of a run is mostly XLA compiling it, so until it ends the bar says
     ``compiling…``; the rate and the ETA are measured from the end of the first block, over
-    the trials finished since, and are shown from the second update on. A run of one block
-    (``total <= block``) is one XLA call that cannot report from inside, so it says that no
-    progress comes until it ends. ``clock`` and ``stream`` are for tests."""
+    the trials finished since, and are shown from the second update on. ``block`` (trials per
+    block) and ``blocks`` (how many), where known, are said at the start; a run of one block is
+    one XLA call that cannot report from inside, so it says that no progress comes until it
+    ends. ``clock`` and ``stream`` are for tests."""
 
-    def __init__(self, total: int, enabled: bool, block: int | None = None, stream=None,
+    def __init__(self, total: int, enabled: bool, block: int | None = None,
+                 blocks: int | None = None, stream=None,
                  clock: Callable[[], float] = time.perf_counter):
-        self.total, self.enabled, self.block = total, enabled, block
+        self.total, self.enabled, self.block, self.blocks = total, enabled, block, blocks
         self.stream, self.clock = stream, clock
         self.done, self.t0 = 0, clock()
         self.first: tuple[float, int] | None = None  # (time, trials) when the first block ended
@@ -62,7 +64,7 @@ class Progress:
             self._write(self.opening() + "\n")
 
     def opening(self) -> str:
-        if self.block is not None and self.total <= self.block:
+        if self.blocks == 1:
             return (f"compiling… then one block of {self.total} trials: no progress until it "
                     f"ends")
         what = f"the first block of {self.block} trials" if self.block else "the first block"

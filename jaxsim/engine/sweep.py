@@ -58,9 +58,9 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
             return rounds(f, pl, per_device, n_devices, progress, interrupt)
         done = f["done"][()].astype(bool)
         todo = work(pl, done)
-        bar = Progress(int(sum(len(c) for _, c in todo)) * tpc, progress,
-                       block=per_device * n_devices)
         size = per_device * n_devices
+        bar = Progress(int(sum(len(c) for _, c in todo)) * tpc, progress, block=size,
+                       blocks=sum(-(-len(c) * tpc // size) for _, c in todo))
         if executor is not None:  # another engine runs and writes the blocks
             finished = executor(f, pl, todo, per_device, n_devices, bar, interrupt)
             todo = []
