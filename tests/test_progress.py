@@ -95,6 +95,8 @@ def test_the_acknowledgement_says_what_happens_and_how_to_stop_now():
                                   "press Ctrl-C again to stop now (the file stays valid)")
     assert ack(signal.SIGTERM).startswith("jaxsim sweep: SIGTERM heard: stopping after this "
                                           "block; send it again to stop now")
+    assert "falsify: Ctrl-C heard: stopping after this generation;" in guard.acknowledgement(
+        "falsify", False, "generation")(signal.SIGINT)
     # over a drawn bar, the line first clears the bar's line
     assert guard.acknowledgement("edge", progress=True)(signal.SIGINT).startswith(
         "\r\x1b[Kjaxsim edge: Ctrl-C heard")

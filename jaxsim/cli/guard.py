@@ -160,14 +160,15 @@ def _acknowledge(signum: int) -> None:
             say(ack(signum))
 
 
-def acknowledgement(command: str, progress: bool) -> Callable[[int], str]:
-    """What a sweep or an edge trace says when the first signal is heard: that it stops after
-    the block in flight, and how to stop at once (over the progress bar's line, if drawn)."""
+def acknowledgement(command: str, progress: bool, unit: str = "block") -> Callable[[int], str]:
+    """What a sweep, an edge trace or a search says when the first signal is heard: that it
+    stops after the ``unit`` in flight, and how to stop at once (over the progress bar's line,
+    if drawn)."""
     def ack(signum: int) -> str:
         name = "Ctrl-C" if signum == signal.SIGINT else "SIGTERM"
         again = "press Ctrl-C again" if signum == signal.SIGINT else "send it again"
         return (("\r\x1b[K" if progress else "") + f"jaxsim {command}: {name} heard: stopping "
-                f"after this block; {again} to stop now (the file stays valid)")
+                f"after this {unit}; {again} to stop now (the file stays valid)")
     return ack
 
 

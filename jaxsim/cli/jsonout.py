@@ -363,7 +363,8 @@ def page() -> str:
     parts = [PAGE_HEADER]
     for name, (_, title, entries) in SCHEMAS.items():
         parts.append(f"\n## {title}\n\n`\"schema\": \"{schema_id(name)}\"`\n\n"
-                     "| key | type | unit | meaning |\n|---|---|---|---|")
+                     "| key | type | unit | meaning |\n|---|---|---|---|\n"
+                     f"| `schema` | string |  | `{schema_id(name)}` |")
         for path, types, unit, meaning in entries:
             parts.append(f"| `{path}` | {cell(types)} | {cell(unit)} | {cell(meaning)} |")
     return "\n".join(parts) + "\n"
