@@ -123,3 +123,22 @@ def test_a_sweep_tells_its_bar_how_many_blocks_it_runs(tmp_path, monkeypatch):
         assert cli.main(["sweep", str(src), "-o", str(tmp_path / f"{blocks}.h5"), "--quiet",
                          "--devices", "1", "--block", "16"]) == 0
         assert seen[-1] == (6, 16, blocks)
+
+
+def test_the_start_line_names_the_output_after_the_checks(tmp_path, capsys):
+    """Without --quiet a sweep says `writing OUT` (or `resuming OUT`) on stderr, once its
+    file is laid out or checked: a refused --resume stays one line."""
+    from jaxsim import cli
+
+    src = tmp_path / "s.toml"
+    src.write_text('name = "s"\ntrials_per_cell = 2\n[params]\nduration = 0.05\n[grid]\n'
+                   'L = [5, 10]\n')
+    out = tmp_path / "s.h5"
+    capsys.readouterr()
+    assert cli.main(["sweep", str(src), "-o", str(out), "--devices", "1"]) == 0
+    assert capsys.readouterr().err.splitlines() == [f"writing {out}"]
+    assert cli.main(["sweep", str(src), "-o", str(out), "--resume", "--set", "G=0.03"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "another study or other parameters" in err[0]
+    assert cli.main(["sweep", str(src), "-o", str(out), "--resume", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""  # --quiet: not even the start line

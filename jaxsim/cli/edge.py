@@ -42,10 +42,9 @@ def cmd_edge(args) -> int:
         ack = None if args.quiet else guard.acknowledgement("edge", progress)
         stops = (guard.soft(intr.request, lambda: resumable.stopped("edge", args, out, "round"),
                             ack) if guard.active() else intr)
-        resumable.starting(out, args)
         with engine as executor, stops:
             complete = execute(ep, out, args.resume, per_device, n_devices, progress, intr,
-                               executor)
+                               executor, on_start=lambda: resumable.starting(out, args))
     if intr.requested or not complete:
         signum = intr.signum or signal.SIGINT
         what = f"{out} is complete" if complete else resumable.stopped("edge", args, out, "round")

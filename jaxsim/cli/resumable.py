@@ -35,8 +35,9 @@ def check_output(out: Path, args, kind: str) -> None:
 
 
 def starting(out: Path, args) -> None:
-    """The line that starts a run on stderr, unless ``--quiet``: the file it writes (shown
-    whether or not stderr is a terminal, so that a log names it)."""
+    """The line that starts a run on stderr, unless ``--quiet``: the file it writes, once it
+    is laid out or checked (so that a refusal stays one line), before the first block; shown
+    whether or not stderr is a terminal, so that a log names it."""
     if not args.quiet:
         sys.stderr.write(f"{'resuming' if args.resume else 'writing'} {out}\n")
         sys.stderr.flush()

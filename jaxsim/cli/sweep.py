@@ -45,10 +45,9 @@ def cmd_sweep(args) -> int:
         ack = None if args.quiet else guard.acknowledgement("sweep", progress)
         stops = (guard.soft(intr.request, lambda: resumable.stopped("sweep", args, out, "cell"),
                             ack) if guard.active() else intr)
-        resumable.starting(out, args)
         with engine as executor, stops:
             complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,
-                               executor)
+                               executor, on_start=lambda: resumable.starting(out, args))
         if intr.requested:
             signum = intr.signum or 2
             word = guard.WORD.get(signum, "interrupted")

@@ -33,8 +33,10 @@ from .progress import Interrupt, Progress
 
 
 def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
-            progress: bool, interrupt: Interrupt | None = None, executor=None) -> bool:
-    """Run the plan into ``out``; returns True when the file is complete.
+            progress: bool, interrupt: Interrupt | None = None, executor=None,
+            on_start=None) -> bool:
+    """Run the plan into ``out``; returns True when the file is complete. ``on_start()``, if
+    given, is called once the file is laid out or checked, before the first block.
 
     ``executor``, if given, runs and writes the work list instead of the local devices:
     ``executor(f, pl, todo, per_device, n_devices, bar, interrupt)`` returns False when
@@ -54,6 +56,8 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
         if "confidence" not in f.attrs:
             raise JaxsimError(f"{out}: written by a jaxsim from before confidence intervals; "
                               f"it cannot be resumed. Use --overwrite or another -o")
+        if on_start is not None:
+            on_start()
         if s.adaptive is not None:
             return rounds(f, pl, per_device, n_devices, progress, interrupt)
         done = f["done"][()].astype(bool)

@@ -115,9 +115,11 @@ def _run_local(specs, n_devices, interrupt, bar):
 
 
 def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: int,
-            progress: bool, interrupt: Interrupt | None = None, executor=None) -> bool:
+            progress: bool, interrupt: Interrupt | None = None, executor=None,
+            on_start=None) -> bool:
     """Trace the edge into ``out``; True when the file is complete. ``executor``, if given,
-    runs a round's blocks instead of the local devices (``executor.run_blocks``)."""
+    runs a round's blocks instead of the local devices (``executor.run_blocks``);
+    ``on_start()``, if given, is called once the file is laid out or checked."""
     spec, shape = ep.spec, ep.shape
     if not resume:
         store.create_edge(out, ep.plan.axes, ep.rounds, spec.probes, ep.attrs())
@@ -128,6 +130,8 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
             raise JaxsimError(f"{out}: made by another study or other parameters (study "
                               f"{f.attrs.get('study_name')!r}); refusing to resume it with "
                               f"{ep.plan.study.source}. Use --overwrite or another -o")
+        if on_start is not None:
+            on_start()
         done = f["round_done"][()]
         first = int(np.argmin(done)) if not done.all() else len(done)
         values = f["probe_value"][()]
