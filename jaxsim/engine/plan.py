@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import JaxsimError
 from ..model import params as P
 from ..model.confidence import cell_confidence
-from ..model.loop import padded
+from ..model.lanes import padded
 from ..model.maps import DEFAULT_CONFIDENCE
 from .study import Study
 

@@ -21,7 +21,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import stats
+
+
+def _stats():
+    """scipy.stats, imported on first use: it costs about 0.4 s, and a sweep's worker
+    processes, which import this module through the plan, never need it."""
+    from scipy import stats
+
+    return stats
 
 
 def clopper_pearson(k, n, confidence: float) -> tuple[np.ndarray, np.ndarray]:
@@ -33,8 +40,8 @@ def clopper_pearson(k, n, confidence: float) -> tuple[np.ndarray, np.ndarray]:
     n = np.asarray(n, dtype=float)
     a = 1.0 - confidence
     with np.errstate(invalid="ignore", divide="ignore"):
-        lo = np.where(k > 0, stats.beta.ppf(a / 2, np.maximum(k, 1), n - k + 1), 0.0)
-        hi = np.where(k < n, stats.beta.ppf(1 - a / 2, k + 1, np.maximum(n - k, 1)), 1.0)
+        lo = np.where(k > 0, _stats().beta.ppf(a / 2, np.maximum(k, 1), n - k + 1), 0.0)
+        hi = np.where(k < n, _stats().beta.ppf(1 - a / 2, k + 1, np.maximum(n - k, 1)), 1.0)
     empty = n <= 0
     return np.where(empty, np.nan, lo), np.where(empty, np.nan, hi)
 
@@ -47,9 +54,9 @@ def median_ranks(n: int, confidence: float) -> tuple[int, int]:
     a = 1.0 - confidence
     if n < 1:
         return 0, n + 1
-    l = int(stats.binom.ppf(a / 2, n, 0.5))  # smallest l' with P(B ≤ l') ≥ α/2
+    l = int(_stats().binom.ppf(a / 2, n, 0.5))  # smallest l' with P(B ≤ l') ≥ α/2
     # P(B ≤ l − 1) ≤ α/2  ⇔  l − 1 < l', or l − 1 = l' when the CDF hits α/2 exactly
-    if stats.binom.cdf(l, n, 0.5) <= a / 2:
+    if _stats().binom.cdf(l, n, 0.5) <= a / 2:
         l += 1
     l = min(l, (n + 1) // 2)
     if l < 1:
@@ -119,7 +126,7 @@ def trials_for_half_width(confidence: float, half_width: float, step: int = 1) -
 def trials_for_half_width_estimate(confidence: float, half_width: float) -> float:
     """The normal approximation z²/(4·half_width²) of :func:`trials_for_half_width` (cheap:
     for refusing half-widths that would need impossibly many trials before searching)."""
-    z = stats.norm.ppf(1 - (1 - confidence) / 2)
+    z = _stats().norm.ppf(1 - (1 - confidence) / 2)
     return z * z / (4 * half_width * half_width)
 
 

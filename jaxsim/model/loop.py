@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import bounded_noise, delay_line, metrics, noise, paths
+from .lanes import LANES, padded  # noqa: F401 (a block's width, importable without JAX)
 from .controller import flatness_controller
 from .delay_estimator import (EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate,
                               super_twisting_rates, update_tau_hat, update_tau_hat_heun)
@@ -36,18 +37,6 @@ from .observer import predictor_observer
 from .params import Params, Static
 from .plant import Pose, euler, unicycle
 from .trig import sincos
-
-
-# Blocks are padded to a multiple of LANES trials. XLA vectorises the trial axis, and its
-# scalar remainder loops contract multiply-adds differently from the vector body, so a trial
-# computed in a remainder lane differs in the last bit; with every block a multiple of 16 every
-# trial takes the vector path and the results do not depend on the block size (tested).
-LANES = 16
-
-
-def padded(n: int) -> int:
-    """The block size actually compiled for n trials: a multiple of LANES."""
-    return max(LANES, -(-int(n) // LANES) * LANES)
 
 
 class Lines(NamedTuple):
