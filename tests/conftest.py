@@ -1,4 +1,7 @@
+import atexit
 import os
+import shutil
+import tempfile
 
 import pytest
 from hypothesis import settings
@@ -10,6 +13,11 @@ settings.register_profile("local", print_blob=True)
 settings.load_profile("ci" if os.environ.get("CI") else "local")
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Compiled programs go to a cache of this session's own (workers and subprocesses inherit it),
+# not the user's: a test run neither reads nor leaves entries in ~/.cache/jaxsim.
+_CACHE = tempfile.mkdtemp(prefix="jaxsim-test-cache-")
+atexit.register(shutil.rmtree, _CACHE, True)
+os.environ["JAXSIM_CACHE_DIR"] = _CACHE
 
 import jaxsim  # noqa: E402
 

@@ -109,3 +109,64 @@ def test_sigint_at_the_terminal_stops_the_parent_and_its_workers(tmp_path):
         done = f["done"][()]
         assert not f.attrs["complete"] and 0 < done.sum() < done.size
     assert np.isfinite(datasets(out)["t_conv"][done.astype(bool)]).any()
+
+
+def test_the_command_starts_its_workers_first_and_stops_unused_ones(study_file, tmp_path,
+                                                                    monkeypatch):
+    from jaxsim.cli import prestart
+
+    started = []  # (executor, its processes) of each command
+
+    def spy(args, real=prestart.start):
+        ex = real(args)
+        started.append((ex, [w.proc for w in ex.workers] if ex else []))
+        return ex
+
+    monkeypatch.setattr(prestart, "start", spy)
+    out = tmp_path / "w.h5"
+    assert run(study_file, "-o", out, "--workers", "2", "--block", "16") == 0
+    ex, procs = started[-1]
+    assert ex.writes == 8 and len(procs) == 2  # the early workers ran the sweep
+    assert all(p.returncode == 0 for p in procs)  # and were closed and reaped
+    # a refused output (exists, no --overwrite): the early workers are stopped at once
+    assert run(study_file, "-o", out, "--workers", "2", "--block", "16") == 2
+    ex, procs = started[-1]
+    assert ex.writes == 0 and len(procs) == 2
+    assert all(p.returncode is not None for p in procs)  # killed and reaped
+    assert run(study_file, "-o", tmp_path / "in.h5", "--workers", "0") == 0
+    assert started[-1] == (None, [])  # in this process: no workers started
+
+
+def test_compilation_cache_location_and_switch(tmp_path, monkeypatch):
+    from jaxsim.engine import devices
+
+    monkeypatch.delenv("JAXSIM_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert devices.cache_dir().parent == tmp_path / "jaxsim"
+    for off in ("off", ""):
+        monkeypatch.setenv("JAXSIM_CACHE_DIR", off)
+        assert devices.cache_dir() is None and devices.compilation_cache() is None
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("JAXSIM_CACHE_DIR", str(tmp_path / "file" / "cache"))
+    assert devices.compilation_cache() is None  # cannot be created: no cache, no error
+
+
+def test_results_do_not_depend_on_the_compilation_cache(study_file, tmp_path):
+    """Cold, warm and corrupted cache: the same file, bit for bit (each run a fresh
+    process, so that each compiles or loads its programs)."""
+    cache = tmp_path / "cache"
+    env = {**os.environ, "JAXSIM_CACHE_DIR": str(cache)}
+
+    def sweep_to(out):
+        subprocess.run([sys.executable, "-m", "jaxsim", "sweep", str(study_file), "-o",
+                        str(out), "--quiet", "--workers", "0"], env=env, check=True,
+                       capture_output=True)
+        return datasets(out)
+
+    cold = sweep_to(tmp_path / "cold.h5")
+    entries = sorted(cache.rglob("*-cache"))
+    assert entries  # the block's programs were kept
+    assert_same(cold, sweep_to(tmp_path / "warm.h5"))
+    for e in entries:
+        e.write_bytes(b"not an executable")
+    assert_same(cold, sweep_to(tmp_path / "corrupt.h5"))  # compiled again, same numbers

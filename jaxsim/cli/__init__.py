@@ -55,7 +55,7 @@ USES_JAX = {"simulate", "reproduce", "sweep", "edge", "bench"}
 
 def build_parser() -> argparse.ArgumentParser:
     from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS  # here, not at the top: importing the command line
-    from ..model.metrics import OUTCOME_FIELDS  # stays cheap until the signals are taken
+    from ..model.outcomes import OUTCOME_FIELDS  # stays cheap until the signals are taken
 
     ap = _Parser(prog="jaxsim", description=__doc__.splitlines()[0])
     ap.add_argument("-V", "--version", action="version", version=f"jaxsim {__version__}")
@@ -203,12 +203,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as e:  # --help, --version, or a usage error (already one line)
         return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
     guard.name(args.command)
+    started = None
     try:
         configure_cpu_devices()  # one XLA CPU device per core, before JAX starts
+        if args.command == "sweep":  # its workers start while this process imports JAX
+            from .prestart import start as start_workers
+
+            started = args.started_workers = start_workers(args)
         if args.command in USES_JAX:
-            from ..engine.devices import start
+            from ..engine.devices import compilation_cache, start
 
             start()
+            compilation_cache()
         module, name = COMMANDS[args.command]
         command = getattr(importlib.import_module(f".{module}" if not module.startswith(".")
                                                   else module, __name__), name)
@@ -222,6 +228,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         guard.say(f"jaxsim {args.command}: interrupted")
         return EXIT_INTERRUPTED
+    finally:
+        if started is not None:  # unused (an error before the sweep), or already closed
+            started.abandon()
 
 
 def run() -> None:

@@ -7,12 +7,12 @@ import sys
 from pathlib import Path
 
 from ..analysis.summary import sweep_data, sweep_text
-from ..engine import cluster, devices, outputs, study, workers
-from ..engine.plan import DEFAULT_MAX_TRIALS, block_size, configurations, plan
+from ..engine import cluster, devices, outputs, study
+from ..engine.plan import DEFAULT_MAX_TRIALS, block_size, plan
 from ..engine.progress import Interrupt
 from ..engine.sweep import execute
 from ..errors import JaxsimError
-from . import guard, jsonout, resumable
+from . import guard, jsonout, prestart, resumable
 from .args import parse_sets
 
 
@@ -23,7 +23,7 @@ def cmd_sweep(args) -> int:
     if args.workers is not None and (dask or args.devices):
         raise JaxsimError(f"--workers {args.workers} with --{'dask' if dask else 'devices'}: "
                           f"choose one (each worker process has one device)")
-    n_workers = 0 if dask or args.devices else _workers(s, args)
+    n_workers = prestart.n_workers(s, args)
     if dask or n_workers:
         n_devices = args.devices or 1
     else:
@@ -38,7 +38,9 @@ def cmd_sweep(args) -> int:
         if dask:
             engine = cluster.connect(dask, n_devices)
         elif n_workers:
-            engine = workers.ProcessExecutor(min(n_workers, -(-s.n_trials // per_device)))
+            # started by cli.prestart as the command began, where it ran through main()
+            engine = (getattr(args, "started_workers", None)
+                      or prestart.executor(s, n_workers, args.block))
         else:
             engine = contextlib.nullcontext()
         progress = not args.quiet and sys.stderr.isatty()
@@ -63,12 +65,3 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def _workers(s: study.Study, args) -> int:
-    """Worker processes for this sweep: ``--workers``, or by default one per core for a
-    study worth their start (about 2 s: small studies run in this process)."""
-    if args.workers is not None:
-        return args.workers
-    if s.adaptive is not None:  # rounds run on the local devices (engine.sweep.rounds)
-        return 0
-    steps = max(st.n_steps for st in configurations(s)[2].values())
-    return workers.default_workers() if s.n_trials * steps >= workers.MIN_TRIAL_STEPS else 0

@@ -1,4 +1,5 @@
-"""CPU devices and float64: the two pieces of JAX configuration a sweep needs.
+"""CPU devices, float64 and a compilation cache: the pieces of JAX configuration a sweep
+needs.
 
 Importing jaxsim configures nothing. The command line calls :func:`configure_cpu_devices`
 as it starts; a library user who wants one XLA CPU device per core (so that a sweep keeps
@@ -7,15 +8,22 @@ every core busy) calls it before anything initialises JAX's backend::
     import jaxsim
     jaxsim.configure_cpu_devices()      # before the first JAX computation
 
+:func:`compilation_cache` keeps compiled blocks on disk (``$XDG_CACHE_HOME/jaxsim``), so
+that a command that runs a configuration compiled before loads it instead of compiling it
+again (``JAXSIM_CACHE_DIR`` moves it; ``JAXSIM_CACHE_DIR=off`` turns it off).
+
 float64 needs no global switch: the engine runs every block inside ``jax.enable_x64(True)``
 (:func:`x64`), so a study with ``dtype = "float64"`` works in any session.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import os
+import platform as _platform
 import re
+from pathlib import Path
 
 from ..errors import JaxsimError
 
@@ -61,6 +69,62 @@ def start() -> None:
         why = " ".join(str(e).split()) or "no platform it was asked for could start here"
         raise JaxsimError(f"JAX cannot start with {asked}: {why[:300]}; unset or fix these "
                           f"(JAX_PLATFORMS=cpu always works)") from None
+
+
+CACHE_ENV = "JAXSIM_CACHE_DIR"
+
+
+def cache_dir() -> Path | None:
+    """Where compiled programs are kept: ``$JAXSIM_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/jaxsim`` (``~/.cache/jaxsim``), one folder per machine type (XLA's CPU
+    code is compiled for this CPU's features); None when ``JAXSIM_CACHE_DIR`` is ``off``
+    or empty."""
+    asked = os.environ.get(CACHE_ENV)
+    if asked is not None and asked.strip().lower() in ("", "off", "0", "none"):
+        return None
+    base = Path(asked) if asked else (
+        Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "jaxsim")
+    return base / f"xla-{_machine()}"
+
+
+def _machine() -> str:
+    """A short name for this machine's CPU type: the architecture and its feature flags."""
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((ln for ln in f if ln.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    return hashlib.sha256(f"{_platform.machine()} {flags}".encode()).hexdigest()[:12]
+
+
+def compilation_cache() -> Path | None:
+    """Keep compiled programs in :func:`cache_dir` (before the first compilation). A cache
+    that cannot be created or written is skipped: everything is compiled as without one.
+    The cached program is the one XLA compiled, so results do not depend on the cache;
+    an unreadable entry is compiled again. Returns the folder in use, or None."""
+    where = cache_dir()
+    if where is None:
+        return None
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    if not os.access(where, os.W_OK | os.X_OK):
+        return None
+    import warnings
+
+    import jax
+
+    # an entry that cannot be read or written is compiled as without a cache (JAX's own
+    # behaviour); its warning would only repeat on every run (remove the folder to heal it)
+    warnings.filterwarnings("ignore", message="Error (reading|writing) persistent "
+                            "compilation cache")
+    jax.config.update("jax_compilation_cache_dir", str(where))
+    # every program of a block (its start and outcome compile in well under JAX's default 1 s)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return where
 
 
 # JAX's CUDA plugins (``pip install '.[cuda]'`` installs one): without one, no GPU backend

@@ -27,10 +27,11 @@ import threading
 from collections import deque
 
 from ..errors import JaxsimError
-from . import blocks, sweep
 from .devices import gpu_backend, usable_cores
-from .ordered import InOrder, numbered_blocks
-from .plan import Plan
+
+# This module imports no JAX at the top: the command line starts the workers (``start``)
+# before it imports JAX itself, so that their start overlaps its own (the engine's modules
+# are imported where a block is made or written).
 
 IN_FLIGHT = 2  # blocks per worker: one running, one queued
 # Below this many trial-steps (about a second of one core) a sweep is not worth starting
@@ -73,7 +74,7 @@ class _Worker:
         for line in self.proc.stderr:
             self.stderr.append(line.decode(errors="replace").rstrip())
 
-    def send(self, i: int, b: blocks.BlockInputs) -> None:
+    def send(self, i: int, b) -> None:
         pickle.dump((i, b), self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
         self.proc.stdin.flush()
         self.in_flight += 1
@@ -84,15 +85,21 @@ class _Worker:
         return f"exit status {self.proc.returncode}" + (f": {last}" if last else "")
 
     def close(self) -> None:
+        """Close its stdin (it exits after the block it is running)."""
         try:
             self.proc.stdin.close()
         except OSError:
             pass
+
+    def wait(self) -> None:
         try:
             self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+            self.kill()
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
 
 
 class ProcessExecutor:
@@ -105,21 +112,44 @@ class ProcessExecutor:
         self.results: queue.Queue = queue.Queue()
         self.writes = 0  # blocks written (tests read it)
 
-    def __enter__(self) -> ProcessExecutor:
+    def start(self) -> ProcessExecutor:
+        """Start the worker processes (once; entering the executor starts them too)."""
+        if self.workers:
+            return self
         cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         for w in range(self.n_workers):
             core = cores[w % len(cores)] if len(cores) >= self.n_workers else None
             self.workers.append(_Worker(w, core, self.results))
         return self
 
-    def __exit__(self, *exc) -> None:
-        for w in self.workers:
-            w.close()
+    def keep(self, n: int) -> ProcessExecutor:
+        """Keep the first ``n`` workers of a started executor, stopping the others."""
+        for w in self.workers[n:]:
+            w.kill()
+        self.workers, self.n_workers = self.workers[:n], n
+        return self
 
-    def __call__(self, f, pl: Plan, todo, per_device: int, n_devices: int, bar,
+    def abandon(self) -> None:
+        """Stop every worker now, without waiting for a block (an executor left unused)."""
+        self.keep(0)
+
+    def __enter__(self) -> ProcessExecutor:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        for w in self.workers:  # all at once: each exits after its block, in parallel
+            w.close()
+        for w in self.workers:
+            w.wait()
+
+    def __call__(self, f, pl, todo, per_device: int, n_devices: int, bar,
                  interrupt=None) -> bool:
-        """Run ``todo`` into the open file ``f``; False when interrupted (the file then holds
-        every finished cell and the blocks that were in flight)."""
+        """Run ``todo`` (of the :class:`~jaxsim.engine.plan.Plan` ``pl``) into the open file
+        ``f``; False when interrupted (the file then holds every finished cell and the
+        blocks that were in flight)."""
+        from . import blocks, sweep
+        from .ordered import InOrder, numbered_blocks
+
         size = per_device * n_devices
 
         def write(trials, result):
@@ -156,7 +186,7 @@ class ProcessExecutor:
             worker.in_flight -= 1
             order.arrive(i, outcome)
 
-    def run_all(self, inputs: list[blocks.BlockInputs]) -> list:
+    def run_all(self, inputs: list) -> list:
         """Run blocks without a file (``jaxsim bench``): their outcomes in the order given,
         at most IN_FLIGHT blocks per worker at a time."""
         out: list = [None] * len(inputs)
@@ -182,7 +212,7 @@ class ProcessExecutor:
             waiting -= 1
             out[i] = outcome
 
-    def warm_up(self, b: blocks.BlockInputs) -> None:
+    def warm_up(self, b) -> None:
         """Run ``b`` once on every worker (each compiles its block function)."""
         for w in self.workers:
             self._send(w, 0, b)
@@ -192,7 +222,7 @@ class ProcessExecutor:
                 raise JaxsimError(f"worker process {w} died ({self.workers[w].died()})")
             self.workers[w].in_flight -= 1
 
-    def _send(self, worker: _Worker, i: int, b: blocks.BlockInputs) -> None:
+    def _send(self, worker: _Worker, i: int, b) -> None:
         try:
             worker.send(i, b)
         except OSError:
@@ -202,16 +232,18 @@ class ProcessExecutor:
 
 
 def serve(core: int) -> None:
-    """A worker's life: pin to ``core`` (−1: no pinning), one XLA device, then blocks in
-    and outcomes out until stdin closes."""
+    """A worker's life: pin to ``core`` (−1: no pinning), one XLA device, the compilation
+    cache, then blocks in and outcomes out until stdin closes."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
     if core >= 0 and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {core})
-    from .devices import configure_cpu_devices
+    from .devices import compilation_cache, configure_cpu_devices
 
     configure_cpu_devices(1)
+    compilation_cache()
+    from . import blocks
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing but outcomes may reach the parent's pipe
     while True:
