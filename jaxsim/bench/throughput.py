@@ -17,6 +17,7 @@ import resource
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -115,16 +116,24 @@ def run_workers(resolved: dict, trials: int, axis: str, block: int | None) -> di
     block = plan.block_size(trials, n, block)
     pl, cells = _plan(resolved, trials, axis, block)
     inputs = _inputs(pl, cells, block)
-    with ProcessExecutor(n) as ex:
+    def start(ex) -> float:  # worker start, JAX import, compilation (or loading), one block
         t0 = time.perf_counter()
         ex.warm_up(inputs[0])
-        compile_s = time.perf_counter() - t0  # worker start, JAX import and compilation
+        return time.perf_counter() - t0
+
+    # the compilation cache (a new folder: see measure) is empty for the first executor and
+    # holds what it compiled for the second
+    with ProcessExecutor(n) as ex:
+        cold = start(ex)
+    with ProcessExecutor(n) as ex:
+        warm = start(ex)
         t0 = time.perf_counter()
         out = ex.run_all(inputs)
         wall = time.perf_counter() - t0
     stable = np.concatenate([np.asarray(o.stable) for o in out])
-    return {"wall": wall, "compile": compile_s, "stable": float(stable.mean()),
-            "devices": n, "block": block}
+    block_s = wall * n / len(inputs)  # one block's steady time on one worker
+    return {"wall": wall, "compile": cold - block_s, "compile_warm": warm - block_s,
+            "stable": float(stable.mean()), "devices": n, "block": block}
 
 
 def run_baseline(kind: str, resolved: dict, trials: int, axis: str) -> dict:
@@ -169,13 +178,23 @@ def measure(impl: str, trials: int, duration: float, dtype: str, noise: str,
     cmd = [sys.executable, "-m", "jaxsim.bench", impl, str(trials), str(duration), dtype, noise,
            str(block or 0), axis, trajectory]
     env = {**os.environ, **(env or {})}
+    cache = None
+    if impl == "jaxsim-workers":  # a new, empty compilation cache: cold, then warm
+        cache = tempfile.mkdtemp(prefix="jaxsim-bench-cache-")
+        env["JAXSIM_CACHE_DIR"] = cache
+    else:  # the other rows' compile time is a compilation's
+        env["JAXSIM_CACHE_DIR"] = "off"
     if impl != "jaxsim-gpu":
         env["JAX_PLATFORMS"] = "cpu"  # the CPU rows stay on the CPU where a GPU is installed
     if impl == "jaxsim-core":  # the whole process on one core, with one XLA device
         core = min(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 0
         cmd = ["taskset", "-c", str(core), *cmd]
         env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1"
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    finally:
+        if cache:
+            shutil.rmtree(cache, ignore_errors=True)
     if p.returncode != 0:
         return {"impl": impl, "error": (p.stderr.strip().splitlines() or ["failed"])[-1]}
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -306,7 +325,8 @@ def medians(results: dict[str, list[dict]]) -> dict[str, dict[str, float]]:
         ok = [r for r in runs if "error" not in r]
         if ok:
             med[impl] = {k: float(np.median([r[k] for r in ok]))
-                         for k in ("rate", "wall", "compile", "rss_mb", "stable")}
+                         for k in ("rate", "wall", "compile", "compile_warm", "rss_mb",
+                                   "stable") if all(k in r for r in ok)}
     return med
 
 
@@ -330,8 +350,11 @@ def target_data(results: dict[str, list[dict]]) -> list[dict]:
         n = devices.usable_cores()
         target(f"{n} cores / one pinned core", rate[REFERENCE] / rate["jaxsim-core"], "×", "≥",
                round(0.9 * n, 1))
-    if REFERENCE in med:
+    if REFERENCE in med:  # the workers' start-up: an empty compilation cache, then a warm one
         target("worker start + compile", med[REFERENCE]["compile"], "s", "≤", 3.0)
+        if "compile_warm" in med[REFERENCE]:
+            target("worker start + compile, warm compilation cache",
+                   med[REFERENCE]["compile_warm"], "s", "≤", 3.0)
     return out
 
 
