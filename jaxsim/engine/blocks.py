@@ -44,8 +44,7 @@ def inputs(pl: Plan, combo: tuple, trials: np.ndarray, size: int, cells: np.ndar
     cell_of = full // pl.study.trials_per_cell if cells is None else pad(np.asarray(cells))
     p = block_params(pl, cell_of, None if extra is None else
                      {k: pad(np.asarray(v, float)) for k, v in extra.items()})
-    with devices.x64():
-        keys = np.asarray(noise.trial_key(pl.study.seed, np.asarray(full, np.uint32)))
+    keys = noise.trial_key(pl.study.seed, np.asarray(full, np.uint32))  # NumPy: no JAX work
     return BlockInputs(pl.statics[combo], p, keys, len(trials))
 
 

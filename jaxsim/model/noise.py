@@ -35,18 +35,22 @@ JITTER_SALT = np.uint32(0x6A09E667)  # an independent stream for the per-frame d
 
 
 def lowbias32(x):
-    """A 32-bit integer finaliser with low bias (Wellons, "hash-prospector")."""
+    """A 32-bit integer finaliser with low bias (Wellons, "hash-prospector"); uint32 arrays
+    of JAX or of NumPy (the same bits: arithmetic modulo 2³²)."""
     x = x ^ (x >> 16)
-    x = x * jnp.uint32(0x7FEB352D)
+    x = x * np.uint32(0x7FEB352D)
     x = x ^ (x >> 15)
-    x = x * jnp.uint32(0x846CA68B)
+    x = x * np.uint32(0x846CA68B)
     return x ^ (x >> 16)
 
 
-def trial_key(seed, trial_index):
-    """The key of one trial, from the study seed and its global index alone (uint32)."""
-    s = lowbias32(jnp.asarray(seed, jnp.uint32) ^ _GOLDEN)
-    return lowbias32(s ^ lowbias32(jnp.asarray(trial_index, jnp.uint32)))
+def trial_key(seed, trial_index) -> np.ndarray:
+    """The key of one trial, from the study seed and its global index alone (uint32). In
+    NumPy: a block's keys are made before, and apart from, any JAX computation (a sweep's
+    parent then compiles nothing before its workers have their first blocks)."""
+    with np.errstate(over="ignore"):
+        s = lowbias32(np.asarray(seed, np.uint64).astype(np.uint32) ^ _GOLDEN)
+        return lowbias32(s ^ lowbias32(np.asarray(trial_index).astype(np.uint32)))
 
 
 def uniform(key, step, channel, dtype):
