@@ -13,7 +13,16 @@ The last rows ask what a τ-swept sweep costs against a G-swept one: the same fu
 16 values of τ (resp. G), each shared by a run of consecutive trials as the cells of a sweep.
 A per-trial τ turns the measurement's delay-line reads (z from the pose line, the oracle's
 w(t − τ) from the w line: 8 reads a step) from row reads into per-trial gathers; τ̂ is
-per-trial in every sweep, so its reads are gathers in all rows.
+per-trial in every sweep, so its reads are gathers in all rows. The last row keeps τ per
+trial everywhere but in those 8 reads: the gap between it and the τ row is what the per-trial
+reads at τ cost.
+
+    python benchmarks/ablation.py --lines [--trials 1024]
+
+times the delay-line primitives alone (a [512, 3, B] line in a loop of 5000 steps: one row
+written and two taps read per step) three ways: the taps at a shared delay (row reads), at a
+per-trial delay (gathers, what the engine does), and the line written at a per-trial
+position k + d (a scatter) so that both taps are row reads.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ VARIANTS = {
     "τ per trial (16 values, as a τ sweep)": "tau",
     "G per trial (16 values, as a G sweep)": "G",
     "τ per trial, every delay-line read a row read": "tau+gather",
+    "τ per trial, the reads at τ (z, oracle w) row reads": "tau+taurow",
 }
 
 
@@ -67,6 +77,12 @@ def worker(variant: str, trials: int, duration: float) -> float:
         loop.sincos = plant.sincos = cheap_sincos
     if variant == "metrics":
         metrics.update = lambda acc, *a, **k: acc
+    if variant == "taurow":  # the measurement reads at the first trial's τ: row reads
+        measure = loop._measure
+
+        def shared_tau(static, p, *a, **k):
+            return measure(static, p._replace(tau=jnp.asarray(p.tau).reshape(-1)[0]), *a, **k)
+        loop._measure = shared_tau
 
     r = params.resolve({"duration": duration})
     st = params.static_for(r)
@@ -86,13 +102,64 @@ def worker(variant: str, trials: int, duration: float) -> float:
     return float(np.median(ts)) / (st.n_steps * trials) * 1e9
 
 
+def lines(trials: int, steps: int = 5000, slots: int = 512) -> dict[str, float]:
+    """ns per trial-step of one write and two taps of a [slots, 3, B] line, three ways."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from jax import lax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxsim.model import delay_line
+
+    d = jnp.asarray(np.repeat(np.arange(50, 150, 100 // 16)[:16], -(-trials // 16))[:trials],
+                    jnp.int32)
+    x0 = jnp.linspace(0, 1, 3 * trials, dtype=jnp.float32).reshape(3, trials)
+
+    def run(kind):
+        def body(k, c):
+            line, x, acc = c
+            x = x * 0.999 + 0.001  # a new sample each step
+            if kind == "scatter":  # sample k stored at k + d: rows k and k − 1 are the taps
+                rows = (k + d) & (slots - 1)
+                line = line.at[rows[None, :], jnp.arange(3)[:, None],
+                               jnp.arange(trials)[None, :]].set(x, mode="promise_in_bounds",
+                                                                unique_indices=True)
+                a, b = delay_line.read_at(line, k), delay_line.read_at(line, k - 1)
+            else:
+                line = delay_line.write(line, k, x)
+                w = d[0] if kind == "row" else d[None]
+                a, b = delay_line.read_at(line, k - w), delay_line.read_at(line, k - w - 1)
+            return line, x, acc + a + 0.3 * (b - a)
+        c = (delay_line.filled(slots, x0), x0, jnp.zeros_like(x0))
+        return jax.jit(lambda c: lax.fori_loop(0, steps, body, c))(c)[2]
+
+    out = {}
+    for kind in ("row", "gather", "scatter"):
+        jax.block_until_ready(run(kind))
+        ts = []
+        for _ in range(5):
+            t0 = time.process_time()
+            jax.block_until_ready(run(kind))
+            ts.append(time.process_time() - t0)
+        out[kind] = float(np.median(ts)) / (steps * trials) * 1e9
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=256)
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--lines", action="store_true", help="time the delay-line primitives")
     a = ap.parse_args()
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    if a.lines:
+        out = subprocess.run(["taskset", "-c", "0", sys.executable, __file__, "--lines-worker",
+                              str(a.trials)], capture_output=True, text=True, env=env,
+                             check=True)
+        print(out.stdout.strip())
+        return
     res: dict[str, list[float]] = {k: [] for k in VARIANTS}
     for _ in range(a.repeats):
         for name, v in VARIANTS.items():
@@ -111,7 +178,13 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+    if len(sys.argv) > 1 and sys.argv[1] == "--lines-worker":
+        r = lines(int(sys.argv[2]))
+        print(f"one write + two taps of a [512, 3, {sys.argv[2]}] line, ns per trial-step "
+              f"(one core): shared delay (row reads) {r['row']:.2f}, per-trial delay "
+              f"(gathers) {r['gather']:.2f}, written at k + d (scatter, row reads) "
+              f"{r['scatter']:.2f}")
+    elif len(sys.argv) > 1 and sys.argv[1] == "--worker":
         v = sys.argv[2]
         print(worker("" if v == "-" else v, int(sys.argv[3]), float(sys.argv[4])))
     else:
