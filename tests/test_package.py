@@ -142,6 +142,17 @@ def test_importing_jaxsim_changes_nothing_global():
     assert r == {"xla": None, "x64": False, "devices": 1}
 
 
+def test_the_command_line_takes_the_signals_before_numpy_is_imported():
+    """``jaxsim`` (the entry point jaxsim.cli:run) and ``python -m jaxsim`` import jaxsim.cli
+    before run() installs the signal handling: that import must load only the standard
+    library, or a Ctrl-C during NumPy's import ends in a KeyboardInterrupt traceback."""
+    r = _fresh("import json, sys, jaxsim.cli, jaxsim.cli.guard\n"
+               "heavy = sorted(m for m in ('numpy', 'jax', 'scipy', 'h5py', 'matplotlib')\n"
+               "               if m in sys.modules)\n"
+               "print(json.dumps(heavy))")
+    assert r == []
+
+
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_a_library_user_runs_either_dtype_without_a_global_switch(dtype):
     """float64 comes from the engine's own x64 context, not from the user's session."""

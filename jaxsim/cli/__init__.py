@@ -22,7 +22,6 @@ from typing import Sequence
 from ..engine import outputs
 from ..engine.devices import configure_cpu_devices
 from ..errors import JaxsimError, ResourceFailure
-from ..model.params import SPECS
 from ..version import __version__
 from . import guard
 from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED,
@@ -31,7 +30,6 @@ from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPT
 __all__ = ["EXIT_BAD_INPUT", "EXIT_BROKEN_PIPE", "EXIT_FAILED", "EXIT_INTERRUPTED",
            "EXIT_TERMINATED", "build_parser", "main", "parse_sets", "run"]
 
-TRAJECTORY_CHOICES = SPECS["trajectory"].choices
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
             "sweep": ("sweep", "cmd_sweep"), "edge": ("edge", "cmd_edge"),
@@ -54,8 +52,11 @@ USES_JAX = {"simulate", "reproduce", "sweep", "edge", "bench"}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS  # here, not at the top: importing the command line
-    from ..model.outcomes import OUTCOME_FIELDS  # stays cheap until the signals are taken
+    # here, not at the top: importing the command line stays cheap (no NumPy) until
+    # run() has taken the signals (tests/test_package.py)
+    from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS
+    from ..model.outcomes import OUTCOME_FIELDS
+    from ..model.params import SPECS
 
     ap = _Parser(prog="jaxsim", description=__doc__.splitlines()[0])
     ap.add_argument("-V", "--version", action="version", version=f"jaxsim {__version__}")
@@ -185,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--axis", choices=("none", "tau", "G"), default="none",
                    help="what the trials differ in besides their noise: nothing, their "
                         "delay τ or their gain G (16 values, as the cells of a sweep)")
-    b.add_argument("--trajectory", choices=TRAJECTORY_CHOICES, default="bezier",
+    b.add_argument("--trajectory", choices=SPECS["trajectory"].choices, default="bezier",
                    help="the reference path (default bezier)")
     b.add_argument("--json", action="store_true", help="the measurements as one JSON document "
                    "on stdout (docs/json.md); the header and notes go to stderr")
