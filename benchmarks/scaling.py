@@ -56,18 +56,25 @@ def main() -> None:
     for n in (10_000, 1_000_000):
         mb, wall = rss_of_sweep(n, 0.5)
         print(f"| one cell, 0.5 s horizon | {n} | {mb:.0f} | {wall:.1f} |")
-    fig, axs = plt.subplots(1, 2, figsize=(9, 3.6), constrained_layout=True)
+    from matplotlib.ticker import FuncFormatter
+
+    from jaxsim.analysis import figstyle
+
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.6), layout="constrained")
     axs[0].plot(trials, [r["rate"] for r in by_trials], "o-", color="#0072B2")
-    axs[0].set(xscale="log", xlabel="trials (10 s horizon)", ylabel="trial-steps / s",
-               title="Throughput against trials")
+    axs[0].set(xscale="log", xlabel="trials (10 s horizon)", title="Throughput against trials")
+    axs[0].set_xticks(trials, [str(n) for n in trials])
+    axs[0].minorticks_off()
     axs[1].plot(horizons, [r["rate"] for r in by_horizon], "o-", color="#D55E00")
-    axs[1].set(xlabel="horizon [s] (4096 trials)", ylabel="trial-steps / s",
-               title="Throughput against horizon")
+    axs[1].set(xlabel="horizon [s] (4096 trials)", title="Throughput against horizon")
     for ax in axs:
         ax.set_ylim(0, None)
+        ax.set_ylabel("million trial-steps / s")
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1e6:g}"))
         ax.grid(alpha=0.3)
     fig.suptitle(f"jaxsim engine, all {os.cpu_count()} CPU devices, float32, noise on, "
                  f"dt = 1 ms", fontsize=10)
+    figstyle.finish(fig)
     fig.savefig(ROOT / "results" / "scaling.png", dpi=110)
     print("wrote results/scaling.png")
 

@@ -157,13 +157,15 @@ def main(argv=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    from jaxsim.analysis import figstyle
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
     for i, marker in zip(INTEGRATORS, "os"):
         xs, ys = [cost[i, dt] for dt in DTS], [dev[i, dt] for dt in DTS]
         ax.loglog(xs, ys, marker=marker, label=i)
         for x, y, dt in zip(xs, ys, DTS):
             ax.annotate(f"{dt * 1e3:g} ms", (x, y), textcoords="offset points", xytext=(4, 4),
-                        fontsize=7)
+                        fontsize=7, annotation_clip=False)
     ax.axhline(TARGET, color="0.6", lw=0.8, ls="--")
     ax.set_xlabel("cost: seconds per 4096 trials of %g s (this machine, all cores)"
                   % args.duration)
@@ -171,8 +173,9 @@ def main(argv=None) -> int:
     ax.set_title("Work–precision: eight path, noise off, G = 0, τ̂ = 0.04 s, τ = 0.1 s",
                  fontsize=9)
     ax.grid(True, which="both", lw=0.3)
+    ax.margins(x=0.12, y=0.1)  # room for the dt labels of the outermost points
     ax.legend()
-    fig.tight_layout()
+    figstyle.finish(fig)
     args.output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.output, dpi=120)
     print(f"wrote {args.output}")
