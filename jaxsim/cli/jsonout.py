@@ -212,7 +212,9 @@ SCHEMAS: dict[str, tuple[str, str, list[Entry]]] = {
         ("rows[].error", "string|null", "", "the last failure's line, where no run succeeded"),
         ("rows[].rate", "number|null", "trial-steps/s", "median throughput"),
         ("rows[].wall", "number|null", "s", "median wall time, compilation excluded"),
-        ("rows[].compile", "number|null", "s", "median compilation (and worker start) time"),
+        ("rows[].compile", "number|null", "s", "median compilation time; of the worker row, its "
+         "start with an empty compilation cache (start, JAX import, compilation, one block, "
+         "less one block's steady time; the warm figure is among the targets)"),
         ("rows[].rss_mb", "number|null", "MiB", "median peak resident memory"),
         ("rows[].stable", "number|null", "1", "median stable fraction (a check that every "
          "row ran the same trials)"),

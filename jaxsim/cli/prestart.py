@@ -15,7 +15,7 @@ from .args import parse_sets
 
 def n_workers(s: study.Study, args) -> int:
     """Worker processes for this sweep: ``--workers``, or by default one per core for a
-    study worth their start (about 2 s: small studies run in this process); 0 with
+    study worth their start (1.5–4 s: small studies run in this process); 0 with
     ``--dask`` or ``--devices``."""
     if args.dask or args.devices:
         return 0

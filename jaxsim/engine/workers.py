@@ -35,7 +35,8 @@ from .devices import gpu_backend, usable_cores
 
 IN_FLIGHT = 2  # blocks per worker: one running, one queued
 # Below this many trial-steps (about a second of one core) a sweep is not worth starting
-# workers for (about 2 s: each imports JAX and compiles the block).
+# workers for (each imports JAX and compiles or loads the block: about 1.5 s with a warm
+# compilation cache, 4 s with an empty one).
 MIN_TRIAL_STEPS = 5e7
 POLL_S = 0.2  # how often the parent looks at Ctrl-C and dead workers while it waits
 
