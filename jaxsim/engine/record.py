@@ -150,7 +150,8 @@ def simulate(resolved: Mapping[str, Any], every: int = 10, table=None,
     outcome = {f: np.asarray(getattr(outcome, f))[0].item() for f in outcome._fields}
     dt = np.asarray(resolved["dt"], static.dtype)
     ref, obs = rec.obs.ref, rec.obs
-    n = int(np.asarray(metrics.horizon(loop.cast(params_of(resolved), static.dtype))[0]))
+    with devices.x64():  # the horizon in the run's own dtype (float64 needs x64)
+        n = int(np.asarray(metrics.horizon(loop.cast(params_of(resolved), static.dtype))[0]))
     keep = np.asarray(rec.k) < n
     series = {
         "t": np.asarray(rec.k) * dt,
