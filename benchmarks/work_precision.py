@@ -75,10 +75,12 @@ def throughput(configs, trials: int, duration: float, repeats: int) -> dict:
                "params": {**SCENARIO, "duration": duration, "dt": dt, "integrator": integrator}}
         pl = plan.plan(study.from_dict(doc), block=block)
         size = block * n_devices
-        inputs = [B.inputs(pl, (), c, size) for c in plan.blocks(np.arange(1), trials, size)]
+        combo = next(iter(pl.statics))
         with devices.x64():
+            inputs = [B.inputs(pl, combo, c, size)
+                      for c in plan.blocks(np.arange(1), trials, size)]
             fn = B.function(inputs[0], n_devices)
-            compiled = fn.lower(inputs[0].params, inputs[0].keys).compile()
+            compiled = fn.compile(inputs[0].params, inputs[0].keys)
         steps = int(params.n_steps(duration, dt, SCENARIO["dtype"]))
         fns[integrator, dt] = (compiled, inputs, trials * steps)
     times = {c: [] for c in configs}
@@ -176,6 +178,10 @@ def main(argv=None) -> int:
     ax.margins(x=0.12, y=0.1)  # room for the dt labels of the outermost points
     ax.legend()
     figstyle.finish(fig)
+    from matplotlib.ticker import FuncFormatter, LogLocator
+
+    ax.yaxis.set_major_locator(LogLocator(subs=(1,)))  # six decades: one label each
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     args.output.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.output, dpi=120)
     print(f"wrote {args.output}")
