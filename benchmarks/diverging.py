@@ -15,7 +15,8 @@ import time
 import numpy as np
 
 
-def main() -> None:
+def main(per_cell: int = 2048, duration: float = 10.0, repeats: int = 3) -> dict:
+    """Print and return (rate, diverged fraction) of each block."""
     import jax
 
     import jaxsim
@@ -26,20 +27,21 @@ def main() -> None:
 
     blocks = {}
     for name, grid in (("none diverge", {"L": [10.0, 10.5]}), ("half diverge", {"L": [10.0, 40.0]})):
-        doc = {"name": name, "trials_per_cell": 2048,
-               "params": {"duration": 10.0, "tau_known": 1}, "grid": grid}
-        pl = plan.plan(study.from_dict(doc), block=1024)
+        doc = {"name": name, "trials_per_cell": per_cell,
+               "params": {"duration": duration, "tau_known": 1}, "grid": grid}
+        block = min(1024, per_cell)
+        pl = plan.plan(study.from_dict(doc), block=block)
         n_dev = len(jax.local_devices())
-        chunks = list(plan.blocks(np.arange(2), 2048, 1024 * n_dev))
-        inputs = [B.inputs(pl, (), c, 1024 * n_dev) for c in chunks]
+        chunks = list(plan.blocks(np.arange(2), per_cell, block * n_dev))
+        combo = next(iter(pl.statics))
         with devices.x64():
-            compiled = B.function(inputs[0], n_dev).lower(inputs[0].params,
-                                                          inputs[0].keys).compile()
+            inputs = [B.inputs(pl, combo, c, block * n_dev) for c in chunks]
+            compiled = B.function(inputs[0], n_dev).compile(inputs[0].params, inputs[0].keys)
         blocks[name] = (compiled, [(b.params, b.keys) for b in inputs],
-                        pl.statics[()].n_steps)
+                        pl.statics[combo].n_steps)
     times = {k: [] for k in blocks}
     diverged = {}
-    for _ in range(3):
+    for _ in range(repeats):
         for name, (compiled, inputs, _) in blocks.items():
             t0 = time.perf_counter()
             with devices.x64():
@@ -48,9 +50,12 @@ def main() -> None:
             times[name].append(time.perf_counter() - t0)
             diverged[name] = float(np.mean(np.concatenate([np.asarray(o.diverged)
                                                            for o in out])))
+    out = {}
     for name, (_, _, steps) in blocks.items():
-        rate = 4096 * steps / np.median(times[name])
+        rate = 2 * per_cell * steps / np.median(times[name])
         print(f"{name:<14} diverged fraction {diverged[name]:.2f}   {rate:.3g} trial-steps/s")
+        out[name] = (rate, diverged[name])
+    return out
 
 if __name__ == "__main__":
     main()

@@ -85,3 +85,28 @@ def test_worker_blocks_are_the_in_process_blocks():
         ref = blocks.run(b, 1)
         for field in ref._fields:
             np.testing.assert_array_equal(getattr(out, field), getattr(ref, field), field)
+
+
+def test_the_benchmark_scripts_still_drive_the_engine():
+    """benchmarks/work_precision.py and diverging.py compile and run engine blocks
+    themselves; both had broken silently when the block API changed. This runs their engine
+    path at a toy size (it checks that they run and measure something, not their figures)."""
+    import importlib.util
+    import math
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "work_precision.py"
+    spec = importlib.util.spec_from_file_location("work_precision", path)
+    wp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(wp)
+    rates = wp.throughput([("euler", 1e-3), ("heun", 1e-3)], 64, 0.05, 1)
+    assert set(rates) == {("euler", 1e-3), ("heun", 1e-3)}
+    assert all(math.isfinite(r) and r > 0 for r in rates.values())
+    traj = wp.trajectory("heun", 1e-3, 0.05)
+    assert traj.dtype == np.float64 and traj.shape == (3, 5)
+    spec = importlib.util.spec_from_file_location("diverging", path.parent / "diverging.py")
+    dv = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(dv)
+    out = dv.main(per_cell=32, duration=2.0, repeats=1)
+    assert out["none diverge"][1] == 0.0 and out["half diverge"][1] == 0.5  # L·τ = 4 diverges
+    assert all(math.isfinite(rate) and rate > 0 for rate, _ in out.values())
