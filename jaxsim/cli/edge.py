@@ -36,12 +36,7 @@ def cmd_edge(args) -> int:
         intr = Interrupt()
         engine = cluster.connect(dask, n_devices) if dask else contextlib.nullcontext()
         progress = not args.quiet and sys.stderr.isatty()
-        # under the command line the first signal asks the trace to stop after the block in
-        # flight (said at once) and a second stops at once; in-process the Interrupt takes
-        # the signals itself
-        ack = None if args.quiet else guard.acknowledgement("edge", progress)
-        stops = (guard.soft(intr.request, lambda: resumable.stopped("edge", args, out, "round"),
-                            ack) if guard.active() else intr)
+        stops = resumable.stops("edge", args, out, intr, progress, "round")
         with engine as executor, stops:
             complete = execute(ep, out, args.resume, per_device, n_devices, progress, intr,
                                executor, on_start=lambda: resumable.starting(out, args))

@@ -48,13 +48,8 @@ def _search(pb, out: Path, args, overrides) -> int:
     s = pb.search
     progress = not args.quiet and sys.stderr.isatty()
     intr = Interrupt()
-    # under the command line the first signal asks the search to stop after the generation
-    # in flight (said at once) and a second stops at once; in-process the Interrupt takes the
-    # signals itself
-    ack = None if args.quiet else guard.acknowledgement("falsify", progress, "generation")
-    stops = (guard.soft(intr.request, lambda: resumable.stopped("falsify", args, out,
-                                                                "generation"), ack)
-             if guard.active() else intr)
+    stops = resumable.stops("falsify", args, out, intr, progress, "generation",
+                            "generation")
     with store.open_jaxsim(out, "falsify", mode="r+") as f, stops:
         left = s.restarts * s.generations - int(f["generations_done"][()].sum())
         bar = Progress(left * s.population, progress)

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from ..engine import outputs, store
+from . import guard
 from ..errors import JaxsimError
 
 # options that shape a run, in the order the resume command repeats them
@@ -64,3 +65,15 @@ def stopped(command: str, args, out: Path, unit: str) -> str:
     """What an interrupted run says: what the file holds and how to continue it."""
     return (f"{out} holds every finished {unit}; continue with: "
             f"{resume_command(command, args, out)}")
+
+
+def stops(command: str, args, out: Path, intr, progress: bool, holds: str,
+          unit: str = "block"):
+    """How a resumable run hears signals. Under the command line the first signal asks it to
+    stop after the ``unit`` in flight (said at once, unless ``--quiet``) and a second stops
+    at once, saying what the file ``holds`` and how to resume; in-process the Interrupt
+    ``intr`` takes the signals itself."""
+    if not guard.active():
+        return intr
+    ack = None if args.quiet else guard.acknowledgement(command, progress, unit)
+    return guard.soft(intr.request, lambda: stopped(command, args, out, holds), ack)

@@ -44,9 +44,7 @@ def cmd_sweep(args) -> int:
         else:
             engine = contextlib.nullcontext()
         progress = not args.quiet and sys.stderr.isatty()
-        ack = None if args.quiet else guard.acknowledgement("sweep", progress)
-        stops = (guard.soft(intr.request, lambda: resumable.stopped("sweep", args, out, "cell"),
-                            ack) if guard.active() else intr)
+        stops = resumable.stops("sweep", args, out, intr, progress, "cell")
         with engine as executor, stops:
             complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,
                                executor, on_start=lambda: resumable.starting(out, args))
