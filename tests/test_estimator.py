@@ -126,7 +126,7 @@ def test_a_map_that_cannot_excite_the_observer_is_flagged():
     """L·τ = 4 ≫ π/2 with τ known and no noise: the observer error is exactly zero and the
     loop reports "stable"; the check says so. With the paper's noise the same cell diverges,
     and the check does not flag it."""
-    from jaxsim.model.observer import excited
+    from jaxsim.model.excitation import excited
 
     quiet = {"L": 40.0, "tau_known": 1, "noise_std": 0.0, "duration": 2.0}
     r = params.resolve(quiet)

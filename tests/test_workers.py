@@ -41,6 +41,23 @@ def test_workers_write_the_file_the_in_process_engine_writes(study_file, tmp_pat
     assert_same(datasets(ref), datasets(out))
 
 
+def test_the_parent_of_a_sweep_on_workers_never_imports_jax(study_file, tmp_path):
+    """The parent plans, feeds its workers and writes the file, all NumPy and HDF5: importing
+    JAX there (0.5–2 s, competing with the workers for the cores) would only delay the
+    workers' first blocks. The file is the in-process engine's."""
+    ref, out = tmp_path / "ref.h5", tmp_path / "w.h5"
+    assert run(study_file, "-o", ref, "--workers", "0") == 0
+    code = ("import json, sys\nfrom jaxsim.cli import main\n"
+            f"status = main(['sweep', {str(study_file)!r}, '-o', {str(out)!r}, '--quiet', "
+            "'--workers', '2', '--block', '16'])\n"
+            "print(json.dumps([status, sorted(m for m in ('jax', 'jaxlib') if m in sys.modules)]))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == '[0, []]'
+    assert_same(datasets(ref), datasets(out))
+
+
 def test_workers_with_devices_or_dask_is_refused_in_one_line(study_file, tmp_path, capsys):
     for extra in (("--devices", "1"), ("--dask", "local:1")):
         assert cli.main(["sweep", str(study_file), "-o", str(tmp_path / "x.h5"), "--workers",

@@ -27,7 +27,7 @@ from ..model import params as P
 from ..model.maps import INTERVAL_FIELDS
 from ..model.maps import MAP_FIELDS as MAPS
 from ..model.maps import quantile
-from ..model.metrics import OUTCOME_FIELDS
+from ..model.outcomes import OUTCOME_FIELDS
 from . import figstyle as S
 from . import overlays as O
 from . import paper

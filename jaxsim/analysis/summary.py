@@ -16,8 +16,8 @@ import numpy as np
 
 from ..engine import store
 from ..model import params as P
-from ..model.observer import excited
-from ..model.metrics import OUTCOME_META
+from ..model.excitation import excited
+from ..model.outcomes import OUTCOME_META
 
 UNITS = {k: u for k, (u, _) in OUTCOME_META.items() if u != "1"}
 

@@ -32,7 +32,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..model.metrics import OUTCOME_FIELDS
+from ..model.outcomes import OUTCOME_FIELDS
 from ..model.params import delay_slots, n_steps, resolve
 from ..model.paths import (BEZIER_CONTROL_POINTS, BEZIER_SEGMENT_TIME, BEZIER_SEGMENTS,
                            TRAJECTORIES)

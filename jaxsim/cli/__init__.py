@@ -207,11 +207,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = None
     try:
         configure_cpu_devices()  # one XLA CPU device per core, before JAX starts
-        if args.command == "sweep":  # its workers start while this process imports JAX
+        if args.command == "sweep":  # its workers start before anything else
             from .prestart import start as start_workers
 
             started = args.started_workers = start_workers(args)
-        if args.command in USES_JAX:
+        # a sweep on worker processes computes nothing here: this process only plans, feeds
+        # the workers and writes the file, all NumPy and HDF5, so it never imports JAX
+        if args.command in USES_JAX and started is None:
             from ..engine.devices import compilation_cache, start
 
             start()

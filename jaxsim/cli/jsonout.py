@@ -16,7 +16,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from ..model.metrics import OUTCOME_META
+from ..model.outcomes import OUTCOME_META
 
 VERSION = 1
 

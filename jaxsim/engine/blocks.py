@@ -3,7 +3,7 @@ jitted, device-sharded closed loop, compiled once per static configuration.
 
 Both the local engine and a Dask worker run blocks through here, so a block's numbers do
 not depend on where it runs: every compiled block is a multiple of
-:data:`~jaxsim.model.loop.LANES` trials and a trial's noise key depends on (seed, global
+:data:`~jaxsim.model.lanes.LANES` trials and a trial's noise key depends on (seed, global
 trial index) alone.
 """
 
@@ -14,8 +14,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..model import loop, noise
 from ..model import params as P
+from ..model.keys import trial_key
+from ..model.lanes import LANES
 from . import devices
 from .plan import Plan, block_params
 
@@ -44,7 +45,7 @@ def inputs(pl: Plan, combo: tuple, trials: np.ndarray, size: int, cells: np.ndar
     cell_of = full // pl.study.trials_per_cell if cells is None else pad(np.asarray(cells))
     p = block_params(pl, cell_of, None if extra is None else
                      {k: pad(np.asarray(v, float)) for k, v in extra.items()})
-    keys = noise.trial_key(pl.study.seed, np.asarray(full, np.uint32))  # NumPy: no JAX work
+    keys = trial_key(pl.study.seed, np.asarray(full, np.uint32))  # NumPy: no JAX work
     return BlockInputs(pl.statics[combo], p, keys, len(trials))
 
 
@@ -87,12 +88,14 @@ def compiled(static: P.Static, n_devices: int, shared: tuple[bool, ...]) -> Prog
     import jax
     from jax.sharding import Mesh, PartitionSpec as PS
 
+    from ..model import loop
+
     mesh = Mesh(np.array(devices.local(n_devices)), ("trials",))
     spec = P.Params(*(PS() if s else PS("trials") for s in shared))
     with devices.x64():  # the structure of a state (leaf ranks do not depend on the sizes)
         dummy = P.Params(*(np.zeros((), static.dtype) for _ in P.TRACED_KEYS))
         shape = jax.eval_shape(partial(loop.start, static), dummy,
-                               np.zeros(loop.LANES, np.uint32))
+                               np.zeros(LANES, np.uint32))
     state = jax.tree.map(_trailing, shape)
 
     def advance(p, keys, s, n):

@@ -50,7 +50,7 @@ import numpy as np
 from ..errors import JaxsimError
 from ..model import bounded_noise, loop, noise
 from ..model import params as P
-from ..model.metrics import OUTCOME_FIELDS
+from ..model.outcomes import OUTCOME_FIELDS
 from . import devices, store
 from . import study as study_mod
 

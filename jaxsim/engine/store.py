@@ -20,17 +20,18 @@ import numpy as np
 from ..errors import JaxsimError
 from ..model import params as P
 from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, MAP_META
-from ..model.metrics import OUTCOME_FIELDS, OUTCOME_META
+from ..model.outcomes import OUTCOME_FIELDS, OUTCOME_META
 from ..version import __version__
 from . import outputs
 
 
 def provenance(kind: str) -> dict[str, Any]:
-    import jax
-
     # no wall-clock time: the same study gives the same bytes, so a regenerated result that
-    # did not change leaves a checkout clean
-    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": jax.__version__}
+    # did not change leaves a checkout clean; JAX's version from its package metadata (a
+    # sweep's parent writes the file without importing JAX)
+    from importlib.metadata import version
+
+    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": version("jax")}
 
 
 # (units, long name) of the time series of a run file

@@ -43,6 +43,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..model import params as P
+from ..model.excitation import excited
 from ..model.confidence import (cell_confidence, trials_for_half_width,
                                 trials_for_half_width_estimate)
 from ..model.maps import DEFAULT_CONFIDENCE
@@ -424,10 +425,8 @@ def _number(value, key, source) -> float:
 
 def unexcited_cells(s: Study) -> np.ndarray:
     """Cells (a boolean array of the grid's shape) where the observer error stays exactly
-    zero, so that a stability map there says nothing (:func:`jaxsim.model.observer.excited`).
+    zero, so that a stability map there says nothing (:func:`jaxsim.model.excitation.excited`).
     The summary and ``jaxsim info`` warn when any cell is."""
-    from ..model.observer import excited
-
     values: dict[str, Any] = dict(s.resolved)
     mesh = np.meshgrid(*s.grid.values(), indexing="ij") if s.grid else []
     for axis, cell_values in zip(s.grid, mesh):

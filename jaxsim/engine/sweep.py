@@ -23,9 +23,9 @@ import numpy as np
 
 from ..errors import JaxsimError
 from ..model import confidence as C
-from ..model.loop import LANES
+from ..model.lanes import LANES
 from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, cell_maps
-from ..model.metrics import OUTCOME_FIELDS
+from ..model.outcomes import OUTCOME_FIELDS
 from . import blocks as B
 from . import outputs, store
 from .plan import Plan, blocks, chunks, round_trials, study_attrs, work

@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .outcomes import OUTCOME_FIELDS, OUTCOME_META  # noqa: F401 (the names live there)
+from .outcomes import OUTCOME_FIELDS, OUTCOME_META, Outcome  # noqa: F401 (defined there)
 
 
 class Accumulator(NamedTuple):
@@ -48,23 +48,6 @@ class Accumulator(NamedTuple):
     last_max_sq: jnp.ndarray  # max e² over the last quarter
     peak_est: jnp.ndarray  # largest ‖(x̂ − x, ŷ − y)‖
     peak_est_theta: jnp.ndarray  # largest |θ̂ − θ| (wrapped)
-
-
-class Outcome(NamedTuple):
-    stable: jnp.ndarray  # not diverged and t_conv finite
-    diverged: jnp.ndarray
-    t_conv: jnp.ndarray  # s, +inf if the error never stays in its band
-    t_tau: jnp.ndarray  # s, +inf if |τ̂ − τ| never stays in its band
-    t_div: jnp.ndarray  # s, +inf if not diverged
-    rms_error: jnp.ndarray  # m, over the last rms_window seconds; +inf if diverged
-    peak_error: jnp.ndarray  # m
-    final_tau_hat: jnp.ndarray  # s
-    peak_v: jnp.ndarray  # m/s
-    peak_w: jnp.ndarray  # rad/s
-    growth_rate: jnp.ndarray  # 1/s, of ‖q̂ − q‖ (module docstring); +inf if diverged
-    peak_estimation_error: jnp.ndarray  # m, largest ‖(x̂ − x, ŷ − y)‖ over the run
-    peak_heading_estimation_error: jnp.ndarray  # rad, largest |θ̂ − θ| (wrapped) over the run
-    tau_error: jnp.ndarray  # s, |final τ̂ − τ|
 
 
 def wrap_angle(a):

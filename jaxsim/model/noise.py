@@ -15,7 +15,7 @@ the bound, and the effective variance is 2.7e-4 (standard deviation 0.0164), 27 
 Each sample is a pure function of (trial key, step, channel), where the trial key is a hash of
 (study seed, global trial index). So a trial's noise is the same whatever block, chunk or
 device it runs in, and no generator state is carried through the scan. The hash is
-Chris Wellons' ``lowbias32`` applied twice; the uniform is turned into a normal by the inverse
+Chris Wellons' ``lowbias32`` applied twice (:mod:`.keys`); the uniform is turned into a normal by the inverse
 CDF (``erf_inv``). ``tests/test_noise.py`` checks mean, variance, clipping, and independence
 across trials, steps and channels.
 
@@ -29,28 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from .keys import GOLDEN, lowbias32, trial_key  # noqa: F401 (the hash lives there)
+
 CHANNELS = 3  # x, y, θ
-_GOLDEN = np.uint32(0x9E3779B9)
 JITTER_SALT = np.uint32(0x6A09E667)  # an independent stream for the per-frame delay jitter
-
-
-def lowbias32(x):
-    """A 32-bit integer finaliser with low bias (Wellons, "hash-prospector"); uint32 arrays
-    of JAX or of NumPy (the same bits: arithmetic modulo 2³²)."""
-    x = x ^ (x >> 16)
-    x = x * np.uint32(0x7FEB352D)
-    x = x ^ (x >> 15)
-    x = x * np.uint32(0x846CA68B)
-    return x ^ (x >> 16)
-
-
-def trial_key(seed, trial_index) -> np.ndarray:
-    """The key of one trial, from the study seed and its global index alone (uint32). In
-    NumPy: a block's keys are made before, and apart from, any JAX computation (a sweep's
-    parent then compiles nothing before its workers have their first blocks)."""
-    with np.errstate(over="ignore"):
-        s = lowbias32(np.asarray(seed, np.uint64).astype(np.uint32) ^ _GOLDEN)
-        return lowbias32(s ^ lowbias32(np.asarray(trial_index).astype(np.uint32)))
 
 
 def uniform(key, step, channel, dtype):
@@ -61,7 +43,7 @@ def uniform(key, step, channel, dtype):
     """
     counter = jnp.asarray(step, jnp.uint32) * jnp.uint32(CHANNELS) + jnp.uint32(channel)
     c1 = lowbias32(counter)  # shared by the block
-    c2 = lowbias32(counter ^ _GOLDEN)
+    c2 = lowbias32(counter ^ GOLDEN)
     h = lowbias32(lowbias32(key ^ c1) ^ c2)
     return ((h >> 9).astype(dtype) + dtype(0.5)) * dtype(2.0**-23)
 

@@ -1,11 +1,34 @@
-"""The names of the per-trial outcome and their units, as plain data: importable without JAX
-(the command line lists them in its help before it imports JAX; :mod:`.metrics` computes
-them)."""
+"""The per-trial outcome: its fields, their units and names, as plain data importable
+without JAX (the command line lists them in its help before it imports JAX, and a sweep's
+parent unpickles its workers' outcomes without it; :mod:`.metrics` computes them)."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+
+class Outcome(NamedTuple):
+    """What each trial of a block ends with: arrays over its trials (JAX inside the loop,
+    NumPy once they leave it)."""
+
+    stable: Any  # not diverged and t_conv finite
+    diverged: Any
+    t_conv: Any  # s, +inf if the error never stays in its band
+    t_tau: Any  # s, +inf if |τ̂ − τ| never stays in its band
+    t_div: Any  # s, +inf if not diverged
+    rms_error: Any  # m, over the last rms_window seconds; +inf if diverged
+    peak_error: Any  # m
+    final_tau_hat: Any  # s
+    peak_v: Any  # m/s
+    peak_w: Any  # rad/s
+    growth_rate: Any  # 1/s, of ‖q̂ − q‖ (:mod:`.metrics`); +inf if diverged
+    peak_estimation_error: Any  # m, largest ‖(x̂ − x, ŷ − y)‖ over the run
+    peak_heading_estimation_error: Any  # rad, largest |θ̂ − θ| (wrapped) over the run
+    tau_error: Any  # s, |final τ̂ − τ|
+
 
 # The per-trial outcome, in the order of the HDF5 variables.
-OUTCOME_FIELDS = ("stable", "diverged", "t_conv", "t_tau", "t_div", "rms_error", "peak_error",
-                  "final_tau_hat", "peak_v", "peak_w", "growth_rate", "peak_estimation_error",
-                  "peak_heading_estimation_error", "tau_error")
+OUTCOME_FIELDS = Outcome._fields
 
 # (units, long name) of each outcome, as the files label them (CF conventions; "1": a flag)
 OUTCOME_META = {
