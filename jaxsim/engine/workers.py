@@ -148,6 +148,7 @@ class ProcessExecutor:
         """Run ``todo`` (of the :class:`~jaxsim.engine.plan.Plan` ``pl``) into the open file
         ``f``; False when interrupted (the file then holds every finished cell and the
         blocks that were in flight)."""
+        from ..model import confidence
         from . import blocks, sweep
         from .ordered import InOrder, numbered_blocks
 
@@ -160,7 +161,7 @@ class ProcessExecutor:
 
         order = InOrder(write)
         specs = numbered_blocks(pl, todo, size)
-        exhausted = False
+        exhausted, preloaded = False, False
         while True:
             stopping = interrupt is not None and interrupt.requested
             while not (exhausted or stopping):
@@ -174,6 +175,9 @@ class ProcessExecutor:
                 i, combo, trials, need = nxt
                 order.expect(i, trials, need)
                 self._send(free, i, blocks.inputs(pl, combo, trials, size))
+            if not preloaded:  # the workers start (a second or more): load what a cell needs
+                confidence.preload()
+                preloaded = True
             if not any(w.in_flight for w in self.workers):
                 return exhausted and not stopping
             try:
@@ -250,8 +254,9 @@ def serve(core: int) -> None:
     while True:
         try:
             i, b = pickle.load(stdin)
-        except EOFError:
-            return
+        except EOFError:  # every outcome is flushed, every compiled program in the cache:
+            sys.stderr.flush()  # nothing to tear down (JAX's teardown would take 0.2 s)
+            os._exit(0)
         pickle.dump((i, blocks.run(b, 1)), stdout, protocol=pickle.HIGHEST_PROTOCOL)
         stdout.flush()
 

@@ -24,11 +24,17 @@ import numpy as np
 
 
 def _stats():
-    """scipy.stats, imported on first use: it costs about 0.4 s, and a sweep's worker
+    """scipy.stats, imported on first use: it costs 0.4–0.7 s, and a sweep's worker
     processes, which import this module through the plan, never need it."""
     from scipy import stats
 
     return stats
+
+
+def preload() -> None:
+    """Import scipy.stats now, where the caller would otherwise only wait (a sweep's parent
+    while its workers start), rather than when the first finished cell needs its intervals."""
+    _stats()
 
 
 def clopper_pearson(k, n, confidence: float) -> tuple[np.ndarray, np.ndarray]:
