@@ -112,7 +112,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, default=ROOT, help="the checkout whose code runs")
     ap.add_argument("--baseline", type=Path, default=None,
-                    help="another checkout, run interleaved with the same settings")
+                    help="another checkout, run interleaved with the same settings and modes")
     ap.add_argument("--modes", default="cold,warm", help="cold, warm and/or off (no cache)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--duration", type=float, default=5.0)
@@ -124,17 +124,17 @@ def main() -> None:
         phases(a.root.resolve(), a.duration, a.block)
         return
     runs = [(m, a.root.resolve(), m) for m in a.modes.split(",")]
-    if a.baseline:  # its cache, if it has one, cold
-        runs.append(("baseline", a.baseline.resolve(), "cold"))
+    if a.baseline:  # the same modes (a checkout without a cache runs as without one)
+        runs += [(f"base-{m}", a.baseline.resolve(), m) for m in a.modes.split(",")]
     print(f"jaxsim sweep, one cell, {a.duration:g} s horizon, {a.workers} workers × "
           f"{a.block} trials per round, median of {a.repeats}; load "
           f"{os.getloadavg()[0]:.2f}")
     res = startup(runs, a.repeats, a.duration, a.workers, a.block)
-    print(f"{'run':<9} {'1 round s':>9} {'2 rounds s':>10} {'3 rounds s':>10} "
+    print(f"{'run':<10} {'1 round s':>9} {'2 rounds s':>10} {'3 rounds s':>10} "
           f"{'round s':>8} {'start-up s':>10} {'spread s':>8}")
     for label, r in res.items():
         w = r["walls"]
-        print(f"{label:<9} {w[1]:>9.2f} {w[2]:>10.2f} {w[3]:>10.2f} {r['round']:>8.2f} "
+        print(f"{label:<10} {w[1]:>9.2f} {w[2]:>10.2f} {w[3]:>10.2f} {r['round']:>8.2f} "
               f"{r['startup']:>10.2f} {r['spread']:>8.2f}")
     print(f"(load after: {os.getloadavg()[0]:.2f}; spread: the largest range of one size's "
           f"repeats)")
