@@ -1,9 +1,10 @@
-"""Worker processes for ``jaxsim sweep``, started before this process imports JAX.
+"""Worker processes for ``jaxsim sweep``, started first, as the command begins.
 
-A worker imports JAX and compiles its block in about 2–3 s; this process needs about as long
-to import JAX and the engine and to make its first block. Started first, the workers' start
-overlaps this process's instead of following it (docs/performance.md, start-up). Nothing
-here imports JAX: a study file and its plan are NumPy.
+A worker imports JAX and loads or compiles its block (about 1 s with a warm compilation
+cache, 3.5 s with an empty one); started first, its start overlaps this process's own (the
+imports of NumPy and h5py, the plan, the file, the first blocks' inputs) instead of following
+it (docs/performance.md, start-up). Nothing here imports JAX, and a sweep on workers never
+does in this process: a study file, its plan and its blocks' inputs are NumPy.
 """
 
 from __future__ import annotations

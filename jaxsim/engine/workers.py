@@ -29,14 +29,14 @@ from collections import deque
 from ..errors import JaxsimError
 from .devices import gpu_backend, usable_cores
 
-# This module imports no JAX at the top: the command line starts the workers (``start``)
-# before it imports JAX itself, so that their start overlaps its own (the engine's modules
-# are imported where a block is made or written).
+# This module imports no JAX, and neither does anything the parent runs: the command line
+# starts the workers (``start``) first, then plans, makes the blocks' inputs, unpickles their
+# outcomes and writes the file in NumPy and HDF5 (docs/design.md, where JAX is imported).
 
 IN_FLIGHT = 2  # blocks per worker: one running, one queued
 # Below this many trial-steps (about a second of one core) a sweep is not worth starting
-# workers for (each imports JAX and compiles or loads the block: about 1.5 s with a warm
-# compilation cache, 4 s with an empty one).
+# workers for (each imports JAX and compiles or loads the block: about 1 s with a warm
+# compilation cache, 3.5 s with an empty one).
 MIN_TRIAL_STEPS = 5e7
 POLL_S = 0.2  # how often the parent looks at Ctrl-C and dead workers while it waits
 
