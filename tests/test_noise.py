@@ -3,18 +3,19 @@ import numpy as np
 from scipy import stats
 
 from jaxsim.model import noise, params
+from jaxsim.model.keys import trial_key
 
 SIGMA, BOUND = params.PAPER_NOISE_STD, 0.02
 
 
 def samples(n_trials=4096, n_steps=64, seed=0, channel=0):
-    keys = noise.trial_key(seed, jnp.arange(n_trials, dtype=jnp.uint32))
+    keys = trial_key(seed, jnp.arange(n_trials, dtype=jnp.uint32))
     return np.stack([np.asarray(noise.clipped_normal(keys, k, channel, SIGMA, BOUND,
                                                      jnp.float64)) for k in range(n_steps)])
 
 
 def test_uniform_is_uniform():
-    keys = noise.trial_key(3, jnp.arange(200_000, dtype=jnp.uint32))
+    keys = trial_key(3, jnp.arange(200_000, dtype=jnp.uint32))
     u = np.asarray(noise.uniform(keys, 7, 1, jnp.float64))
     assert 0 < u.min() and u.max() < 1
     # KS test at the 1e-3 level: a correct generator fails it 1 time in 1000
@@ -45,9 +46,9 @@ def test_independent_across_trials_steps_and_channels():
 
 
 def test_keys_depend_on_seed_and_global_index_only():
-    a = noise.trial_key(5, jnp.arange(100, 116, dtype=jnp.uint32))
-    b = noise.trial_key(5, jnp.asarray([100 + i for i in range(16)], jnp.uint32))
+    a = trial_key(5, jnp.arange(100, 116, dtype=jnp.uint32))
+    b = trial_key(5, jnp.asarray([100 + i for i in range(16)], jnp.uint32))
     np.testing.assert_array_equal(a, b)
-    assert len(set(np.asarray(noise.trial_key(5, jnp.arange(10_000, dtype=jnp.uint32))))) == 10_000
-    assert not np.array_equal(noise.trial_key(5, jnp.arange(8, dtype=jnp.uint32)),
-                              noise.trial_key(6, jnp.arange(8, dtype=jnp.uint32)))
+    assert len(set(np.asarray(trial_key(5, jnp.arange(10_000, dtype=jnp.uint32))))) == 10_000
+    assert not np.array_equal(trial_key(5, jnp.arange(8, dtype=jnp.uint32)),
+                              trial_key(6, jnp.arange(8, dtype=jnp.uint32)))

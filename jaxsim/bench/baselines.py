@@ -108,7 +108,7 @@ def _lowbias32(x: np.ndarray) -> np.ndarray:
 
 
 def trial_keys(seed: int, trials) -> np.ndarray:
-    """jaxsim.noise.trial_key(seed, trials) in NumPy (uint32)."""
+    """jaxsim.model.keys.trial_key(seed, trials) in NumPy (uint32)."""
     s = np.uint32(_lowbias32_int((int(seed) & _M32) ^ _GOLDEN))
     return _lowbias32(s ^ _lowbias32(np.asarray(trials, np.uint32)))
 

@@ -48,8 +48,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import JaxsimError
-from ..model import bounded_noise, loop, noise
+from ..model import bounded_noise, loop
 from ..model import params as P
+from ..model.keys import trial_key
 from ..model.outcomes import OUTCOME_FIELDS
 from . import devices, store
 from . import study as study_mod
@@ -324,7 +325,7 @@ def _block(pb: Problem, values: Mapping[str, np.ndarray], table, n: int):
     dtype = np.dtype(pb.static.dtype)
     params = P.Params(*(np.asarray(v[k], dtype) for k in P.TRACED_KEYS))
     with devices.x64():
-        key0 = np.asarray(noise.trial_key(pb.study.seed, np.zeros(size, np.uint32)))
+        key0 = np.asarray(trial_key(pb.study.seed, np.zeros(size, np.uint32)))
     tab = None if table is None else pad(np.asarray(table, dtype))
     return params, key0, tab
 

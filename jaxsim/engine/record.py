@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ..model import loop, metrics, noise, paths
+from ..model import loop, metrics, paths
+from ..model.keys import trial_key
 from ..model.params import TRACED_KEYS, Params, Static, static_for
 from . import blocks, devices
 
@@ -137,7 +138,7 @@ def simulate(resolved: Mapping[str, Any], every: int = 10, table=None,
     lane; ``static``: the compiled configuration to use (default: the one ``resolved`` needs)."""
     static = static or static_for(resolved)
     every = max(1, min(int(every), static.n_steps))
-    keys = np.asarray(noise.trial_key(resolved["seed"], np.arange(loop.LANES, dtype=np.uint32)))
+    keys = np.asarray(trial_key(resolved["seed"], np.arange(loop.LANES, dtype=np.uint32)))
     if table is not None:
         table = np.broadcast_to(np.asarray(table)[..., None], np.shape(table) + (loop.LANES,))
     if table is None:

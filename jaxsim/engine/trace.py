@@ -6,7 +6,7 @@ round's trials (open cells × probes × trials) as blocks through :mod:`blocks`,
 Dask → per probe, the trials and those that count for the criterion → the brackets → HDF5
 (:func:`jaxsim.engine.store.create_edge`).
 
-A trial's noise key is ``noise.trial_key(seed, g)`` with g the global index of (base cell,
+A trial's noise key is ``keys.trial_key(seed, g)`` with g the global index of (base cell,
 round, probe, trial) (:func:`edge.trial_index`), and every block is a multiple of the lane
 width: results do not depend on the block size, the devices or the executor. A round is
 written whole (its probes, then the brackets, then ``round_done``), so an interrupted or

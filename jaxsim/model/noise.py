@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .keys import GOLDEN, lowbias32, trial_key  # noqa: F401 (the hash lives there)
+from .keys import GOLDEN, lowbias32
 
 CHANNELS = 3  # x, y, θ
 JITTER_SALT = np.uint32(0x6A09E667)  # an independent stream for the per-frame delay jitter
