@@ -57,7 +57,8 @@ def worker(variant: str, trials: int, duration: float) -> float:
 
     jaxsim.configure_cpu_devices(1)
     jax.config.update("jax_enable_x64", True)  # as the engine runs its blocks
-    from jaxsim.model import delay_line, loop, metrics, noise, params
+    from jaxsim.model import delay_line, loop, metrics, params
+    from jaxsim.model.keys import trial_key
 
     if variant == "noise":
         loop._noise = lambda keys, k, p, dtype, *held: loop.Pose(*(jnp.zeros(keys.shape, dtype)
@@ -91,7 +92,7 @@ def worker(variant: str, trials: int, duration: float) -> float:
     if axis:  # 16 cells of trials/16 consecutive trials each, as blocks of a sweep hold them
         values[axis] = np.repeat(cells[axis], -(-trials // 16))[:trials].astype(np.float32)
     p = params.Params(*(values[k] for k in params.TRACED_KEYS))
-    keys = noise.trial_key(0, jnp.arange(trials, dtype=jnp.uint32))
+    keys = trial_key(0, jnp.arange(trials, dtype=jnp.uint32))
     f = jax.jit(loop.run, static_argnums=0)
     jax.block_until_ready(f(st, p, keys))
     ts = []

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 
 from jaxsim.bench import baselines
 from jaxsim.model import loop, noise, params
+from jaxsim.model.keys import trial_key
 
 N = 16  # trials (one LANES block); noise off makes them identical but exercises the batching
 DURATION = 3.0
@@ -56,7 +57,7 @@ def jax_run(r: dict, n: int, seed: int = 0) -> dict:
     if key not in _cache:
         static = params.static_for(r)
         P = params.Params(*(r[k] for k in params.TRACED_KEYS))
-        keys = noise.trial_key(seed, jnp.arange(loop.padded(n), dtype=jnp.uint32))
+        keys = trial_key(seed, jnp.arange(loop.padded(n), dtype=jnp.uint32))
         out = _jit_run(static, P, keys)
         _cache[key] = {k: np.asarray(getattr(out, k))[:n] for k in out._fields}
     return _cache[key]
@@ -160,7 +161,7 @@ def test_noise_on_ensemble(engine):
 def test_noise_port_bit_identical():
     idx = np.array([0, 1, 2, 449, 1000, 2**20, 2**32 - 1], dtype=np.uint32)
     for seed in (0, 1, 12345, 2**32 - 1):
-        kj = np.asarray(noise.trial_key(seed, jnp.asarray(idx)))
+        kj = np.asarray(trial_key(seed, jnp.asarray(idx)))
         kn = baselines.trial_keys(seed, idx)
         np.testing.assert_array_equal(kn, kj)
         for step in (0, 1, 4475, 10**6, 2**31 + 5):
@@ -194,7 +195,7 @@ def test_float32_uniform_never_reaches_one():
     erf_inv(1) = inf: 0·inf = nan with noise off (a spurious divergence at seed 0, trial 449,
     step 4475, channel θ). With 23 bits the largest u is 1 − 2^-24, exact in float32."""
     assert np.float32((2**23 - 1) + 0.5) * np.float32(2.0**-23) < 1.0
-    key = noise.trial_key(0, jnp.uint32(449))  # seed 0, trial 449, step 4475, channel θ
+    key = trial_key(0, jnp.uint32(449))  # seed 0, trial 449, step 4475, channel θ
     u = float(noise.uniform(key, 4475, 2, np.float32))
     n = float(noise.clipped_normal(key, 4475, 2, np.float32(0), np.float32(0.02), np.float32))
     assert u < 1.0 and n == 0.0

@@ -25,7 +25,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy import stats
 
-from jaxsim.model import loop, noise, params
+from jaxsim.model import loop, params
+from jaxsim.model.keys import trial_key
 
 N = 64
 ALPHA = 1e-3
@@ -45,7 +46,7 @@ def ensemble(tau, over=None, seed=0):
     arr = {**r, "tau": np.asarray(tau, float)}
     static = params.static_for(arr)
     p = params.Params(*(np.asarray(arr[k], r["dtype"]) for k in params.TRACED_KEYS))
-    keys = noise.trial_key(seed, jnp.arange(len(tau), dtype=jnp.uint32))
+    keys = trial_key(seed, jnp.arange(len(tau), dtype=jnp.uint32))
     out = {k: np.asarray(v) for k, v in _run(static)(p, keys)._asdict().items()}
     out["error"] = np.round(np.abs(out["final_tau_hat"] - arr["tau"]) / 1e-4)  # 0.1 ms units
     return out
@@ -169,7 +170,7 @@ def test_held_frames_are_compared_at_their_capture_time(frame_age):
     static = params.static_for(arr)
     p = params.Params(*(np.broadcast_to(np.asarray(arr[k], r["dtype"]), (16,))
                         for k in params.TRACED_KEYS))
-    out = _run(static)(p, noise.trial_key(0, jnp.arange(16, dtype=jnp.uint32)))
+    out = _run(static)(p, trial_key(0, jnp.arange(16, dtype=jnp.uint32)))
     bias = np.asarray(out.final_tau_hat) - 0.1003
     if frame_age == "ignored":
         mean_age = (1 / rates - DT) / 2

@@ -18,7 +18,8 @@ from scipy import stats
 
 from jaxsim.analysis import theory
 from jaxsim.engine import record
-from jaxsim.model import noise, params, paths
+from jaxsim.model import params, paths
+from jaxsim.model.keys import trial_key
 
 B = 16
 DTS = np.array([2e-3, 1e-3, 5e-4])
@@ -32,7 +33,7 @@ def run_block(integrator: str, fixed: dict, per_trial: dict):
     static = params.static_for(arr)
     p = params.Params(*(np.broadcast_to(np.asarray(arr[k], float), (B,))
                         for k in params.TRACED_KEYS))
-    keys = noise.trial_key(0, jnp.arange(B, dtype=jnp.uint32))
+    keys = trial_key(0, jnp.arange(B, dtype=jnp.uint32))
     _, rec = record.record(static, 1, p, keys)
     return r, rec
 
@@ -284,7 +285,7 @@ def test_heun_block_results_do_not_depend_on_the_read_path(frame_rate):
         static = params.static_for(arr)
         p = params.Params(*(np.broadcast_to(np.asarray(arr[k], float), (B,))
                             for k in params.TRACED_KEYS))
-        keys = noise.trial_key(0, jnp.arange(B, dtype=jnp.uint32))
+        keys = trial_key(0, jnp.arange(B, dtype=jnp.uint32))
         out, rec = record.record(static, 1, p, keys)
         outs.append(out)
         moves.append(np.abs(np.diff(np.asarray(rec.tau_hat), axis=0)) / r["dt"])  # steps

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxsim.model import loop, noise, params, paths
+from jaxsim.model import loop, params, paths
+from jaxsim.model.keys import trial_key
 from jaxsim.engine import record as simulate
 
 EXACT = dict(tau_known=1, noise_std=0.0, dtype="float64", duration=1.0)
@@ -59,7 +60,7 @@ def run_block(n, seed=0, **over):
     arr = {**r, **{k: np.asarray(v, float) for k, v in swept.items()}}
     static = params.static_for(arr)
     p = params.Params(*(np.asarray(arr[k], float) for k in params.TRACED_KEYS))
-    keys = noise.trial_key(seed, jnp.arange(loop.padded(n), dtype=jnp.uint32))
+    keys = trial_key(seed, jnp.arange(loop.padded(n), dtype=jnp.uint32))
     out = _run(static)(p, keys)
     return {k: np.asarray(v)[:n] for k, v in out._asdict().items()}
 

@@ -28,7 +28,8 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy import special
 
-from jaxsim.model import noise, params, paths
+from jaxsim.model import params, paths
+from jaxsim.model.keys import trial_key
 from jaxsim.analysis import theory
 from jaxsim.engine import record
 
@@ -81,7 +82,7 @@ def run_block(fixed: dict, per_trial: dict, every: int = 1, seed: int = 0):
     # per (static, every) whatever a property sweeps
     p = params.Params(*(np.broadcast_to(np.asarray(arr[k], float), (B,))
                         for k in params.TRACED_KEYS))
-    keys = noise.trial_key(seed, jnp.arange(B, dtype=jnp.uint32))
+    keys = trial_key(seed, jnp.arange(B, dtype=jnp.uint32))
     if not _CACHE_BEFORE:
         _CACHE_BEFORE.append(_recorder_cache())
     out, rec = record.record(static, every, p, keys)
