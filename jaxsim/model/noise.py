@@ -15,9 +15,9 @@ the bound, and the effective variance is 2.7e-4 (standard deviation 0.0164), 27 
 Each sample is a pure function of (trial key, step, channel), where the trial key is a hash of
 (study seed, global trial index). So a trial's noise is the same whatever block, chunk or
 device it runs in, and no generator state is carried through the scan. The hash is
-Chris Wellons' ``lowbias32`` applied twice (:mod:`.keys`); the uniform is turned into a normal by the inverse
-CDF (``erf_inv``). ``tests/test_noise.py`` checks mean, variance, clipping, and independence
-across trials, steps and channels.
+Chris Wellons' ``lowbias32`` applied twice (:mod:`.keys`); the uniform is turned into a
+normal by the inverse CDF (``erf_inv``). ``tests/test_noise.py`` checks mean, variance,
+clipping, and independence across trials, steps and channels.
 
 jax.random's threefry per step would cost about half of the whole closed-loop step
 (measured); this generator costs a few integer operations per sample.
