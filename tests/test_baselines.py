@@ -44,8 +44,13 @@ CASES = {  # name → parameter overrides (all: duration 3 s, dt 1 ms)
 CHAOTIC = {"unstable_L25_f32"}
 
 
+# the baselines release τ̂ at hold_until alone (release_band = inf), not by the transient rule
+NO_RELEASE = {"release_band": float("inf")}
+
+
 def resolved(name: str, **extra) -> dict:
-    return params.resolve(dict(duration=DURATION, dt=DT, noise_std=0.0, **CASES[name], **extra))
+    return params.resolve(dict(duration=DURATION, dt=DT, noise_std=0.0, **NO_RELEASE,
+                               **CASES[name], **extra))
 
 
 _jit_run = jax.jit(loop.run, static_argnums=0)
@@ -148,7 +153,7 @@ def test_noise_on_ensemble(engine):
         pytest.importorskip("numba")
     run = baselines.numpy_run if engine == "numpy" else baselines.numba_run
     n = 64
-    r = params.resolve(dict(duration=DURATION, dt=DT))  # paper noise, float32
+    r = params.resolve(dict(duration=DURATION, dt=DT, **NO_RELEASE))  # paper noise, float32
     ref, got = jax_run(r, n, seed=3), run(r, n, seed=3)
     assert got["stable"].mean() == ref["stable"].mean()
     assert ref["stable"].mean() > 0.9  # a meaningful ensemble
@@ -224,7 +229,7 @@ def test_numba_loop_structures_agree_bit_for_bit_with_noise():
     """Time outer with a prange over trials computes, trial by trial, the same operations as
     trials outer: the same bits, paper noise on, per-trial G."""
     pytest.importorskip("numba")
-    r = params.resolve(dict(duration=1.0, dt=DT, trajectory="eight"))
+    r = params.resolve(dict(duration=1.0, dt=DT, trajectory="eight", **NO_RELEASE))
     G = params.DEFAULT_G * np.geomspace(0.5, 2.0, 32)
     a = baselines.numba_run(r, 32, 5, "trials", "hash", per_trial={"G": G})
     b = baselines.numba_run(r, 32, 5, "steps", "hash", per_trial={"G": G})
@@ -241,7 +246,7 @@ def test_numba_with_numpys_generator_has_the_engines_statistics():
     fraction ± 0.1, median t_conv ± 20 ms, median final τ̂ ± 1 ms)."""
     pytest.importorskip("numba")
     n = 64
-    r = params.resolve(dict(duration=DURATION, dt=DT))
+    r = params.resolve(dict(duration=DURATION, dt=DT, **NO_RELEASE))
     ref, got = jax_run(r, n, seed=3), baselines.numba_run(r, n, 3, "trials", "numpy")
     assert abs(got["stable"].mean() - ref["stable"].mean()) <= 0.1
     assert abs(np.median(got["t_conv"]) - np.median(ref["t_conv"])) <= 20 * DT

@@ -32,7 +32,8 @@ N = 64
 ALPHA = 1e-3
 DT = 1e-3
 BASE = {"duration": 3.0, "tau_max": 0.15}  # G, noise and the rest: the defaults
-LITERAL = {"sign_step": "explicit", "dw_scheme": "backward", "G": 0.01}  # the paper, stepped
+LITERAL = {"sign_step": "explicit", "dw_scheme": "backward", "G": 0.01,  # the paper, stepped
+           "release_band": float("inf")}  # literally, released at hold_until
 
 
 @lru_cache(maxsize=None)

@@ -275,8 +275,9 @@ def test_heun_block_results_do_not_depend_on_the_read_path(frame_rate):
     jumpy[-1] = 50.0
     hat0 = np.full(B, 0.04)
     hat0[-1] = 0.0
+    # released at hold_until (release_band = inf), so that the jumpy trial jumps at the start
     r = params.resolve(dict(integrator="heun", duration=2.0, dtype="float64",
-                            frame_rate=frame_rate))
+                            frame_rate=frame_rate, release_band=float("inf")))
     assert (r["sign_step"], r["dw_scheme"], r["frame_age"]) == ("implicit", "central",
                                                                 "compensated")
     outs, moves = [], []

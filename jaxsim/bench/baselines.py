@@ -244,7 +244,7 @@ def _prepare(resolved: Mapping[str, Any]) -> dict:
     if resolved["w_source"] != "oracle":
         raise NotImplementedError("baselines implement w_source='oracle' only")
     for k, off in (("frame_rate", 0.0), ("tau_jitter", 0.0), ("v_max", math.inf),
-                   ("w_max", math.inf)):
+                   ("w_max", math.inf), ("release_band", math.inf)):
         if resolved.get(k, off) != off:
             raise NotImplementedError(f"baselines do not implement {k} (only {k}={off})")
     traj = resolved["trajectory"]
@@ -1016,7 +1016,7 @@ def numba_compile(dtype="float32", structure: str = "trials", rng: str = "hash")
         return 0.0
     t0 = time.perf_counter()
     kernel = _kernel(dtype, structure, rng)
-    cfg = _prepare(resolve({"duration": 0.002, "dtype": key[0]}))
+    cfg = _prepare(resolve({"duration": 0.002, "dtype": key[0], "release_band": math.inf}))
     _numba_call(kernel, cfg, 1, 0, rng=rng)
     _NUMBA_COMPILE_S[key] = time.perf_counter() - t0
     return _NUMBA_COMPILE_S[key]

@@ -12,6 +12,7 @@ values, each shared by an equal run of consecutive trials, as the cells of a swe
 from __future__ import annotations
 
 import json
+import math
 import os
 import resource
 import shutil
@@ -46,7 +47,10 @@ REFERENCE = "jaxsim-workers"  # what `jaxsim sweep` runs by default on a multi-c
 
 
 def scenario(duration: float, dtype: str, noise: str, trajectory: str = "bezier") -> dict:
-    over = {"duration": duration, "dtype": dtype, "trajectory": trajectory}
+    # release_band = inf: τ̂ is released at hold_until alone, the rule the baselines implement
+    # (the transient rule costs the engine a few operations a step)
+    over = {"duration": duration, "dtype": dtype, "trajectory": trajectory,
+            "release_band": math.inf}
     if noise == "off":
         over["noise_std"] = 0.0
     return params.resolve(over)

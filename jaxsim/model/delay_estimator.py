@@ -38,25 +38,60 @@ LAMBDA1 = 1.5
 
 class EstimatorState(NamedTuple):
     tau_hat: jnp.ndarray  # τ̂
-    dw_f: jnp.ndarray  # w'(t − τ̂), low-passed when dw_filter > 0
-    d0: jnp.ndarray  # differentiator: estimate of z_θ
-    d1: jnp.ndarray  # differentiator: estimate of z_θ' = w(t − τ)
+    dw_f: jnp.ndarray  # ∂σ/∂τ̂ (w'(t − τ̂) for the oracle), low-passed when dw_filter > 0
+    released: jnp.ndarray  # bool: τ̂ may move (the release rule has fired; it stays so)
+    x: tuple  # the form's own integrated states (FORM_STATES), [B] each
 
 
-def sliding_mode_rate(w_m_delayed, w_at_tau_hat, dw_at_tau_hat, G):
-    """τ̂' of (10)."""
-    sigma = w_m_delayed - w_at_tau_hat
-    return -G * dw_at_tau_hat * jnp.sign(sigma)
+# The integrated states each w_source form carries (advanced by the loop's integrator):
+FORM_STATES = {
+    "oracle": (),
+    "differentiator": ("d0", "d1"),  # estimates of z_θ and of z_θ' = w(t − τ)
+    "increments": ("theta_int",),  # Θ = ∫ w, the commanded heading change since t = 0
+    "washout": ("z_low", "theta_washed"),  # low-pass of z_θ; Θ through the same washout
+}
+WINDOW_FORMS = ("increments", "washout")  # σ compares heading changes, not rates
 
 
-def implicit_sliding_mode_rate(w_m_delayed, w_at_tau_hat, dw_at_tau_hat, G, dt):
-    """τ̂' of (10), discretised implicitly (Acary & Brogliato): −G·w'·sat(σ / (dt·G·w'²)).
+def form_init(w_source: str, z_theta0, full) -> tuple:
+    """The form's integrated states at t = 0 (``full`` broadcasts to the block)."""
+    return {"oracle": (), "differentiator": (full(z_theta0), full(0)),
+            "increments": (full(0),), "washout": (full(z_theta0), full(0))}[w_source]
 
-    sat is the projection onto [−1, 1]; where w' = 0 the rate is 0, as the explicit law's."""
-    sigma = w_m_delayed - w_at_tau_hat
-    reach = dt * G * dw_at_tau_hat * dw_at_tau_hat  # |σ| that one full step can cancel
+
+def increments_sigma(z_now, z_old, theta_hat, theta_hat_old):
+    """σ_W of the increments form: the measured heading change over the window W against
+    the commanded one read at τ̂,
+
+        σ_W(t) = [z_θ(t) − z_θ(t − W)] − [Θ(t − τ̂) − Θ(t − W − τ̂)],   Θ = ∫₀ᵗ w.
+
+    z_θ(t) − θ(0) = Θ(t − τ) + n(t), so σ_W = 0 up to the noise n(t) − n(t − W) at τ̂ = τ, and
+    σ_W ≈ s·(τ̂ − τ) near it with s = ∂σ_W/∂τ̂ = w(t − τ̂) − w(t − W − τ̂)."""
+    return (z_now - z_old) - (theta_hat - theta_hat_old)
+
+
+def washout_rates(z_theta, z_low, theta_washed, w, a):
+    """(z_low', theta_washed') of the washout form: the same first-order high-pass
+    s/(s + a) on both sides of σ. z_θ − z_low is z_θ washed out (its unknown offset θ(0)
+    decays at rate a); theta_washed is Θ = ∫ w washed out, i.e. y' = w − a·y."""
+    return a * (z_theta - z_low), w - a * theta_washed
+
+
+def sliding_mode_rate(sigma, slope, G):
+    """τ̂' = −G·slope·sign(σ): (10) with σ = w_m(t − τ) − w(t − τ̂) and slope = ∂σ/∂τ̂ =
+    w'(t − τ̂); the window forms use their own σ and slope in the same law."""
+    return -G * slope * jnp.sign(sigma)
+
+
+def implicit_sliding_mode_rate(sigma, slope, G, dt):
+    """τ̂' of :func:`sliding_mode_rate`, discretised implicitly (Acary & Brogliato):
+    −G·slope·sat(σ / (dt·G·slope²)).
+
+    sat is the projection onto [−1, 1]; where the slope is 0 the rate is 0, as the explicit
+    law's."""
+    reach = dt * G * slope * slope  # |σ| that one full step can cancel
     safe = jnp.where(reach > 0, reach, 1)
-    return jnp.where(reach > 0, -G * dw_at_tau_hat * jnp.clip(sigma / safe, -1, 1), 0)
+    return jnp.where(reach > 0, -G * slope * jnp.clip(sigma / safe, -1, 1), 0)
 
 
 def super_twisting(d0, d1, f, lipschitz, dt):
@@ -77,18 +112,39 @@ def super_twisting_rates(d0, d1, f, lipschitz):
     return -LAMBDA1 * jnp.sqrt(lipschitz * jnp.abs(e)) * s + d1, -LAMBDA0 * lipschitz * s
 
 
-def update_tau_hat(tau_hat, rate, dw, t, p):
-    """τ̂ + dt·τ̂', held per Remark 4 and before hold_until, projected onto [0, tau_max]."""
-    held = (t < p.hold_until) | (jnp.abs(dw) < p.dw_hold) | (p.tau_known != 0)
+def transient_error(ref, qh, v, cos_h, sin_h, k1):
+    """The controller's own tracking error ε = √(‖e‖² + ‖e'‖²/k1), e = (x_r − x̂, y_r − ŷ),
+    e' = (x_r' − v cos θ̂, y_r' − v sin θ̂): the state of its error dynamics
+    e'' + k2 e' + k1 e = 0 in metres. It is large while the start transient lasts and needs
+    nothing the robot does not have."""
+    ex, ey = ref.x - qh.x, ref.y - qh.y
+    edx, edy = ref.dx - v * cos_h, ref.dy - v * sin_h
+    return jnp.sqrt(ex * ex + ey * ey + (edx * edx + edy * edy) / k1)
+
+
+def released(est_released, t, pos_error_hat, p):
+    """The release rule: τ̂ starts moving at the first t ≥ hold_until (default τ_max, the
+    known bound on when the first delayed sample arrives) at which the controller's own
+    position error ‖(x_r − x̂, y_r − ŷ)‖ is within release_band, i.e. once the start
+    transient is over (its w swings drive any σ far from what τ explains); then it stays
+    released. release_band = inf releases at hold_until alone."""
+    return est_released | ((t >= p.hold_until) & (pos_error_hat <= p.release_band))
+
+
+def update_tau_hat(tau_hat, rate, slope, released_now, p):
+    """τ̂ + dt·τ̂', held until released, per Remark 4 (|slope| < dw_hold) and when τ is
+    known, projected onto [0, tau_max]."""
+    held = ~released_now | (jnp.abs(slope) < p.dw_hold) | (p.tau_known != 0)
     moved = jnp.clip(tau_hat + p.dt * rate, 0, p.tau_max)
     return jnp.where(held, tau_hat, moved)
 
 
-def update_tau_hat_heun(tau_hat, rate1, dw1, t1, rate2, dw2, t2, p):
+def update_tau_hat_heun(tau_hat, rate1, slope1, rate2, slope2, released_now, p):
     """τ̂ + dt·(τ̂'_1 + τ̂'_2)/2, the trapezoidal counterpart of :func:`update_tau_hat`: each
     stage's rate counts as 0 where that stage is held; τ̂ is kept where both are."""
-    held1 = (t1 < p.hold_until) | (jnp.abs(dw1) < p.dw_hold) | (p.tau_known != 0)
-    held2 = (t2 < p.hold_until) | (jnp.abs(dw2) < p.dw_hold) | (p.tau_known != 0)
+    off = ~released_now | (p.tau_known != 0)
+    held1 = off | (jnp.abs(slope1) < p.dw_hold)
+    held2 = off | (jnp.abs(slope2) < p.dw_hold)
     rate = jnp.where(held1, 0, rate1) + jnp.where(held2, 0, rate2)
     moved = jnp.clip(tau_hat + (0.5 * p.dt) * rate, 0, p.tau_max)
     return jnp.where(held1 & held2, tau_hat, moved)

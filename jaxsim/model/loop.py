@@ -31,6 +31,7 @@ from jax import lax
 from . import bounded_noise, delay_line, metrics, noise, paths
 from .lanes import LANES, padded  # noqa: F401 (a block's width, importable without JAX)
 from .controller import flatness_controller
+from . import delay_estimator as de
 from .delay_estimator import (EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate,
                               super_twisting_rates, update_tau_hat, update_tau_hat_heun)
 from .observer import predictor_observer
@@ -40,11 +41,15 @@ from .trig import sincos
 
 
 class Lines(NamedTuple):
-    """Delay lines: the plant pose (for z), the observer's estimate, and w."""
+    """Delay lines: the plant pose (for z), the observer's estimate, and w; the window forms
+    of the estimator add theirs (None where unused)."""
 
     q: jnp.ndarray  # [slots, 3, B]: x, y, θ in one line
     qh: jnp.ndarray  # [slots, 3, B]: x̂, ŷ, θ̂ (one row write and two reads a step; separate
     w: jnp.ndarray   # lines per channel made XLA copy a whole line every step: measured)
+    z_win: Any = None  # increments: [window_slots, 2, B], z_θ and its frame's age (steps)
+    theta_int: Any = None  # increments: [window_slots, B], Θ = ∫ w
+    washed: Any = None  # washout: [slots, B], Θ through the washout
 
 
 class State(NamedTuple):
@@ -89,11 +94,20 @@ def init(static: Static, p: Params, keys, table=None) -> State:
     qh = Pose(q.x + n0.x + p.eh0_x, q.y + n0.y + p.eh0_y,
               q.theta + n0.theta + jnp.deg2rad(p.eh0_theta_deg))
     slots = static.slots
+    z_theta0 = q.theta + n0.theta
+    form = static.w_source
+    wide = static.window_slots
     lines = Lines(delay_line.filled(slots, jnp.stack(q)),
                   delay_line.filled(slots, jnp.stack(qh)),
-                  delay_line.filled(slots, full(0)))  # w = 0 before t = 0
+                  delay_line.filled(slots, full(0)),  # w = 0 before t = 0
+                  # before t = 0 the measured heading is the first one, and Θ = 0
+                  delay_line.filled(wide, jnp.stack([full(z_theta0), full(0)]))
+                  if form == "increments" else None,
+                  delay_line.filled(wide, full(0)) if form == "increments" else None,
+                  delay_line.filled(slots, full(0)) if form == "washout" else None)
     tau_hat = full(jnp.where(p.tau_known != 0, p.tau, p.tau_hat0))
-    est = EstimatorState(tau_hat, full(0), full(q.theta + n0.theta), full(0))  # d0 = z_θ(0)
+    est = EstimatorState(tau_hat, full(0), jnp.zeros(shape, bool),
+                         de.form_init(form, z_theta0, full))
     v0 = full(paths.speed(ref))
     if static.saturated:
         v0 = jnp.clip(v0, -p.v_max, p.v_max)
@@ -227,18 +241,17 @@ class Rates(NamedTuple):
     q: Pose  # plant (2)
     qh: Pose  # predictor observer (16)
     v: jnp.ndarray  # compensator v' (19)
-    tau_hat: jnp.ndarray  # τ̂' of (10), before the holds and the projection
-    d0: Any  # differentiator (Remark 3): d0', d1' (None for the oracle)
-    d1: Any
+    tau_hat: Any  # τ̂' of (10), before the holds and the projection (None: see `rhs`)
+    x: tuple  # rates of the estimator form's own states (EstimatorState.x)
 
 
 class Seen(NamedTuple):
     """What an evaluation of the right-hand side computed besides the rates."""
 
     w: jnp.ndarray  # the controller's w (saturated where w_max is finite)
-    w_m: jnp.ndarray  # w_m(t − τ) of (8)
-    dw: jnp.ndarray  # w'(t − τ̂), unfiltered
-    dw_f: jnp.ndarray  # w'(t − τ̂) after the optional low-pass
+    w_m: Any  # w_m(t − τ) of (8) (None for the window forms)
+    dw: Any  # ∂σ/∂τ̂ (w'(t − τ̂) for the rate forms), unfiltered
+    dw_f: Any  # the same after the optional low-pass
     cos_h: jnp.ndarray
     sin_h: jnp.ndarray
     taps: HatTaps  # what was read at τ̂
@@ -285,30 +298,70 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
         dw = jnp.where(hat_whole > 0, (w_after - w_before) / (2 * dt), (w_hat - w_before) / dt)
     else:
         dw = (w_hat - w_before) / dt  # w'(t − τ̂), one-step backward difference
-    alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
-    dw_f = est.dw_f + alpha * (dw - est.dw_f)
-    if static.w_source == "oracle":
+    form = static.w_source
+    w_m = sigma = None
+    if form == "oracle":
         tau_whole, tau_frac = tau_split
         a, b, _ = h.w_taps(tau_whole, w)
         w_m = a + tau_frac * (b - a)  # the true w(t − τ)
         if w_m_hold is not None:  # seen at frames only
             w_m = jnp.where(w_m_hold[0], w_m, w_m_hold[1])
-        dd0 = dd1 = None
-    else:  # Remark 3: differentiate the noisy delayed heading
-        dd0, dd1 = super_twisting_rates(est.d0, est.d1, z.theta, p.diff_lipschitz)
+        dx = ()
+    elif form == "differentiator":  # Remark 3: differentiate the noisy delayed heading
+        d0, d1 = est.x
+        dx = super_twisting_rates(d0, d1, z.theta, p.diff_lipschitz)
         # forward Euler uses the estimate that already includes z_θ(t_k): d1 + dt·d1'
-        w_m = est.d1 + dt * dd1 if static.integrator == "euler" else est.d1
-    if static.sign_step == "implicit":  # chattering-free (Acary & Brogliato)
-        rate = implicit_sliding_mode_rate(w_m, w_hat, dw_f, p.G, dt)
-    else:  # (10) stepped literally
-        rate = sliding_mode_rate(w_m, w_hat, dw_f, p.G)
+        w_m = d1 + dt * dx[1] if static.integrator == "euler" else d1
+    elif form == "increments":
+        dx = (w,)  # Θ' = w
+        if not h.ahead:
+            sigma, dw = _increments(p, z, age, hat_whole, hat_frac, h)
+    else:  # washout
+        dx = de.washout_rates(z.theta, *est.x, w, 1 / p.washout_time)
+        if not h.ahead:
+            ya, yb = (delay_line.read_at(h.lines.washed, h.k - hat_whole - j) for j in (0, 1))
+            sigma = (z.theta - est.x[0]) - (ya + hat_frac * (yb - ya))
+            dw = (ya - yb) / dt  # ∂σ/∂τ̂
+    if w_m is not None:
+        sigma = w_m - w_hat  # (8)
+    if sigma is None:
+        # the window forms evaluate σ once a step, at t_k: Heun's second stage reuses the
+        # first stage's τ̂' (τ̂ is stepped by Euler's rule; the states in dx are not)
+        rate = dw = dw_f = None
+    else:
+        alpha = jnp.where(p.dw_filter > 0, dt / (p.dw_filter + dt), 1)
+        dw_f = est.dw_f + alpha * (dw - est.dw_f)
+        if static.sign_step == "implicit":  # chattering-free (Acary & Brogliato)
+            rate = implicit_sliding_mode_rate(sigma, dw_f, p.G, dt)
+        else:  # (10) stepped literally
+            rate = sliding_mode_rate(sigma, dw_f, p.G)
 
     # predictor observer (16) and plant (2)
     qa, qb = taps.qh
     qh_delayed = Pose(*(qa + hat_frac * (qb - qa)))
     dqh = predictor_observer(v, w, cos_h, sin_h, z, qh_delayed, p.L1, p.L2, p.L3)
     dq = unicycle(q, v, w)
-    return Rates(dq, dqh, dv, rate, dd0, dd1), Seen(w, w_m, dw, dw_f, cos_h, sin_h, taps)
+    return Rates(dq, dqh, dv, rate, dx), Seen(w, w_m, dw, dw_f, cos_h, sin_h, taps)
+
+
+def _increments(p: Params, z: Pose, age, hat_whole, hat_frac, h: History):
+    """σ_W and ∂σ_W/∂τ̂ of the increments form at t_k (:func:`.delay_estimator.increments_sigma`).
+
+    The lines hold samples up to k. ``hat_whole`` includes the held frame's age (``age``,
+    None: 0); the window's older end is read at that frame's own age, stored beside it. The
+    slope is the exact derivative of the interpolated reads: (Θ_a − Θ_b)/dt at each end."""
+    dt, k = p.dt, h.k
+    n_w = jnp.rint(p.increment_window / dt).astype(jnp.int32)
+    z_old = delay_line.read_at(h.lines.z_win, k - n_w)  # [2, B]: z_θ(t − W), its age
+    whole_old = hat_whole + n_w + z_old[1].astype(jnp.int32)
+    if age is not None:
+        whole_old = whole_old - age
+    ends = []
+    for whole in (hat_whole, whole_old):
+        a, b = (delay_line.read_at(h.lines.theta_int, k - whole - j) for j in (0, 1))
+        ends.append((a + hat_frac * (b - a), (a - b) / dt))
+    (th_now, dth_now), (th_old, dth_old) = ends
+    return de.increments_sigma(z.theta, z_old[0], th_now, th_old), dth_now - dth_old
 
 
 def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype, table=None):
@@ -368,17 +421,25 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     # line every step: measured).
     lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
     lw = delay_line.write(s.lines.w, k - 1, s.w_prev)
-    lines = Lines(lq, lqh, lw)
     est = s.est
+    form = static.w_source
+    lines = Lines(lq, lqh, lw)
+    if form == "increments":
+        frame_age = age if compensated else jnp.zeros_like(age)
+        lines = lines._replace(
+            z_win=delay_line.write(s.lines.z_win, k, jnp.stack([z.theta,
+                                                                frame_age.astype(dtype)])),
+            theta_int=delay_line.write(s.lines.theta_int, k, est.x[0]))
+    elif form == "washout":
+        lines = lines._replace(washed=delay_line.write(s.lines.washed, k, est.x[1]))
     hold = (new_frame, s.w_m_held) if held_z else None
     r1, seen = rhs(static, p, t, ref, s.q, s.qh, s.v, est, z, tau_split, hold,
                    age if compensated else None, History(lines, k))
     w = seen.w
-    if static.w_source == "oracle":
-        d0, d1 = est.d0, est.d1
-    else:
-        d0, d1 = est.d0 + dt * r1.d0, est.d1 + dt * r1.d1
-    tau_hat = update_tau_hat(est.tau_hat, r1.tau_hat, seen.dw_f, t, p)
+    x = tuple(a + dt * b for a, b in zip(est.x, r1.x))
+    released = de.released(est.released, t, de.transient_error(
+        ref, s.qh, s.v, seen.cos_h, seen.sin_h, p.k1), p)
+    tau_hat = update_tau_hat(est.tau_hat, r1.tau_hat, seen.dw_f, released, p)
     qh = euler(s.qh, r1.qh, dt)
     q = euler(s.q, r1.q, dt)
     v = s.v + dt * r1.v
@@ -396,7 +457,7 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
         else:
             zq1 = h1.pose(_per_channel(tau_split[0]), tau_split[1])
             z1 = Pose(*(zq1[c] + n[c] for c in range(3)))
-        est1 = EstimatorState(tau_hat, seen.dw_f, d0, d1)
+        est1 = EstimatorState(tau_hat, seen.dw_f, released, x)
         hold1 = (False, seen.w_m) if held_z else None  # a frame's w_m holds over the step
         r2, seen2 = rhs(static, p, t1, ref1, q, qh, v, est1, z1, tau_split, hold1,
                         age + 1 if compensated else None, h1)
@@ -406,11 +467,11 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
         v = s.v + half * (r1.v + r2.v)
         if static.saturated:
             v = jnp.clip(v, -p.v_max, p.v_max)
-        if static.w_source != "oracle":
-            d0 = est.d0 + half * (r1.d0 + r2.d0)
-            d1 = est.d1 + half * (r1.d1 + r2.d1)
-        tau_hat = update_tau_hat_heun(est.tau_hat, r1.tau_hat, seen.dw_f, t,
-                                      r2.tau_hat, seen2.dw_f, t1, p)
+        x = tuple(a + half * (b + c) for a, b, c in zip(est.x, r1.x, r2.x))
+        if r2.tau_hat is None:  # a window form: σ once a step (see `rhs`)
+            r2, seen2 = r2._replace(tau_hat=r1.tau_hat), seen2._replace(dw_f=seen.dw_f)
+        tau_hat = update_tau_hat_heun(est.tau_hat, r1.tau_hat, seen.dw_f,
+                                      r2.tau_hat, seen2.dw_f, released, p)
 
     # Metrics and divergence look at sample k only, i.e. at the carried state: nothing here
     # may depend on the *new* state, or XLA's CPU fusion recomputes the whole step inside
@@ -421,7 +482,7 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     pos_error = jnp.hypot(s.q.x - ref.x, s.q.y - ref.y)
     heading_error = metrics.wrap_angle(s.q.theta - paths.heading(ref))
     finite = jnp.isfinite(s.q.x + s.q.y + s.q.theta + s.qh.x + s.qh.y + s.qh.theta + s.v
-                          + est.tau_hat + est.d1 + w)
+                          + est.tau_hat + sum(est.x) + w)
     in_run = s.alive & (k < n_k)
     too_far = pos_error > p.diverge_pos
     dies = in_run & (too_far | ~finite)
@@ -436,8 +497,8 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
         k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z, age=age,
-        w_m_held=seen.w_m if static.w_source == "oracle" else s.w_m_held,
-        est=EstimatorState(tau_hat, seen.dw_f, d0, d1),
+        w_m_held=seen.w_m if form == "oracle" else s.w_m_held,
+        est=EstimatorState(tau_hat, seen.dw_f, released, x),
         lines=lines, alive=s.alive & ~dies, acc=acc,
     )
     return new, Observation(ref, z, w)

@@ -78,7 +78,13 @@ SPECS: dict[str, Spec] = {
                       "assumption) and the estimator is off; 0: τ̂ is estimated", lo=0.0, hi=1.0),
     "G": Spec(DEFAULT_G, "s²/rad", "sliding-mode delay-estimator gain (8), (10)", lo=0.0),
     "hold_until": Spec(None, "s", "τ̂ is held at tau_hat0 while t < hold_until "
-                       "(default: tau_max)", lo=0.0),
+                       "(default: tau_max, when the first delayed sample has surely arrived)",
+                       lo=0.0),
+    "release_band": Spec(0.05, "m", "release rule: after hold_until, τ̂ is held until the "
+                         "controller's position error on its estimate, ‖(x_r − x̂, y_r − ŷ)‖, "
+                         "first falls within release_band (the start transient is over); "
+                         "inf = release at hold_until alone", lo=0.0, lo_open=True,
+                         allow_inf=True),
     "dw_hold": Spec(1e-3, "rad/s²", "τ̂ is held while |w'(t − τ̂)| < dw_hold (Remark 4)", lo=0.0),
     "dw_filter": Spec(0.0, "s", "time constant of an optional low-pass on w'(t − τ̂); 0 = none",
                       lo=0.0),
@@ -91,9 +97,19 @@ SPECS: dict[str, Spec] = {
                       "the sample w(t − τ̂) with σ, which biases τ̂ upwards under noise); within a "
                       "step of the present (τ̂ < dt) the backward difference is used",
                       choices=("central", "backward")),
-    "w_source": Spec("oracle", "-", "where w_m(t − τ) comes from: the true delayed w, or a "
-                     "super-twisting differentiator of the noisy z_θ (Remark 3)",
-                     choices=("oracle", "differentiator")),
+    "w_source": Spec("oracle", "-", "the delay estimator's form: `oracle`, σ = w(t − τ) − "
+                     "w(t − τ̂) with the true delayed w (the paper's proof; no robot has it); "
+                     "`differentiator`, the same σ with a super-twisting differentiator of the "
+                     "noisy z_θ (Remark 3; lags under noise); `increments`, the measured heading "
+                     "change over increment_window against the commanded one read at τ̂; "
+                     "`washout`, z_θ and Θ = ∫w through the same high-pass (washout_time). "
+                     "The last two need no differentiation and run on a robot",
+                     choices=("oracle", "differentiator", "increments", "washout")),
+    "increment_window": Spec(1.0, "s", "`increments`: the window W of σ_W = [z_θ(t) − "
+                             "z_θ(t − W)] − [Θ(t − τ̂) − Θ(t − W − τ̂)], rounded to whole steps",
+                             lo=0.0, lo_open=True, hi=100.0),
+    "washout_time": Spec(1.0, "s", "`washout`: time constant 1/a of the high-pass s/(s + a) "
+                         "applied to z_θ and to Θ = ∫w", lo=0.0, lo_open=True, hi=100.0),
     "diff_lipschitz": Spec(50.0, "rad/s²", "differentiator's bound on |θ''| = |w'| (Levant's L)",
                            lo=0.0, lo_open=True),
     # --- predictor observer (16)
@@ -178,6 +194,9 @@ class Params(NamedTuple):
     tau_known: Any
     G: Any
     hold_until: Any
+    release_band: Any
+    increment_window: Any
+    washout_time: Any
     dw_hold: Any
     dw_filter: Any
     diff_lipschitz: Any
@@ -223,6 +242,7 @@ class Static(NamedTuple):
     dtype: str
     n_steps: int  # length of the time scan (the longest horizon in the block)
     slots: int  # delay-line capacity, a power of two
+    window_slots: int = 0  # capacity of the increments form's long lines (0: not used)
     framed: bool = False  # some trial samples z at a frame rate (frame_rate > 0)
     jittered: bool = False  # some trial has a per-frame random delay (tau_jitter > 0)
     saturated: bool = False  # some trial has a finite v_max or w_max
@@ -382,10 +402,12 @@ def static_for(p: Mapping[str, Any]) -> Static:
            if frame_age == "compensated" and (rates > 0).any() else 0.0)
     longest = max(float(np.max(np.asarray(p["tau"], float))) + jitter,
                   float(np.max(np.asarray(p["tau_max"], float)))) + age
+    window = (delay_slots(longest + float(np.max(np.asarray(p["increment_window"], float))), dt)
+              if p["w_source"] == "increments" else 0)
     return Static(
         trajectory=p["trajectory"], w_source=p["w_source"], dtype=p["dtype"],
         n_steps=int(n_steps(duration, dt, p["dtype"])),
-        slots=delay_slots(longest, dt),
+        slots=delay_slots(longest, dt), window_slots=window,
         framed=bool(np.max(np.asarray(p.get("frame_rate", 0.0), float)) > 0),
         jittered=jitter > 0,
         saturated=bool(np.isfinite(np.asarray(p.get("v_max", math.inf), float)).any()
