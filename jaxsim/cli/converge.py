@@ -12,7 +12,7 @@ from .args import parse_sets
 
 
 def cmd_converge(args) -> int:
-    s = study.load(args.study, parse_sets(args.set))
+    s = study.load(args.study, parse_sets(args.set), origin="--set")
     out: Path | None = args.output
     if out is not None:  # the output rule, before any work
         if not out.parent.is_dir():

@@ -20,7 +20,7 @@ from .args import parse_sets
 
 
 def cmd_edge(args) -> int:
-    s = study.load(args.study, parse_sets(args.set))
+    s = study.load(args.study, parse_sets(args.set), origin="--set")
     if s.edge is None:
         raise JaxsimError(f"{args.study}: no [edge] table; `jaxsim edge` needs one with "
                           f"along, lo and hi (see docs/edge.md)")

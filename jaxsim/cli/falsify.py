@@ -16,7 +16,7 @@ from .args import parse_sets
 
 def cmd_falsify(args) -> int:
     overrides = parse_sets(args.set)
-    pb = falsify.load(args.study, overrides)
+    pb = falsify.load(args.study, overrides, origin="--set")
     out = args.output or Path("results") / f"{pb.study.name}.h5"
     resumable.check_output(out, args, "falsify")  # before the lock: a refused output gets no lock file
     with outputs.WriterLock(out):  # one writer per file, for the whole search

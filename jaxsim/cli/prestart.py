@@ -40,7 +40,7 @@ def start(args) -> workers.ProcessExecutor | None:
     if args.workers is not None and (args.dask or args.devices):
         return None
     try:
-        s = study.load(args.study, parse_sets(args.set))
+        s = study.load(args.study, parse_sets(args.set), origin="--set")
         n = n_workers(s, args)
     except Exception:  # reported by the command itself, in its place
         return None

@@ -24,8 +24,13 @@ def cmd_simulate(args) -> int:
         if s.grid:
             print(f"note: simulate runs [params] of {args.study} only; its [grid] is ignored",
                   file=sys.stderr)
-    given.update(parse_sets(args.set))
-    resolved = params.resolve(given)
+    sets = parse_sets(args.set)
+    for key, value in sets.items():  # a --set value is refused as --set's
+        params.check_value(key, value, "--set")
+    given.update(sets)
+    where = "--set" if args.study is None else (
+        f"{args.study}: [params]" + (" with --set" if sets else ""))
+    resolved = params.resolve(given, where=where)
     n_steps = params.static_for(resolved).n_steps
     if args.every is not None and args.every > n_steps:
         raise JaxsimError(f"--every {args.every}: more than the run's {n_steps} steps; choose "

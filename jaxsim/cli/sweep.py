@@ -17,7 +17,7 @@ from .args import parse_sets
 
 
 def cmd_sweep(args) -> int:
-    s = study.load(args.study, parse_sets(args.set))
+    s = study.load(args.study, parse_sets(args.set), origin="--set")
     out = args.output or Path("results") / f"{s.name}.h5"
     dask = args.dask  # --dask: blocks of --devices (default 1) per worker
     if args.workers is not None and (dask or args.devices):

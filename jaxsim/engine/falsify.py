@@ -139,14 +139,17 @@ class Problem:
 
 # --- loading and checking -------------------------------------------------------------
 
-def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Problem:
-    """Read and check a falsify study; ``overrides`` (``--set``) replace ``[params]``."""
+def load(path: str | Path, overrides: Mapping[str, Any] | None = None,
+         origin: str = study_mod.OVERRIDES) -> Problem:
+    """Read and check a falsify study; ``overrides`` replace ``[params]`` (``origin``: where
+    they came from, ``"--set"`` from the command line)."""
     doc, text = study_mod.read(path)
-    return from_dict(doc, text=text, source=str(path), overrides=overrides)
+    return from_dict(doc, text=text, source=str(path), overrides=overrides, origin=origin)
 
 
 def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
-              overrides: Mapping[str, Any] | None = None) -> Problem:
+              overrides: Mapping[str, Any] | None = None,
+              origin: str = study_mod.OVERRIDES) -> Problem:
     doc = dict(doc)
     if "search" not in doc:
         raise JaxsimError(f"{source}: no [search] table; a falsify study needs one "
@@ -170,7 +173,8 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         if grid:
             raise JaxsimError(f"{source}: [grid] ({', '.join(grid)}) is not used by falsify; "
                               f"search a parameter with [search.bounds] instead")
-    st = study_mod.from_dict(doc, text=text, source=source, overrides=overrides)
+    st = study_mod.from_dict(doc, text=text, source=source, overrides=overrides,
+                             origin=origin, tables=("search",))
     search = _search(table, where)
     fixed = set(P.expand_aliases(st.params, f"{source}: [params]"))
     bounds = {}

@@ -33,6 +33,7 @@ ignores it): the edge of the criterion along one parameter, for each cell of the
 
 from __future__ import annotations
 
+import codecs
 import difflib
 import math
 import tomllib
@@ -128,7 +129,13 @@ def read(path: str | Path) -> tuple[dict[str, Any], str]:
     (every kind of study file is read here: sweeps, edges, searches)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+        if head.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):  # UTF-32 LE too
+            raise JaxsimError(f"{path}: cannot read the study file (it starts with a UTF-16 "
+                              f"or UTF-32 byte-order mark); save it as UTF-8")
+        # a UTF-8 byte-order mark (as Windows editors save) is read past, as TOML allows
+        text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise JaxsimError(f"{path}: no such study file") from None
     except (OSError, UnicodeDecodeError) as e:
@@ -139,14 +146,30 @@ def read(path: str | Path) -> tuple[dict[str, Any], str]:
         raise JaxsimError(f"{path}: not valid TOML ({e})") from None
 
 
-def load(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Study:
-    """Read and check a study file; ``overrides`` (from ``--set``) replace ``[params]``."""
+# what study tables and keys set: a document with none of them is refused (an empty or cut
+# short file is the likely cause, not a wish for one trial of the defaults)
+CONTENT_KEYS = ("params", "grid", "edge", "adaptive")
+OVERRIDES = "overrides"  # where values passed as ``overrides`` from Python come from
+
+
+def load(path: str | Path, overrides: Mapping[str, Any] | None = None,
+         origin: str = OVERRIDES) -> Study:
+    """Read and check a study file; ``overrides`` replace ``[params]``. ``origin`` is what
+    messages call where the overrides came from (the command line passes ``"--set"``)."""
     doc, text = read(path)
-    return from_dict(doc, text=text, source=str(path), overrides=overrides)
+    return from_dict(doc, text=text, source=str(path), overrides=overrides, origin=origin)
 
 
 def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
-              overrides: Mapping[str, Any] | None = None) -> Study:
+              overrides: Mapping[str, Any] | None = None, origin: str = OVERRIDES,
+              tables: tuple[str, ...] = ()) -> Study:
+    """Check a study document. A message names where each value came from: the study file
+    and its table, or ``origin`` for ``overrides``. ``tables``: tables the caller has
+    taken out of ``doc`` (falsify's ``[search]``), so that the study is not empty."""
+    if not tables and not overrides and not any(k in doc for k in CONTENT_KEYS):
+        raise JaxsimError(f"{source}: the study sets nothing: no [grid], [edge] or [params] "
+                          f"table (an empty or cut-short file?); give at least one (an empty "
+                          f"[params] table runs one cell of the defaults)")
     for key in doc:
         if key not in TOP_KEYS:
             raise JaxsimError(f"{source}: unknown key {key!r}{_close(key, TOP_KEYS)} "
@@ -171,10 +194,24 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         if not isinstance(table, dict):
             raise JaxsimError(f"{source}: [{key}] must be a table, not {table!r}")
     fixed = dict(fixed)
-    if overrides:
-        fixed.update(overrides)
+    overrides = dict(overrides or {})
+    in_file = f"{source}: [params]"
+    for k, v in fixed.items():  # each value checked where it was given
+        if k not in overrides:
+            P.check_value(k, v, in_file)
+    for k, v in overrides.items():
+        P.check_value(k, v, origin)
+        for member in (k, *P.ALIASES.get(k, ())):
+            axis = next((a for a in grid_doc if member in (a, *P.ALIASES.get(a, ()))), None)
+            if axis is not None:
+                raise JaxsimError(f"{origin}: {k}={v!r} sets {member}, which {source} sweeps "
+                                  f"([grid] {axis}); drop it from {origin} or from the grid")
+    fixed.update(overrides)
+    # what the relations between parameters and aliases are checked against
+    both = f"{in_file} with {origin}" if overrides else in_file
     if "seed" in fixed:
-        seed = P.check_value("seed", fixed.pop("seed"), f"{source}: [params]")
+        seed = P.check_value("seed", fixed.pop("seed"),
+                             origin if "seed" in overrides else in_file)
     grid: dict[str, np.ndarray] = {}
     for axis, spec in grid_doc.items():
         if axis == "seed":
@@ -182,7 +219,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                               "draws independent noise realisations")
         P.spec_of(axis, f"{source}: [grid]")  # unknown axis → error with suggestion
         grid[axis] = _axis(axis, spec, source)
-    fixed_names = set(fixed) | set(P.expand_aliases(fixed, f"{source}: [params]"))
+    fixed_names = set(fixed) | set(P.expand_aliases(fixed, both))
     for axis in grid:
         members = P.ALIASES.get(axis, (axis,))
         for other in [axis, *members]:
@@ -202,19 +239,19 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         tpc = adaptive.max_trials_per_cell
     if n_cells * tpc > 2**32:
         raise JaxsimError(f"{source}: {n_cells} cells × {tpc} trials is more than 2^32 trials")
-    resolved = P.resolve(fixed, where=f"{source}: [params]")
+    resolved = P.resolve(fixed, where=both)
     probe = dict(resolved)  # the relations over the whole grid, from each axis's extremes
     for axis, values in grid.items():
         if not P.SPECS[P.ALIASES.get(axis, (axis,))[0]].is_choice:
             for member in P.ALIASES.get(axis, (axis,)):
                 probe[member] = values.astype(float)
-    P.check_relations(probe, f"{source}: [grid]")
+    P.check_relations(probe, f"{source}: [grid]" + (f" with {origin}" if overrides else ""))
     edge = None
     if "edge" in doc and adaptive is not None:
         raise JaxsimError(f"{source}: [edge] and [adaptive] together: an edge search places "
                           f"its own probes; give one of them")
     if "edge" in doc:
-        edge = _edge(doc["edge"], source, fixed, grid, tpc)
+        edge = _edge(doc["edge"], source, fixed, grid, tpc, overrides, origin)
         for member in P.ALIASES.get(edge.along, (edge.along,)):
             probe[member] = np.array([edge.lo, edge.hi])
         P.check_relations(probe, f"{source}: [edge]")
@@ -225,7 +262,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
 
 
 def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, np.ndarray],
-          tpc: int) -> E.EdgeSpec:
+          tpc: int, overrides: Mapping[str, Any] = {}, origin: str = OVERRIDES) -> E.EdgeSpec:
     """The checked ``[edge]`` table."""
     where = f"{source}: [edge]"
     if not isinstance(table, dict):
@@ -245,11 +282,12 @@ def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, 
                           f"{_close(str(along), numeric)} Allowed: any parameter name except "
                           f"{', '.join(P.NON_TRACED)}")
     members = P.ALIASES.get(along, (along,))
-    given = set(fixed) | {m for a in fixed for m in P.ALIASES.get(a, ())}
-    for name in (along, *members):
-        if name in given:
-            raise JaxsimError(f"{where}: along={along!r} is also set under [params] "
-                              f"({name}); the edge varies it, so give it in one place")
+    for a in fixed:
+        for name in (along, *members):
+            if name in (a, *P.ALIASES.get(a, ())):
+                there = origin if a in overrides else "[params]"
+                raise JaxsimError(f"{where}: along={along!r} is also set under {there} "
+                                  f"({a}); the edge varies it, so give it in one place")
     for axis in grid:
         if axis != along and (axis in members or along in P.ALIASES.get(axis, ())):
             raise JaxsimError(f"{where}: along={along!r} overlaps the [grid] axis {axis!r}")

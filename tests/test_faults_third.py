@@ -1,0 +1,121 @@
+"""Faults, third round (issue 29): a killed worker, a damaged compilation cache, odd study
+files, odd output paths, the terminal's width, and a wider battery of the same families.
+
+The contract is that of tests/test_faults.py (docs/failures.md): one line on stderr and a
+documented exit status, nothing written on bad input, nothing lost that was finished.
+"""
+
+from __future__ import annotations
+
+import codecs
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import pytest
+
+from jaxsim import cli
+from jaxsim.engine import study
+from jaxsim.errors import JaxsimError
+from test_faults import ENV, TINY, jaxsim, one_line, proc
+
+STUDY = TINY  # 2 × 2 cells × 2 trials × 0.3 s
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    src = tmp_path / "tiny.toml"
+    src.write_text(STUDY)
+    return src
+
+
+# =============================================================================================
+# Study files: encodings, empty files, where a value came from
+# =============================================================================================
+
+def test_a_study_file_with_a_utf8_byte_order_mark_is_read(tmp_path, capsys):
+    """Windows editors save UTF-8 with a BOM: the file is read as without it (the same
+    study, the same fingerprint, so --resume of either works on the other's file)."""
+    plain = tmp_path / "plain.toml"
+    plain.write_text(STUDY)
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(codecs.BOM_UTF8 + STUDY.encode())
+    a, b = study.load(bom), study.load(plain)
+    assert a.text == b.text and a.resolved == b.resolved and list(a.grid) == list(b.grid)
+    out = tmp_path / "o.h5"
+    rc, _, err = jaxsim(capsys, "sweep", bom, "-o", out, "--quiet", "--devices", "1")
+    assert rc == 0, err
+    rc, _, err = jaxsim(capsys, "sweep", plain, "-o", out, "--quiet", "--devices", "1",
+                        "--resume")
+    assert rc == 0, err  # the same study: its fingerprint matches
+
+
+@pytest.mark.parametrize("bom", [codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE],
+                         ids=["utf16-le", "utf16-be"])
+def test_a_utf16_study_file_is_refused_naming_its_encoding(bom, tmp_path, capsys):
+    path = tmp_path / "u16.toml"
+    path.write_bytes(bom + STUDY.encode("utf-16-le" if bom == codecs.BOM_UTF16_LE
+                                        else "utf-16-be"))
+    rc, _, err = jaxsim(capsys, "sweep", path, "-o", tmp_path / "o.h5", "--quiet")
+    line = one_line(err)
+    assert rc == 2 and "UTF-16" in line and "save it as UTF-8" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["u16.toml"]
+
+
+@pytest.mark.parametrize("text", ["", "\n\n", "# only a comment\n", 'name = "x"\nseed = 3\n'],
+                         ids=["0-byte", "blank", "comment", "no-tables"])
+def test_a_study_that_sets_nothing_is_refused_in_one_line(text, tmp_path, capsys):
+    """An empty or cut-short study file would run one default trial of 20 s silently."""
+    path = tmp_path / "empty.toml"
+    path.write_text(text)
+    for command in ("sweep", "edge", "converge", "simulate"):
+        rc, _, err = jaxsim(capsys, command, path, *([] if command == "simulate" else
+                                                      ["--quiet"]), "-o", tmp_path / "o.h5")
+        line = one_line(err)
+        assert rc == 2 and "sets nothing" in line and str(path) in line, (command, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.toml"]
+
+
+def test_an_empty_params_table_is_one_cell_of_the_defaults():
+    s = study.from_dict({"params": {}})
+    assert s.n_cells == 1 and s.n_trials == 1
+    assert study.from_dict({}, overrides={"G": 0.01}).n_trials == 1  # --set gave something
+
+
+@pytest.mark.parametrize("value, says", [
+    ("G=nan", "G=nan is not allowed"), ("G=inf", "G=inf is not finite"),
+    ("tau=-0.01", "tau=-0.01 is out of range"), ("seed=-1", "seed=-1 is out of range"),
+    ("tau_max=0.01", "tau_hat0=0.04 is above tau_max=0.01"),
+    ("L=5", "sets L1, which"),
+])
+def test_a_refused_set_value_is_blamed_on_set(value, says, tmp_path, capsys):
+    src = tmp_path / "s.toml"
+    src.write_text(STUDY.replace("[grid]\n", "[grid]\nL1 = [1.0, 2.0]\n").replace(
+        "L = [5, 10]\n", ""))
+    for command in ("sweep", "edge", "converge"):
+        rc, _, err = jaxsim(capsys, command, src, "--set", value, "-o", tmp_path / "o.h5")
+        line = one_line(err)
+        assert rc == 2 and says in line, (command, line)
+        if "above" in says:  # a relation between a file value and a --set value: both named
+            assert f"{src}: [params] with --set" in line
+        else:
+            assert line.startswith(f"jaxsim {command}: error: --set: ")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]
+
+
+def test_a_refused_file_value_is_blamed_on_the_file_and_a_python_value_on_overrides(tmp_path,
+                                                                                     capsys):
+    src = tmp_path / "s.toml"
+    src.write_text(STUDY.replace("duration = 0.3", "duration = 0.3\nG = -1.0"))
+    assert study.load(src, {"G": 0.5}, origin="--set").resolved["G"] == 0.5  # replaced
+    rc, _, err = jaxsim(capsys, "sweep", src, "--set", "tau_max=0.2", "-o", tmp_path / "p.h5")
+    assert rc == 2 and one_line(err).startswith(f"jaxsim sweep: error: {src}: [params]: G=-1")
+    with pytest.raises(JaxsimError, match=r"^overrides: G=nan is not allowed"):
+        study.from_dict({"params": {}}, overrides={"G": float("nan")})
+    with pytest.raises(JaxsimError, match=r"^<study>: \[params\]: G=nan"):
+        study.from_dict({"params": {"G": float("nan")}})
+    rc, _, err = jaxsim(capsys, "simulate", "--set", "G=nan", "-o", tmp_path / "r.h5")
+    assert rc == 2 and one_line(err).startswith("jaxsim simulate: error: --set: G=nan")
