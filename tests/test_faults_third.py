@@ -119,3 +119,71 @@ def test_a_refused_file_value_is_blamed_on_the_file_and_a_python_value_on_overri
         study.from_dict({"params": {"G": float("nan")}})
     rc, _, err = jaxsim(capsys, "simulate", "--set", "G=nan", "-o", tmp_path / "r.h5")
     assert rc == 2 and one_line(err).startswith("jaxsim simulate: error: --set: G=nan")
+
+
+# =============================================================================================
+# Odd output paths
+# =============================================================================================
+
+@pytest.mark.parametrize("command", ["sweep", "edge", "simulate", "converge"])
+def test_dash_as_output_is_refused_not_written_as_a_file_named_dash(command, tiny, tmp_path,
+                                                                    capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    if command == "edge":
+        tiny.write_text(EASY_EDGE)
+    argv = {"simulate": ["simulate", "--set", "duration=0.05"]}.get(command, [command, tiny])
+    rc, out, err = jaxsim(capsys, *argv, "-o", "-")
+    line = one_line(err)
+    assert rc == 2 and "cannot write to stdout" in line and out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tiny.toml"]
+
+
+@pytest.mark.parametrize("command, flag", [
+    ("sweep", ()), ("sweep", ("--resume",)), ("sweep", ("--overwrite",)),
+    ("simulate", ()), ("simulate", ("--overwrite",))])
+def test_a_dangling_symlink_as_output_says_so_and_advises_nothing_contradictory(
+        command, flag, tiny, tmp_path, capsys):
+    link = tmp_path / "out.h5"
+    link.symlink_to(tmp_path / "gone" / "target.h5")
+    argv = ([command, tiny, "--quiet"] if command == "sweep"
+            else [command, "--set", "duration=0.05"])
+    rc, _, err = jaxsim(capsys, *argv, "-o", link, *flag)
+    line = one_line(err)
+    assert rc == 2 and "dangling symbolic link" in line and "gone/target.h5" in line
+    assert "--resume" not in line and "--overwrite" not in line  # no advice that fails
+    assert os.path.islink(link) and sorted(p.name for p in tmp_path.iterdir()) == [
+        "out.h5", "tiny.toml"]
+
+
+EASY_EDGE = """name = "easy"
+seed = 3
+trials_per_cell = 4
+[params]
+duration = 0.5
+tau_known = 1
+tau_max = 0.3
+[grid]
+tau = [0.1]
+[edge]
+along = "L"
+lo = 2.0
+hi = 40.0
+log = true
+rtol = 0.3
+probes = 2
+"""
+
+
+def test_info_of_a_file_being_written_names_its_writer_by_kind(tmp_path, capsys):
+    """`info` of an edge file in progress says an edge trace writes it (not "a sweep")."""
+    from jaxsim.engine import outputs
+
+    src = tmp_path / "e.toml"
+    src.write_text(EASY_EDGE)
+    out = tmp_path / "e.h5"
+    rc, _, err = jaxsim(capsys, "edge", src, "-o", out, "--quiet", "--devices", "1")
+    assert rc == 0, err
+    with outputs.WriterLock(out):  # as while `jaxsim edge` writes it
+        rc, _, err = jaxsim(capsys, "info", out)
+    line = one_line(err)
+    assert rc == 0 and f"{out} is in progress: an edge trace (pid {os.getpid()})" in line

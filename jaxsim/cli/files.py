@@ -15,10 +15,16 @@ from ..model import params
 from . import guard, jsonout
 
 
+# who writes a file of each kind, as the note on a file in progress says it
+WRITERS = {"sweep": "a sweep", "edge": "an edge trace", "falsify": "a falsify search",
+           "run": "a simulate run"}
+
+
 def _in_progress(path: Path) -> None:
     pid = outputs.writer(path)
     if pid is not None:
-        guard.say(f"note: {path} is in progress: a sweep (pid {pid or '?'}) is writing it; "
+        who = WRITERS.get(outputs.kind_of(path) or "", "a jaxsim run")
+        guard.say(f"note: {path} is in progress: {who} (pid {pid or '?'}) is writing it; "
                   f"this shows what it holds now")
 
 

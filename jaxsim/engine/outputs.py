@@ -128,8 +128,23 @@ SAME = {"eps": "ps", "jpeg": "jpg", "tiff": "tif"}  # extensions of one format
 
 
 def check_name(path: Path) -> None:
-    """Refuse a file name longer than its directory allows, in one line."""
+    """Refuse, in one line, a name that cannot be an output: ``-`` (jaxsim's outputs are
+    HDF5 files, figures and reports, which cannot go to stdout), a dangling symbolic link
+    (writing would replace the link, not create its target), a name longer than its
+    directory allows."""
     path = Path(path)
+    if str(path) == "-":
+        raise JaxsimError("-o -: jaxsim cannot write to stdout (its outputs are files it "
+                          "must seek in and move into place); give a file name (a file named '-' "
+                          "as $PWD/-)")
+    if os.path.islink(path) and not os.path.exists(path):
+        try:
+            target = os.readlink(path)
+        except OSError:
+            target = "?"
+        raise JaxsimError(f"{path}: is a dangling symbolic link (to {target}, which does not "
+                          f"exist); remove the link, create its target, or choose another "
+                          f"output")
     name_max = _name_max(path.parent)
     if len(os.fsencode(path.name)) > name_max:
         raise JaxsimError(f"{path}: cannot write here (the name is {len(os.fsencode(path.name))}"
