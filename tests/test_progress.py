@@ -86,7 +86,9 @@ def test_the_bar_stays_within_its_width_when_the_total_is_exceeded():
     p, clock, stream = bar(16, block=16)
     clock.t += 1
     p.update(32)  # an edge trace's total may be a bound that the trace revises
-    assert last(stream).startswith("[" + "#" * 30 + "]")
+    line = last(stream)
+    n = line.index("]") - 1  # the bar's width (fitted to the terminal: 80 columns here)
+    assert 5 <= n <= 30 and line.startswith("[" + "#" * n + "]")
 
 
 def test_the_acknowledgement_says_what_happens_and_how_to_stop_now():
@@ -142,3 +144,26 @@ def test_the_start_line_names_the_output_after_the_checks(tmp_path, capsys):
     assert len(err) == 1 and "another study or other parameters" in err[0]
     assert cli.main(["sweep", str(src), "-o", str(out), "--resume", "--quiet"]) == 0
     assert capsys.readouterr().err == ""  # --quiet: not even the start line
+
+
+def test_the_bar_fits_the_terminal_width(monkeypatch):
+    """Every redraw fits in the terminal's columns less one (so that it never wraps): the
+    bar narrows, then goes, then the counts are cut; 95 columns at most on a wide one."""
+    for columns in (12, 20, 40, 60, 80, 200):
+        monkeypatch.setenv("COLUMNS", str(columns))
+        p, clock, stream = bar(10**6, block=16)
+        for _ in range(3):
+            clock.t += 7.5
+            p.update(123_456)
+        draws = [d.replace("\x1b[K", "") for d in stream.getvalue().split("\r")[1:]]
+        assert len(draws) == 3
+        assert all(len(d) <= columns - 1 for d in draws), (columns, draws)
+        assert all("\n" not in d for d in draws)
+        if columns == 200:  # the full bar: 30 columns, 37 % drawn
+            assert draws[-1].startswith("[" + "#" * 11 + " " * 19 + "] 370368/1000000")
+        if columns == 60:
+            assert draws[-1].startswith("[") and "370368/1000000 trials" in draws[-1]
+    monkeypatch.delenv("COLUMNS")
+    from jaxsim.engine import progress
+
+    assert progress.width(io.StringIO()) == 80  # not a terminal: 80

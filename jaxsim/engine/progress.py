@@ -4,6 +4,7 @@ as a request to stop after the block in flight."""
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import time
@@ -89,9 +90,21 @@ class Progress:
         else:
             speed = f"{rate:,.0f} trials/s"
             eta = _duration((self.total - self.done) / rate if rate > 0 else math.inf)
-        bar = "#" * int(30 * min(self.done / max(self.total, 1), 1.0))
-        self._write(f"\r[{bar:<30}] {self.done}/{self.total} trials  {speed}  ETA {eta}\x1b[K")
+        self._write("\r" + self.line(speed, eta, width(self.stream or sys.stderr)) + "\x1b[K")
         self.drawn = True
+
+    def line(self, speed: str, eta: str, columns: int) -> str:
+        """The bar's line, fitted to ``columns`` (one short of them, so that the terminal
+        never wraps it): a bar of up to 30 columns while it fits, then the counts alone,
+        then cut."""
+        room = max(columns - 1, 1)
+        tail = f"{self.done}/{self.total} trials  {speed}  ETA {eta}"
+        n = min(30, room - len(tail) - 3)
+        if n < 5:  # no room for a bar worth drawing
+            return tail if len(tail) <= room else (
+                f"{self.done}/{self.total} ETA {eta}"[:room])
+        bar = "#" * int(n * min(self.done / max(self.total, 1), 1.0))
+        return f"[{bar:<{n}}] {tail}"
 
     def close(self) -> None:
         if self.enabled and self.drawn:
@@ -102,6 +115,21 @@ class Progress:
         stream = self.stream or sys.stderr
         stream.write(text)
         stream.flush()
+
+
+def width(stream) -> int:
+    """The columns of the terminal ``stream`` draws on: ``$COLUMNS`` if set, else the
+    terminal's own width, else 80."""
+    try:
+        columns = int(os.environ.get("COLUMNS", ""))
+        if columns > 0:
+            return columns
+    except ValueError:
+        pass
+    try:
+        return os.get_terminal_size(stream.fileno()).columns or 80
+    except (AttributeError, OSError, ValueError):
+        return 80
 
 
 def _duration(s: float) -> str:
