@@ -3,8 +3,8 @@ file system's limits and refusals; damaged and foreign files; outputs that hold 
 an environment JAX cannot start in.
 
 The contract (docs/failures.md): every case ends with one line on stderr and a documented exit
-status (0 done, 1 the system refused a write, 2 bad input, 130 SIGINT, 141 stdout closed, 143
-SIGTERM); no traceback, no crash, no file replaced or changed that the user did not ask for,
+status (0 done, 1 the system refused a write, 2 bad input, 3 a worker process lost, 130
+SIGINT, 141 stdout closed, 143 SIGTERM); no traceback, no crash, no file replaced or changed that the user did not ask for,
 nothing lost that was finished. Cases are generated (random signal timings, random byte flips,
 random attribute retypings, every command × every kind of existing output) on top of the
 examples of the issue. Studies are tiny; processes are real where the fault is the process's.
@@ -32,7 +32,7 @@ from jaxsim.engine import outputs
 from sweep_helpers import assert_same, datasets
 
 ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
-EXITS = {0, 1, 2, 130, 141, 143}
+EXITS = {0, 1, 2, 3, 130, 141, 143}
 FEW = settings(max_examples=12, deadline=None, database=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture,
                                       HealthCheck.too_slow])

@@ -187,3 +187,56 @@ def test_info_of_a_file_being_written_names_its_writer_by_kind(tmp_path, capsys)
         rc, _, err = jaxsim(capsys, "info", out)
     line = one_line(err)
     assert rc == 0 and f"{out} is in progress: an edge trace (pid {os.getpid()})" in line
+
+
+# =============================================================================================
+# A worker process killed during a sweep
+# =============================================================================================
+
+def _children(pid: int) -> list[int]:
+    """The worker processes of sweep ``pid`` (its children running jaxsim.engine.workers)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == pid and b"jaxsim.engine.workers" in cmd:
+            found.append(int(entry))
+    return found
+
+
+@pytest.mark.slow  # about 30 s: two worker processes start on a loaded machine
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the workers through /proc")
+def test_kill_9_of_a_worker_is_survived_and_the_file_is_the_uninterrupted_one(tmp_path):
+    """kill -9 of one worker of a running `jaxsim sweep`: a note says so, a new worker runs
+    its blocks again, the sweep ends with status 0 and the file of an uninterrupted run."""
+    from sweep_helpers import assert_same, datasets
+    src = tmp_path / "long.toml"  # 16 blocks of 16 trials
+    src.write_text(STUDY.replace("trials_per_cell = 2", "trials_per_cell = 64"))
+    ref, out = tmp_path / "ref.h5", tmp_path / "o.h5"
+    assert cli.main(["sweep", str(src), "-o", str(ref), "--quiet", "--devices", "1"]) == 0
+    p = proc("sweep", src, "-o", out, "--workers", "2", "--block", "16", "--quiet")
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and p.poll() is None and not (
+                out.exists() and len(_children(p.pid)) == 2):
+            time.sleep(0.05)
+        victims = _children(p.pid)
+        assert victims and p.poll() is None, "the sweep ended before a worker could be killed"
+        os.kill(victims[0], signal.SIGKILL)
+        _, err = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 0, err
+    notes = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(notes) == 1 and notes[0].startswith("note: worker process ") and (
+        "died (killed by SIGKILL); a new worker took its place" in notes[0]), err
+    assert_same(datasets(ref), datasets(out))

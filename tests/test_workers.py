@@ -67,7 +67,10 @@ def test_workers_with_devices_or_dask_is_refused_in_one_line(study_file, tmp_pat
     assert not (tmp_path / "x.h5").exists()
 
 
-def test_a_dead_worker_is_one_line_and_the_file_resumes(study_file, tmp_path, monkeypatch):
+def test_a_dead_worker_is_replaced_and_its_blocks_run_again(study_file, tmp_path,
+                                                             monkeypatch, capfd):
+    """kill -9 of both workers after the first block: each is replaced on its core, the
+    blocks they had in flight run again, and the file is the in-process engine's."""
     ref, out = tmp_path / "ref.h5", tmp_path / "dead.h5"
     assert run(study_file, "-o", ref, "--workers", "0") == 0
     pl = plan.plan(study.load(study_file), block=16)
@@ -75,17 +78,63 @@ def test_a_dead_worker_is_one_line_and_the_file_resumes(study_file, tmp_path, mo
     with workers.ProcessExecutor(2) as ex:
         def write_then_kill(f, pl, trials, result):
             real_write(f, pl, trials, result)
-            if ex.writes == 0:  # after the first block: kill the other worker
+            if ex.writes == 0:  # after the first block: kill both workers
                 for w in ex.workers:
                     os.kill(w.proc.pid, signal.SIGKILL)
         monkeypatch.setattr(sweep, "write", write_then_kill)
-        with pytest.raises(JaxsimError, match=r"worker process \d died .*--resume"):
+        capfd.readouterr()
+        assert sweep.execute(pl, out, False, 16, 1, False, progress.Interrupt(), ex)
+    monkeypatch.undo()
+    assert ex.restarts == 2
+    notes = [ln for ln in capfd.readouterr().err.splitlines() if ln.startswith("note:")]
+    assert len(notes) == 2 and all("died (killed by SIGKILL); a new worker took its place"
+                                   in n for n in notes), notes
+    assert_same(datasets(ref), datasets(out))
+
+
+def test_a_block_that_keeps_killing_its_worker_stops_the_sweep_resumably(
+        study_file, tmp_path, monkeypatch):
+    """Workers that die whatever they run (here: replacements that exit at once): the
+    sweep stops with a WorkerFailure (status 3 on the command line) naming how the last one
+    ended, and the file resumes to the in-process engine's result."""
+    from jaxsim.errors import WorkerFailure
+
+    ref, out = tmp_path / "ref.h5", tmp_path / "dead.h5"
+    assert run(study_file, "-o", ref, "--workers", "0") == 0
+    pl = plan.plan(study.load(study_file), block=16)
+    real_write = sweep.write
+    with workers.ProcessExecutor(2) as ex:
+        def write_then_kill(f, pl, trials, result):
+            real_write(f, pl, trials, result)
+            if ex.writes == 0:
+                monkeypatch.setattr(workers._Worker, "command", staticmethod(lambda core: [
+                    sys.executable, "-c", "import sys; sys.stderr.write('boom\\n'); "
+                    "sys.exit(7)"]))
+                for w in ex.workers:
+                    os.kill(w.proc.pid, signal.SIGKILL)
+        monkeypatch.setattr(sweep, "write", write_then_kill)
+        with pytest.raises(WorkerFailure, match=r"worker process \d died \(exit status 7: "
+                           r"boom\); block \d+ was in flight in 2 worker deaths.*--resume"):
             sweep.execute(pl, out, False, 16, 1, False, progress.Interrupt(), ex)
     monkeypatch.undo()
     with h5py.File(out) as f:
         assert not f.attrs["complete"]
     assert run(study_file, "-o", out, "--resume", "--workers", "0") == 0
     assert_same(datasets(ref), datasets(out))
+
+
+def test_workers_that_cannot_live_are_status_3_on_the_command_line(study_file, tmp_path,
+                                                                    monkeypatch, capsys):
+    monkeypatch.setattr(workers._Worker, "command", staticmethod(lambda core: [
+        sys.executable, "-c", "import os; os.kill(os.getpid(), 9)"]))
+    out = tmp_path / "o.h5"
+    rc = cli.main(["sweep", str(study_file), "-o", str(out), "--workers", "2", "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == cli.EXIT_WORKER == 3
+    assert err[-1].startswith("jaxsim sweep: error: worker process ") and "SIGKILL" in err[-1]
+    assert all(ln.startswith("note: worker process") for ln in err[:-1])
+    with h5py.File(out) as f:  # laid out, nothing done: --resume starts it
+        assert not f["done"][()].any()
 
 
 def test_interrupt_keeps_the_blocks_in_flight_and_resumes(study_file, tmp_path):

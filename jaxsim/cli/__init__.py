@@ -2,8 +2,8 @@
 plot | bench | params``.
 
 Every error path prints one line on stderr and exits with a documented status (see
-``docs/failures.md``): 2 bad input, 1 the system refused a write, 130 SIGINT, 143 SIGTERM,
-141 stdout closed by its reader. :func:`run` is the program (``jaxsim``, ``python -m jaxsim``):
+``docs/failures.md``): 2 bad input, 1 the system refused a write, 3 a worker process died
+and could not be replaced, 130 SIGINT, 143 SIGTERM, 141 stdout closed by its reader. :func:`run` is the program (``jaxsim``, ``python -m jaxsim``):
 it installs the signal handling of :mod:`guard` before anything heavy is imported and ends
 the process itself; :func:`main` is the same commands in-process, for library code and tests.
 The commands' modules are imported only after the XLA CPU devices are configured, because
@@ -21,14 +21,15 @@ from typing import Sequence
 
 from ..engine import outputs
 from ..engine.devices import configure_cpu_devices
-from ..errors import JaxsimError, ResourceFailure
+from ..errors import JaxsimError, ResourceFailure, WorkerFailure
 from ..version import __version__
 from . import guard
 from .args import (EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_FAILED, EXIT_INTERRUPTED,
-                   EXIT_TERMINATED, key_value, nonnegative_int, parse_sets, positive_int)
+                   EXIT_TERMINATED, EXIT_WORKER, key_value, nonnegative_int, parse_sets,
+                   positive_int)
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_BROKEN_PIPE", "EXIT_FAILED", "EXIT_INTERRUPTED",
-           "EXIT_TERMINATED", "build_parser", "main", "parse_sets", "run"]
+           "EXIT_TERMINATED", "EXIT_WORKER", "build_parser", "main", "parse_sets", "run"]
 
 # command → (module, function): each command's code lives in its own module
 COMMANDS = {"simulate": ("run", "cmd_simulate"), "reproduce": ("run", "cmd_reproduce"),
@@ -225,6 +226,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ResourceFailure as e:
         guard.say(f"jaxsim {args.command}: error: {e}")
         return EXIT_FAILED
+    except WorkerFailure as e:
+        guard.say(f"jaxsim {args.command}: error: {e}")
+        return EXIT_WORKER
     except JaxsimError as e:
         guard.say(f"jaxsim {args.command}: error: {e}")
         return EXIT_BAD_INPUT

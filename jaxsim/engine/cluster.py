@@ -30,7 +30,7 @@ import uuid
 from typing import Iterator
 
 
-from ..errors import JaxsimError
+from ..errors import JaxsimError, WorkerFailure
 from . import blocks, devices, sweep
 from .ordered import InOrder, numbered_blocks
 from .plan import Plan
@@ -192,12 +192,12 @@ def _check(fut, result, i: int) -> None:
 
         if isinstance(exc, KilledWorker):
             last = getattr(exc.last_worker, "address", exc.last_worker)
-            raise JaxsimError(f"block {i}: {exc.allowed_failures + 1} Dask workers died "
+            raise WorkerFailure(f"block {i}: {exc.allowed_failures + 1} Dask workers died "
                               f"running it (the last {last}; see its log); the output "
                               f"holds every finished cell: continue with --resume") from None
         raise exc.with_traceback(tb)
     if fut.status != "finished":
-        raise JaxsimError(f"block {i} was {fut.status} by the Dask cluster (scheduler lost "
+        raise WorkerFailure(f"block {i} was {fut.status} by the Dask cluster (scheduler lost "
                           f"or restarted?); the output holds every finished cell: continue "
                           f"with --resume")
 

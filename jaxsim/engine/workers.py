@@ -14,6 +14,13 @@ trials (every block is a multiple of the lane width, a trial's noise key is a fu
 (seed, global trial index)). Workers run in their own session, so a Ctrl-C at the terminal
 reaches only the parent, which stops after the blocks in flight; a worker whose parent dies
 sees its stdin close and exits.
+
+A worker that dies (``kill -9``, the out-of-memory killer, a crash) is replaced at once by a
+new worker on its core, which runs the blocks it had in flight again (the results do not
+change: a block's numbers depend only on its trials); a note on stderr says so. A block in
+flight in :data:`MAX_DEATHS` deaths, or more than :data:`MAX_RESTARTS` per worker in all,
+stops the sweep with :class:`~jaxsim.errors.WorkerFailure` (status 3), the file holding
+every finished cell for ``--resume``.
 """
 
 from __future__ import annotations
@@ -21,12 +28,13 @@ from __future__ import annotations
 import os
 import pickle
 import queue
+import signal
 import subprocess
 import sys
 import threading
 from collections import deque
 
-from ..errors import JaxsimError
+from ..errors import WorkerFailure
 from .devices import gpu_backend, usable_cores
 
 # This module imports no JAX, and neither does anything the parent runs: the command line
@@ -39,6 +47,8 @@ IN_FLIGHT = 2  # blocks per worker: one running, one queued
 # compilation cache, 3.5 s with an empty one).
 MIN_TRIAL_STEPS = 5e7
 POLL_S = 0.2  # how often the parent looks at Ctrl-C and dead workers while it waits
+MAX_DEATHS = 2  # a block in flight in this many worker deaths stops the sweep
+MAX_RESTARTS = 3  # restarts per worker (on average) before the sweep stops
 
 
 def default_workers() -> int:
@@ -55,35 +65,61 @@ class _Worker:
         env = dict(os.environ)
         env.pop("XLA_FLAGS", None)  # the worker asks for exactly one device itself
         env["JAX_PLATFORMS"] = "cpu"  # a worker is a CPU core, even where a GPU is installed
-        cmd = [sys.executable, "-m", "jaxsim.engine.workers", str(-1 if core is None else core)]
-        self.index, self.in_flight = index, 0
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, env=env, start_new_session=True)
+        self.index, self.core = index, core
+        self.sent: dict[int, object] = {}  # blocks in flight: number → inputs (for a rerun)
+        self.proc = subprocess.Popen(self.command(core), stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+                                     start_new_session=True)
         self.stderr: deque[str] = deque(maxlen=20)
         threading.Thread(target=self._read, args=(results,), daemon=True).start()
         threading.Thread(target=self._drain, daemon=True).start()
+
+    @staticmethod
+    def command(core: int | None) -> list[str]:
+        return [sys.executable, "-m", "jaxsim.engine.workers", str(-1 if core is None else core)]
+
+    @property
+    def in_flight(self) -> int:
+        return len(self.sent)
 
     def _read(self, results: queue.Queue) -> None:
         try:
             while True:
                 i, outcome = pickle.load(self.proc.stdout)
-                results.put((self.index, i, outcome))
-        except (EOFError, OSError, pickle.UnpicklingError):
-            results.put((self.index, None, None))  # the worker is gone
+                results.put((self, i, outcome))
+        except Exception:  # EOF, a pipe error, half a pickle: the worker is gone
+            results.put((self, None, None))
 
     def _drain(self) -> None:
         for line in self.proc.stderr:
             self.stderr.append(line.decode(errors="replace").rstrip())
 
     def send(self, i: int, b) -> None:
-        pickle.dump((i, b), self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-        self.proc.stdin.flush()
-        self.in_flight += 1
+        """Send block ``i``; a worker already dead keeps it in flight (run again when the
+        worker is replaced)."""
+        self.sent[i] = b
+        try:
+            pickle.dump((i, b), self.proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            self.proc.stdin.flush()
+        except OSError:  # its death is reported by its reader (end of its stdout)
+            pass
 
     def died(self) -> str:
-        self.proc.wait(timeout=5)
+        """How the worker ended: its exit status or signal, and its last line on stderr."""
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.kill()
+        rc = self.proc.returncode
+        if rc is not None and rc < 0:
+            try:
+                how = f"killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                how = f"killed by signal {-rc}"
+        else:
+            how = f"exit status {rc}"
         last = next((ln for ln in reversed(self.stderr) if ln.strip()), "")
-        return f"exit status {self.proc.returncode}" + (f": {last}" if last else "")
+        return how + (f": {last[:200]}" if last else "")
 
     def close(self) -> None:
         """Close its stdin (it exits after the block it is running)."""
@@ -112,6 +148,8 @@ class ProcessExecutor:
         self.workers: list[_Worker] = []
         self.results: queue.Queue = queue.Queue()
         self.writes = 0  # blocks written (tests read it)
+        self.restarts = 0  # workers replaced (tests read it)
+        self.deaths: dict[int, int] = {}  # block → worker deaths it was in flight in
 
     def start(self) -> ProcessExecutor:
         """Start the worker processes (once; entering the executor starts them too)."""
@@ -181,15 +219,54 @@ class ProcessExecutor:
             if not any(w.in_flight for w in self.workers):
                 return exhausted and not stopping
             try:
-                w, i, outcome = self.results.get(timeout=POLL_S)
+                worker, i, outcome = self.results.get(timeout=POLL_S)
             except queue.Empty:
                 continue
-            worker = self.workers[w]
+            if worker not in self.workers:
+                continue  # a worker stopped on purpose, or already replaced
             if i is None:
-                raise JaxsimError(f"worker process {w} died ({worker.died()}); the output "
-                                  f"holds every finished cell: continue with --resume")
-            worker.in_flight -= 1
+                self._replace(worker, bar, "the output holds every finished cell: continue "
+                              "with --resume")
+                continue
+            del worker.sent[i]
             order.arrive(i, outcome)
+
+    def _replace(self, dead: _Worker, bar=None, then: str = "") -> None:
+        """Start a worker in the place of ``dead`` (on its core) and send it the blocks
+        ``dead`` had in flight; a block in flight in MAX_DEATHS deaths, or too many restarts,
+        is a WorkerFailure (``then`` says what the user can do)."""
+        why = dead.died()
+        what = f"worker process {dead.index} died ({why})"
+        again = {i: b for i, b in dead.sent.items()}
+        for i in again:
+            self.deaths[i] = self.deaths.get(i, 0) + 1
+        tail = f"; {then}" if then else ""
+        worst = max(again, key=self.deaths.get, default=None)
+        if worst is not None and self.deaths[worst] >= MAX_DEATHS:
+            raise WorkerFailure(f"{what}; block {worst} was in flight in "
+                                f"{self.deaths[worst]} worker deaths, so it seems to kill its "
+                                f"worker (out of memory?){tail}")
+        if self.restarts >= MAX_RESTARTS * max(self.n_workers, 1):
+            raise WorkerFailure(f"{what}, after {self.restarts} workers were replaced "
+                                f"already{tail}")
+        try:
+            new = _Worker(dead.index, dead.core, self.results)
+        except OSError as e:
+            raise WorkerFailure(f"{what}, and a new one cannot start ({e.strerror or e})"
+                                f"{tail}") from None
+        self.workers[self.workers.index(dead)] = new
+        self.restarts += 1
+        redraw = "\r\x1b[K" if bar is not None and getattr(bar, "drawn", False) else ""
+        blocks = f"its {len(again)} block{'s' * (len(again) != 1)} in flight run again" \
+            if again else "it had no block in flight"
+        try:
+            sys.stderr.write(f"{redraw}note: {what}; a new worker took its place and "
+                             f"{blocks}\n")
+            sys.stderr.flush()
+        except Exception:
+            pass
+        for i in sorted(again):
+            new.send(i, again[i])
 
     def run_all(self, inputs: list) -> list:
         """Run blocks without a file (``jaxsim bench``): their outcomes in the order given,
@@ -210,10 +287,13 @@ class ProcessExecutor:
                 waiting += 1
             if not waiting:
                 return out
-            w, i, outcome = self.results.get()
+            worker, i, outcome = self.results.get()
+            if worker not in self.workers:
+                continue
             if i is None:
-                raise JaxsimError(f"worker process {w} died ({self.workers[w].died()})")
-            self.workers[w].in_flight -= 1
+                self._replace(worker)
+                continue
+            del worker.sent[i]
             waiting -= 1
             out[i] = outcome
 
@@ -221,19 +301,19 @@ class ProcessExecutor:
         """Run ``b`` once on every worker (each compiles its block function)."""
         for w in self.workers:
             self._send(w, 0, b)
-        for _ in self.workers:
-            w, i, _outcome = self.results.get()
+        left = len(self.workers)
+        while left:
+            worker, i, _outcome = self.results.get()
+            if worker not in self.workers:
+                continue
             if i is None:
-                raise JaxsimError(f"worker process {w} died ({self.workers[w].died()})")
-            self.workers[w].in_flight -= 1
+                self._replace(worker)
+                continue
+            del worker.sent[i]
+            left -= 1
 
     def _send(self, worker: _Worker, i: int, b) -> None:
-        try:
-            worker.send(i, b)
-        except OSError:
-            raise JaxsimError(f"worker process {worker.index} died ({worker.died()}); the "
-                              f"output holds every finished cell: continue with --resume"
-                              ) from None
+        worker.send(i, b)
 
 
 def serve(core: int) -> None:
