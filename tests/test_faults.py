@@ -266,7 +266,8 @@ def test_a_file_size_limit_is_one_line_and_leaves_nothing_half_written(tiny, tmp
     r = subprocess.run(f"ulimit -f 8; exec {cmd}", shell=True, executable="/bin/bash",
                        env=ENV, capture_output=True, text=True, timeout=120)
     assert r.returncode == 1, r.stderr
-    assert "File too large" in one_line(r.stderr)
+    line = one_line(r.stderr)  # refused up front: the file could not be laid out
+    assert "file-size limit of 8.0 KiB (ulimit -f 8)" in line and str(out) in line
     assert list(tmp_path.iterdir()) == []  # no output, no temporary, no lock
 
 

@@ -240,3 +240,86 @@ def test_kill_9_of_a_worker_is_survived_and_the_file_is_the_uninterrupted_one(tm
     assert len(notes) == 1 and notes[0].startswith("note: worker process ") and (
         "died (killed by SIGKILL); a new worker took its place" in notes[0]), err
     assert_same(datasets(ref), datasets(out))
+
+
+# =============================================================================================
+# A file-size limit (ulimit -f) just below what a sweep needs
+# =============================================================================================
+
+def _limited(kib: int):
+    def limit():
+        import resource
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # write() then fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (kib * 1024, kib * 1024))
+    return limit
+
+
+BIG = STUDY.replace("trials_per_cell = 2", "trials_per_cell = 100").replace(
+    "duration = 0.3", "duration = 0.05").replace(
+    "tau = [0.05, 0.1]", "tau = { start = 0.01, stop = 0.1, num = 40 }").replace(
+    "L = [5, 10]", "L = { start = 1, stop = 10, num = 20 }")  # 800 cells: a 3.9 MiB file
+
+
+def _sweep_under(kib, *argv):
+    return subprocess.run([sys.executable, "-m", "jaxsim", "sweep", *map(str, argv),
+                           "--quiet", "--workers", "0"], env=ENV, capture_output=True,
+                          text=True, timeout=180, preexec_fn=_limited(kib))
+
+
+def test_a_sweep_past_the_file_size_limit_is_status_1_naming_the_file_and_the_limit(
+        tmp_path):
+    from jaxsim.engine import plan as P
+    from jaxsim.engine import store
+
+    src = tmp_path / "big.toml"
+    src.write_text(BIG)
+    s = study.load(src)
+    pl = P.plan(s)
+    need = store.sweep_bytes(s.shape, s.trials_per_cell, pl.base["dtype"], P.study_attrs(pl))
+    out = tmp_path / "o.h5"
+    # just past the limit: refused up front, before any allocation
+    kib = need // 1024 - 8
+    r = _sweep_under(kib, src, "-o", out)
+    assert r.returncode == 1, r.stderr
+    line = one_line(r.stderr)
+    assert str(out) in line and f"file-size limit of" in line and f"ulimit -f {kib}" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
+    # an HDF5 write that fails all the same (the limit set below the estimate's own margin)
+    # is the same one line, status 1, never "unexpected RuntimeError"
+    r = subprocess.run([sys.executable, "-c", (
+        "import sys; from jaxsim.engine import outputs, store; "
+        "outputs.check_room = lambda *a, **k: None; from jaxsim.cli import run; "
+        f"sys.argv = ['jaxsim', 'sweep', {str(src)!r}, '-o', {str(out)!r}, '--quiet', "
+        "'--workers', '0']; run()")], env=ENV, capture_output=True, text=True, timeout=180,
+        preexec_fn=_limited(kib := (need - store.METADATA_BYTES) // 1024 - 8))
+    assert r.returncode == 1, r.stderr
+    line = one_line(r.stderr)
+    assert "File too large" in line and f"ulimit -f {kib}" in line
+    assert "RuntimeError" not in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
+
+
+def test_resuming_a_file_larger_than_the_limit_is_refused_and_the_file_kept(tmp_path):
+    src = tmp_path / "big.toml"
+    src.write_text(BIG)
+    out = tmp_path / "o.h5"
+    r = subprocess.run([sys.executable, "-c", (
+        "import sys; from jaxsim.engine import sweep; from jaxsim.cli import main; "
+        "real = sweep.write; n = []\n"
+        "def write(*a):\n    real(*a); n.append(1)\n    if len(n) == 2: raise KeyboardInterrupt\n"
+        f"sweep.write = write\nsys.exit(main(['sweep', {str(src)!r}, '-o', {str(out)!r}, "
+        "'--quiet', '--devices', '1', '--block', '16']))")],
+        env=ENV, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 130, r.stderr  # stopped after two blocks: a file to resume
+    before = out.read_bytes()
+    kib = len(before) // 1024 - 8
+    r = _sweep_under(kib, src, "-o", out, "--resume")
+    assert r.returncode == 1, r.stderr
+    line = one_line(r.stderr)
+    assert f"ulimit -f {kib}" in line and "--resume continues it" in line
+    assert out.read_bytes() == before
+    from jaxsim.engine import plan as P
+    from jaxsim.engine import sweep
+
+    sweep.check_resumable(out, P.plan(study.load(src)))  # still resumable, without the limit

@@ -70,6 +70,10 @@ def os_error(path: Path, e: OSError, doing: str = "cannot write here") -> Jaxsim
     """One line for an OSError while writing or reading ``path``."""
     code = _errno(e)
     why = os.strerror(code) if code else (e.strerror or " ".join(str(e).split())[:200])
+    if code == E.EFBIG:
+        limit = _fsize_limit()
+        if limit is not None:
+            why += f": the file-size limit is {_mib(limit)}, ulimit -f {limit // 1024}"
     if code in RESOURCE:
         return ResourceFailure(f"{path}: {doing} ({why}); free space or raise the limit, then "
                                f"run again (a sweep continues with --resume)")
@@ -78,11 +82,58 @@ def os_error(path: Path, e: OSError, doing: str = "cannot write here") -> Jaxsim
 
 @contextlib.contextmanager
 def refusals(path: Path, doing: str = "cannot write here") -> Iterator[None]:
-    """Turn an OSError raised inside into the one-line error of :func:`os_error`."""
+    """Turn an OSError raised inside into the one-line error of :func:`os_error`, and so a
+    RuntimeError of HDF5 that carries the system's errno (h5py raises one when closing or
+    flushing a file whose write failed: "Can't decrement id ref count (… errno = 27 …)")."""
     try:
         yield
     except OSError as e:
         raise os_error(path, e, doing) from None
+    except RuntimeError as e:
+        m = re.search(r"errno = (\d+)", str(e))
+        if m is None:
+            raise
+        raise os_error(path, OSError(int(m.group(1)), os.strerror(int(m.group(1)))),
+                       doing) from None
+
+
+def _fsize_limit() -> int | None:
+    """The file-size limit of this process in bytes (``ulimit -f``), or None for none."""
+    try:
+        import resource
+
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    except (ImportError, OSError, ValueError):
+        return None
+    return None if limit in (-1, resource.RLIM_INFINITY) else int(limit)
+
+
+def _mib(n: float) -> str:
+    return f"{n / 2**10:,.1f} KiB" if n < 2**20 else f"{n / 2**20:,.2f} MiB"
+
+
+def check_room(path: Path, need: int, grows: bool = True) -> None:
+    """Refuse up front (ResourceFailure, status 1) a file of ``need`` bytes that the
+    file-size limit (``ulimit -f``) or, when it ``grows`` (a new file), the free space of
+    its file system cannot hold: every write past the limit would fail with EFBIG."""
+    path = Path(path)
+    limit = _fsize_limit()
+    if limit is not None and need > limit:
+        raise ResourceFailure(f"{path}: the file needs {_mib(need)}, more than the file-size "
+                              f"limit of {_mib(limit)} (ulimit -f {limit // 1024}); raise the "
+                              f"limit (ulimit -f unlimited) or make the study smaller"
+                              + ("" if grows else "; the file is unchanged: --resume "
+                                 "continues it under a larger limit"))
+    if grows:
+        try:
+            free = __import__("shutil").disk_usage(path.parent if path.parent.exists()
+                                                    else ".").free
+        except OSError:
+            return
+        if need > free:
+            raise ResourceFailure(f"{path}: the file needs {_mib(need)}, more than the "
+                                  f"{_mib(free)} free on its file system; free space or "
+                                  f"choose another output")
 
 
 def kind_of(path: Path) -> str | None:

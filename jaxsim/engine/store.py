@@ -392,11 +392,26 @@ def _early(fill) -> h5py.h5p.PropDCID:
     return dcpl
 
 
+METADATA_BYTES = 2**16  # a sweep file's headers, attributes and scales, about (≤ 40 kB seen)
+
+
+def sweep_bytes(shape: tuple[int, ...], trials: int, dtype, attrs: Mapping[str, Any]) -> int:
+    """The bytes of a sweep file's data (all allocated when it is created; its metadata
+    adds a few kB more)."""
+    cells = int(np.prod(shape, dtype=object)) if shape else 1
+    item = np.dtype(dtype).itemsize
+    per_trial = sum(1 if k in PER_TRIAL_BOOL else item for k in OUTCOME_FIELDS)
+    per_cell = 1 + item * len(MAP_FIELDS) + sum(
+        np.dtype(ADAPTIVE_FIELDS.get(k, dtype)).itemsize for k in map_extras(attrs))
+    return cells * (trials * per_trial + per_cell) + METADATA_BYTES
+
+
 def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
                  attrs: Mapping[str, Any]) -> None:
     """Lay out a sweep file with every dataset allocated; ``done`` all false."""
     shape = tuple(len(v) for v in axes.values())
     dims = tuple(axes) + ("trial",)
+    outputs.check_room(path, sweep_bytes(shape, trials, dtype, attrs))
     with atomic_create(path) as f:
         scales = {}
         for name, values in {**axes, "trial": np.arange(trials)}.items():

@@ -17,6 +17,7 @@ runs it changes nothing.
 from __future__ import annotations
 
 import itertools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,9 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
 def check_resumable(out: Path, pl: Plan) -> None:
     """Refuse (one line) to resume a file that is damaged or was made by another study or
     other parameters; opens it read-only."""
+    # every write lands inside the file (it is allocated whole), so a file larger than the
+    # file-size limit cannot be resumed under it: said before anything is written
+    outputs.check_room(out, os.path.getsize(out), grows=False)
     with store.open_jaxsim(out, "sweep") as f:
         if f.attrs.get("fingerprint") != pl.fingerprint():
             raise JaxsimError(f"{out}: made by another study or other parameters (study "
