@@ -323,3 +323,49 @@ def test_resuming_a_file_larger_than_the_limit_is_refused_and_the_file_kept(tmp_
     from jaxsim.engine import sweep
 
     sweep.check_resumable(out, P.plan(study.load(src)))  # still resumable, without the limit
+
+
+# =============================================================================================
+# A damaged compilation cache
+# =============================================================================================
+
+@pytest.mark.slow  # about 35 s: three sweeps in fresh processes, two of them compiling
+def test_a_cache_entry_damaged_inside_a_valid_frame_is_replaced_silently(tiny, tmp_path):
+    """Bits flipped inside a still-valid compressed frame: the entry no longer matches the
+    checksum jaxsim keeps beside it, so it is compiled again and replaced, with nothing on
+    stderr (XLA would print its deserialisation errors on every run), the same results; an
+    entry without a checksum (written by another program) is replaced the same way."""
+    import zlib
+
+    from jax._src import compilation_cache as cc
+    from sweep_helpers import assert_same, datasets
+
+    cache = tmp_path / "cache"
+    env = {**ENV, "JAXSIM_CACHE_DIR": str(cache)}
+
+    def sweep_to(out):
+        r = subprocess.run([sys.executable, "-m", "jaxsim", "sweep", str(tiny), "-o", str(out),
+                            "--quiet", "--workers", "0"], env=env, capture_output=True,
+                           text=True, timeout=180)
+        assert r.returncode == 0 and r.stderr == "", r.stderr
+        return datasets(out)
+
+    cold = sweep_to(tmp_path / "cold.h5")
+    entries = sorted(cache.rglob("*-cache"))
+    assert entries and all(e.with_name(e.name[:-len("-cache")] + "-jaxsim-sum").exists()
+                           for e in entries)
+    damaged = {}
+    for e in entries:
+        raw = bytearray(cc.decompress_executable(e.read_bytes()))
+        for k in range(200, len(raw), 997):
+            raw[k] ^= 0x5A
+        e.write_bytes(cc.compress_executable(bytes(raw)))  # a valid frame of wrong bytes
+        damaged[e] = e.read_bytes()
+    entries[0].with_name(entries[0].name[:-len("-cache")] + "-jaxsim-sum").unlink()
+    assert_same(cold, sweep_to(tmp_path / "again.h5"))
+    for e, bad in damaged.items():
+        value = e.read_bytes()
+        assert value != bad  # replaced
+        summed = e.with_name(e.name[:-len("-cache")] + "-jaxsim-sum").read_text().strip()
+        assert summed == f"{zlib.crc32(value):08x}"
+    assert_same(cold, sweep_to(tmp_path / "warm.h5"))

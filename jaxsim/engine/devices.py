@@ -121,10 +121,87 @@ def compilation_cache() -> Path | None:
     warnings.filterwarnings("ignore", message="Error (reading|writing) persistent "
                             "compilation cache")
     jax.config.update("jax_compilation_cache_dir", str(where))
+    _checked_entries()
     # every program of a block (its start and outcome compile in well under JAX's default 1 s)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return where
+
+
+SUM_SUFFIX = "-jaxsim-sum"  # beside each entry NAME-cache: NAME-jaxsim-sum, its CRC-32
+
+
+class _Checked:
+    """JAX's file cache with a checksum of jaxsim's own beside each entry: an entry whose
+    bytes do not match it (bits flipped inside a still-valid compressed frame, which XLA
+    would deserialize with errors on stderr on every run), or that has none, is removed and
+    compiled again, so a damaged entry is replaced once, silently."""
+
+    def __init__(self, base):
+        self._base = base
+
+    def __getattr__(self, name):
+        return getattr(self._base, name)
+
+    def _files(self, key: str):
+        folder = Path(self._base.path)
+        return folder / f"{key}-cache", folder / f"{key}{SUM_SUFFIX}"
+
+    def get(self, key: str):
+        import zlib
+
+        value = self._base.get(key)
+        if value is None:
+            return None
+        entry, summed = self._files(key)
+        try:
+            ok = summed.read_text().strip() == f"{zlib.crc32(value):08x}"
+        except (OSError, UnicodeDecodeError):
+            ok = False
+        if not ok:  # damaged, or not written through this check: compiled and written again
+            for p in (entry, summed):
+                try:
+                    p.unlink()
+                except OSError:
+                    pass
+            return None
+        return value
+
+    def put(self, key: str, value: bytes) -> None:
+        import zlib
+
+        self._base.put(key, value)
+        entry, summed = self._files(key)
+        try:
+            if entry.read_bytes() == value:  # ours (another process may have written it)
+                tmp = summed.with_name(f".{summed.name}.{os.getpid()}")
+                tmp.write_text(f"{zlib.crc32(value):08x}\n")
+                os.replace(tmp, summed)
+        except OSError:
+            pass
+
+
+def _checked_entries() -> None:
+    """Put :class:`_Checked` around the file cache JAX builds (a private hook of JAX's;
+    where it is missing, the cache works as JAX's own, unchecked)."""
+    try:
+        from jax._src import compilation_cache as cc
+    except ImportError:
+        return
+    make = getattr(cc, "get_file_cache", None)
+    if make is None or getattr(make, "jaxsim_checked", False):
+        return
+
+    def checked(path, _make=make):
+        made = _make(path)
+        if made is None:
+            return None
+        cache, where = made
+        return (_Checked(cache) if hasattr(cache, "get") and hasattr(cache, "path")
+                else cache), where
+
+    checked.jaxsim_checked = True
+    cc.get_file_cache = checked
 
 
 # JAX's CUDA plugins (``pip install '.[cuda]'`` installs one): without one, no GPU backend
