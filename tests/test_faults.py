@@ -32,7 +32,7 @@ from jaxsim.engine import outputs
 from sweep_helpers import assert_same, datasets
 
 ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
-EXITS = {0, 1, 2, 3, 130, 141, 143}
+EXITS = {0, 1, 2, 3, 129, 130, 141, 143}
 FEW = settings(max_examples=12, deadline=None, database=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture,
                                       HealthCheck.too_slow])

@@ -369,3 +369,24 @@ def test_a_cache_entry_damaged_inside_a_valid_frame_is_replaced_silently(tiny, t
         summed = e.with_name(e.name[:-len("-cache")] + "-jaxsim-sum").read_text().strip()
         assert summed == f"{zlib.crc32(value):08x}"
     assert_same(cold, sweep_to(tmp_path / "warm.h5"))
+
+
+# =============================================================================================
+# The wider battery: other signals
+# =============================================================================================
+
+def test_sighup_is_a_stop_like_sigterm_not_a_kill(tmp_path):
+    """SIGHUP's default action would end the process at once, leaving the temporary and the
+    lock file behind: it is heard as SIGTERM is, one line, status 129."""
+    out = tmp_path / "run.h5"
+    p = proc("simulate", "--set", "duration=30", "-o", out, stdout=subprocess.DEVNULL)
+    deadline = time.time() + 120  # until the run holds its lock (it is then past start-up)
+    while time.time() < deadline and p.poll() is None and not any(
+            x.name.endswith(".lock") for x in tmp_path.iterdir()):
+        time.sleep(0.05)
+    p.send_signal(signal.SIGHUP)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode in (0, 129), err
+    if p.returncode == 129:
+        assert one_line(err) == "jaxsim simulate: hung up"
+        assert list(tmp_path.iterdir()) == []

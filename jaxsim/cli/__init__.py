@@ -3,7 +3,8 @@ plot | bench | params``.
 
 Every error path prints one line on stderr and exits with a documented status (see
 ``docs/failures.md``): 2 bad input, 1 the system refused a write, 3 a worker process died
-and could not be replaced, 130 SIGINT, 143 SIGTERM, 141 stdout closed by its reader. :func:`run` is the program (``jaxsim``, ``python -m jaxsim``):
+and could not be replaced, 129 SIGHUP, 130 SIGINT, 143 SIGTERM, 141 stdout closed by its
+reader. :func:`run` is the program (``jaxsim``, ``python -m jaxsim``):
 it installs the signal handling of :mod:`guard` before anything heavy is imported and ends
 the process itself; :func:`main` is the same commands in-process, for library code and tests.
 The commands' modules are imported only after the XLA CPU devices are configured, because

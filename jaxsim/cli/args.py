@@ -11,6 +11,7 @@ from typing import Any, Sequence
 EXIT_FAILED = 1  # the system refused: disk full, file-size limit, quota, I/O error
 EXIT_BAD_INPUT = 2
 EXIT_WORKER = 3  # a worker process died and could not be replaced (or died again)
+EXIT_HANGUP = 129  # SIGHUP (the terminal closed, an ssh session lost): 128 + 1
 EXIT_INTERRUPTED = 130  # SIGINT (Ctrl-C): 128 + 2
 EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`): 128 + SIGPIPE, like `cat`
 EXIT_TERMINATED = 143  # SIGTERM (kill, systemd, SLURM): 128 + 15

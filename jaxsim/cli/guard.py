@@ -31,10 +31,13 @@ import sys
 import threading
 from typing import Callable
 
-from .args import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED
+from .args import EXIT_BROKEN_PIPE, EXIT_HANGUP, EXIT_INTERRUPTED, EXIT_TERMINATED
 
 STATUS = {signal.SIGINT: EXIT_INTERRUPTED, signal.SIGTERM: EXIT_TERMINATED}
 WORD = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
+if hasattr(signal, "SIGHUP"):  # a closed terminal: as SIGTERM (its default would leave the
+    STATUS[signal.SIGHUP] = EXIT_HANGUP  # temporaries and the lock behind)
+    WORD[signal.SIGHUP] = "hung up"
 
 
 class _State:
@@ -165,7 +168,7 @@ def acknowledgement(command: str, progress: bool, unit: str = "block") -> Callab
     stops after the ``unit`` in flight, and how to stop at once (over the progress bar's line,
     if drawn)."""
     def ack(signum: int) -> str:
-        name = "Ctrl-C" if signum == signal.SIGINT else "SIGTERM"
+        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
         again = "press Ctrl-C again" if signum == signal.SIGINT else "send it again"
         return (("\r\x1b[K" if progress else "") + f"jaxsim {command}: {name} heard: stopping "
                 f"after this {unit}; {again} to stop now (the file stays valid)")
