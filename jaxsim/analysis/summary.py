@@ -336,7 +336,7 @@ def parameters_text() -> str:
     as docs/parameters.md)."""
     rows = []
     for k, spec in P.SPECS.items():
-        default = P.DERIVED[k] if k in P.DERIVED else (
+        default = P.derived_default(k) if k in P.DERIVED else (
             f"{spec.default:.6g}" if isinstance(spec.default, float) else str(spec.default))
         rows.append((k, spec.unit, default, spec.allowed(), spec.doc))
     rows.append(("L", "1/s", "—", "as L1", "sets L1, L2 and L3 at once"))

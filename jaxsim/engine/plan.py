@@ -123,7 +123,8 @@ def block_params(pl: Plan, cells: np.ndarray,
     values: dict[str, Any] = dict(pl.base)
     index = np.unravel_index(cells, pl.shape) if pl.axes else ()
     for i, (axis, axis_values) in enumerate(pl.axes.items()):
-        if axis in pl.static_axes:
+        if axis in pl.static_axes:  # not traced, but a derived default may follow it
+            values[axis] = np.asarray(axis_values)[index[i]]
             continue
         v = np.asarray(axis_values, dtype=float)[index[i]]
         for m in P.ALIASES.get(axis, (axis,)):

@@ -57,6 +57,13 @@ PAPER_NOISE_STD = math.sqrt(0.001)  # sigma^2 = 0.001 in the paper (Section 4)
 # already loses trials with small delays under strong noise.
 DEFAULT_G = 2e-2
 
+# G's default per estimator form (w_source). The window forms' law has another unit (s/rad,
+# its slope ∂σ/∂τ̂ is a difference of w, not w') and, its σ being a heading difference with
+# the noise of two samples, a weaker pull per unit G near τ: at 0.02 they settle in 1–9 s
+# depending on τ, at 0.1 in about 1 s everywhere (docs/estimator.md).
+FORM_GAIN = {"oracle": DEFAULT_G, "differentiator": DEFAULT_G, "increments": 0.1,
+             "washout": 0.1}
+
 # The default noise rate: one noise sample per millisecond, held. The paper gives σ² and a bound,
 # not a bandwidth; 1 kHz is what jaxsim's noise was at its default dt = 1 ms (so the default
 # noise stream is unchanged there), and it no longer changes when dt does.
@@ -76,7 +83,9 @@ SPECS: dict[str, Spec] = {
     "tau_hat0": Spec(0.04, "s", "initial delay estimate τ̂(0), in [0, tau_max]", lo=0.0, hi=10.0),
     "tau_known": Spec(0.0, "-", "1: the observer is given the true τ (τ̂ ≡ τ, Lemma 2's "
                       "assumption) and the estimator is off; 0: τ̂ is estimated", lo=0.0, hi=1.0),
-    "G": Spec(DEFAULT_G, "s²/rad", "sliding-mode delay-estimator gain (8), (10)", lo=0.0),
+    "G": Spec(None, "s²/rad, s/rad", "sliding-mode delay-estimator gain (8), (10) (s²/rad; "
+              "s/rad for the window forms); default by w_source: "
+              + ", ".join(f"{k} {v:g}" for k, v in FORM_GAIN.items()), lo=0.0),
     "hold_until": Spec(None, "s", "τ̂ is held at tau_hat0 while t < hold_until "
                        "(default: tau_max, when the first delayed sample has surely arrived)",
                        lo=0.0),
@@ -173,7 +182,9 @@ SPECS: dict[str, Spec] = {
 }
 
 ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
-DERIVED = {"hold_until": "tau_max"}  # a parameter left unset takes another's value
+# a parameter left unset takes another's value, or (DERIVED_BY) a value looked up by it
+DERIVED = {"hold_until": "tau_max", "G": "w_source"}
+DERIVED_BY = {"G": FORM_GAIN}
 STATIC_KEYS = ("trajectory", "w_source", "dtype", "sign_step", "dw_scheme", "frame_age",
                "integrator")
 NON_TRACED = STATIC_KEYS + ("seed",)
@@ -352,8 +363,22 @@ def derive(values: dict[str, Any], given) -> dict[str, Any]:
     its source's value (scalars or a block's arrays alike); returns ``values``."""
     for key, source in DERIVED.items():
         if key not in given:
-            values[key] = values[source]
+            v = values[source]
+            if key in DERIVED_BY:
+                table = DERIVED_BY[key]
+                v = (table[v] if isinstance(v, str) else
+                     np.vectorize(lambda x: table[x.decode() if isinstance(x, bytes) else str(x)],
+                                  otypes=[float])(v))
+            values[key] = v
     return values
+
+
+def derived_default(key: str) -> str:
+    """How a derived parameter's default reads in the docs: its source, or the table."""
+    if key in DERIVED_BY:
+        return "by " + DERIVED[key] + ": " + ", ".join(f"{k} {v:g}"
+                                                       for k, v in DERIVED_BY[key].items())
+    return DERIVED[key]
 
 
 def check_relations(p: Mapping[str, Any], where: str) -> None:
@@ -425,7 +450,7 @@ def markdown_table() -> str:
     cell = lambda text: str(text).replace("|", "\\|")  # noqa: E731  (a pipe ends a cell)
     rows = ["| name | unit | default | allowed | meaning |", "|---|---|---|---|---|"]
     for k, s in SPECS.items():
-        default = DERIVED[k] if k in DERIVED else (
+        default = derived_default(k) if k in DERIVED else (
             f"{s.default:.6g}" if isinstance(s.default, float) else str(s.default))
         rows.append(f"| `{k}` | {cell(s.unit)} | {cell(default)} | {cell(s.allowed())} | "
                     f"{cell(s.doc)} |")
@@ -438,7 +463,8 @@ PARAMETERS_PAGE_HEADER = """# Parameters
 One flat namespace serves study files (`[params]`, `[grid]`), `--set KEY=VALUE` and the
 attributes of every result file. SI units, radians inside, degrees only where the name says
 so. `L` is an alias that sets L1, L2 and L3 at once. A parameter whose default names another
-(`hold_until`: `tau_max`) follows that parameter unless it is given.
+(`hold_until`: `tau_max`) follows that parameter unless it is given; `G`'s default is looked
+up by the estimator form `w_source`.
 
 This page is generated from `jaxsim/model/params.py`; `tests/test_docs.py` fails when it is
 stale. Regenerate it with
