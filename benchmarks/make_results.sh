@@ -6,6 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 jaxsim reproduce -o results/paper --overwrite
+jaxsim reproduce -o results/paper_increments --set w_source=increments --overwrite
 for f in studies/*.toml; do
   s=$(basename "$f" .toml)
   case "$s" in
@@ -29,7 +30,9 @@ plot results/frame_rate.h5
 plot results/tau_jitter.h5 --metric t_tau_median
 plot results/tau_jitter.h5
 plot results/actuators.h5 --metric t_conv_median
+plot results/small_tau.h5
+plot results/small_tau.h5 --metric t_tau_median
 for f in results/edge_*.h5; do plot "$f"; done
 plot results/edge_tau_L.h5 --over results/tau_L.h5 -o results/edge_tau_L_over_tau_L.png
-plot results/edge_noise.h5 --over results/noise_tau.h5 -o results/edge_noise_over_noise_tau.png
+plot results/edge_noise.h5 --over results/noise_tau.h5 --select w_source=oracle -o results/edge_noise_over_noise_tau.png
 python -m jaxsim.analysis.tables

@@ -14,7 +14,7 @@ from .summary import fmt
 
 PUBLISHED = {
     "t_tau": "about 0.25 s (Figs. 9–10)",
-    "rms_error": "tends to zero despite the noise (Figs. 4–5)",
+    "rms_error": "tends to zero despite the noise (Fig. 4)",
     "stable": "yes: the robot tracks the path (Fig. 3)",
 }
 
@@ -77,7 +77,7 @@ def fig_tracking(s, p, fig=None):
         ax.plot(s["t"], e, color="#0072B2", lw=0.8)
         ax.axhline(0, color="k", lw=0.5)
         ax.set_ylabel(lab)
-    axs[0].set_title("Tracking errors (paper Figs. 4–5)")
+    axs[0].set_title("Tracking errors (paper Fig. 4)")
     axs[-1].set_xlabel("t [s]")
     return fig
 

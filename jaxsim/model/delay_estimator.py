@@ -1,4 +1,4 @@
-"""The sliding-mode delay estimator (8), (10), and the differentiator of Remark 3.
+"""The sliding-mode delay estimator (8), (10), its forms (``w_source``) and its release rule.
 
     σ(t)  = w_m(t − τ) − w(t − τ̂(t))
     τ̂'(t) = −G · w'(t − τ̂(t)) · sign(σ(t))
@@ -6,8 +6,14 @@
 Check of the sign: with σ = w(t − τ) − w(t − τ̂), σ' ≈ w'(t − τ̂)·τ̂' + (terms bounded by ρ2),
 so σσ' ≤ (2ρ2 − Gρ1²)|σ| < 0 for G > 2ρ2/ρ1² (Lemma 1).
 
-τ̂ is held while t < hold_until (σ compares against the pre-start history and carries no
-information) and while |w'(t − τ̂)| < dw_hold (Remark 4), and is kept in [0, τ_max].
+Forms (:data:`FORM_STATES`): ``oracle`` reads the true w(t − τ); ``differentiator`` takes w_m
+from Remark 3's super-twisting differentiator of the noisy z_θ; the window forms compare
+heading changes and differentiate nothing: ``increments`` (:func:`increments_sigma`) and
+``washout`` (:func:`washout_rates`). Every form drives the same law, τ̂' = −G·slope·sign(σ)
+with slope = ∂σ/∂τ̂ (w'(t − τ̂) for the oracle). docs/model.md has the equations.
+
+τ̂ is held until :func:`released` (after hold_until, once the start transient is over) and
+while |slope| < dw_hold (Remark 4), and is kept in [0, τ_max].
 
 Discretising sign(σ). The paper's law, stepped literally (``sign_step = "explicit"``), moves τ̂
 by dt·G·|w'| every step whatever σ is. With measurement noise |w'| is noise-dominated (tens of
