@@ -111,7 +111,8 @@ def test_three_axes_make_small_multiples(tmp_path):
     assert cli.main(["sweep", str(p), "-o", str(out), "--quiet"]) == 0
     fig = plots.figure(plots.load(out))
     titles = [a.get_title() for a in fig.axes if a.get_title()]
-    assert titles == ["G = 0.01 s²/rad", "G = 0.02 s²/rad", "G = 0.04 s²/rad"]
+    unit = "[s²/rad, s/rad]"  # G's unit depends on the estimator form
+    assert titles == [f"G = {g} {unit}" for g in ("0.01", "0.02", "0.04")]
     assert cli.main(["plot", str(out), "--select", "G=0.02"]) == 0
     assert (tmp_path / "three.png").exists()
 
