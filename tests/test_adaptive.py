@@ -19,11 +19,14 @@ from jaxsim.model import confidence as C
 from jaxsim.model.maps import INTERVAL_FIELDS, MAP_FIELDS
 from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
+# release_band = inf: τ̂ released at hold_until, into the start transient, which is what makes
+# one cell's trials differ (the comments below count on it)
 BASE = """
 name = "ad"
 seed = 7
 [params]
 duration = 1.0
+release_band = inf
 [grid]
 tau = [0.05, 0.1, 0.2]
 L = [5, 10]
