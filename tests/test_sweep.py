@@ -258,3 +258,91 @@ def test_summary_and_info_warn_when_cells_cannot_excite_the_observer(tmp_path, c
     q.write_text(p.read_text().replace("[0.0, 0.01]", "[0.01]").replace('"quiet"', '"noisy"'))
     assert cli.main(["sweep", str(q), "-o", str(tmp_path / "noisy.h5")]) == 0
     assert "excite" not in capsys.readouterr().out
+
+
+def _cell_by_cell(stable, diverged, t_conv, t_tau, confidence):
+    """Every map of one cell from its trials, one scalar SciPy or NumPy call at a time: the
+    reference the block-at-once path must equal, bit for bit."""
+    from scipy import stats
+
+    n, a = len(stable), 1 - confidence
+    out = {"stable_fraction": np.mean(stable), "diverged_fraction": np.mean(diverged),
+           "t_conv_median": np.nanquantile(t_conv, 0.5, method="inverted_cdf"),
+           "t_conv_p90": np.nanquantile(t_conv, 0.9, method="inverted_cdf"),
+           "t_tau_median": np.nanquantile(t_tau, 0.5, method="inverted_cdf")}
+    for name, x in (("stable", stable), ("diverged", diverged)):
+        k = int(np.sum(x))
+        out[f"{name}_fraction_lo"] = stats.beta.ppf(a / 2, k, n - k + 1) if k > 0 else 0.0
+        out[f"{name}_fraction_hi"] = stats.beta.ppf(1 - a / 2, k + 1, n - k) if k < n else 1.0
+    lo_rank = int(stats.binom.ppf(a / 2, n, 0.5))
+    if stats.binom.cdf(lo_rank, n, 0.5) <= a / 2:
+        lo_rank += 1
+    lo_rank = min(lo_rank, (n + 1) // 2)
+    for name, x in (("t_conv", t_conv), ("t_tau", t_tau)):
+        s = np.sort(x)
+        lo, hi = ((-np.inf, np.inf) if lo_rank < 1 else (s[lo_rank - 1], s[n - lo_rank]))
+        out[f"{name}_median_lo"], out[f"{name}_median_hi"] = lo, hi
+    return out
+
+
+@pytest.mark.parametrize("tpc, block", [(5, 16), (1, 16), (20, 16)])
+def test_block_at_once_maps_equal_a_cell_by_cell_reference(tmp_path, tpc, block):
+    """The maps of every cell, written a block at a time (cells inside a block, cells split
+    over blocks, one trial per cell), equal the statistics of its trials computed alone."""
+    p = tmp_path / "s.toml"
+    p.write_text(STUDY.replace("trials_per_cell = 5", f"trials_per_cell = {tpc}")
+                 .replace("duration = 1.0", "duration = 0.5")
+                 .replace("[0.05, 0.1, 0.2]", "[0.05, 0.1, 0.15, 0.2, 0.3]")
+                 .replace("[5, 10]", "[5, 10, 20, 40]"))
+    out = tmp_path / "s.h5"
+    assert run(p, "-o", out, "--block", str(block), "--devices", "1") == 0
+    d = datasets(out)
+    with h5py.File(out) as f:
+        confidence = float(f.attrs["cell_confidence"])
+    checked = 0
+    for idx in np.ndindex(*d["done"].shape):
+        ref = _cell_by_cell(*(d[k][idx] for k in ("stable", "diverged", "t_conv", "t_tau")),
+                            confidence)
+        for k, v in ref.items():
+            assert d[k][idx] == np.asarray(v).astype(d[k].dtype), (k, idx)
+            checked += 1
+    assert checked == d["done"].size * 13 and d["done"].all()
+    assert np.isinf(d["t_conv_median"]).any() and (d["stable_fraction"] == 1).any()
+
+
+def test_flat_writes_fill_exactly_their_positions(tmp_path):
+    """store.write_flat: any set of flat positions of any shape, in at most 2·ndim − 1
+    hyperslab boxes per run of consecutive positions, writes those positions and no other."""
+    from jaxsim.engine import store
+
+    rng = np.random.default_rng(3)
+    with h5py.File(tmp_path / "w.h5", "w") as f:
+        for shape in [(), (7,), (3, 4), (2, 3, 4), (5, 1, 3, 2)]:
+            n = int(np.prod(shape))
+            for _ in range(20):
+                pos = np.flatnonzero(rng.random(n) < rng.random())
+                d = f.create_dataset(f"d{len(f)}", shape=shape, dtype="f8", fillvalue=np.nan)
+                store.write_flat(d, pos, pos + 0.5)
+                want = np.full(n, np.nan)
+                want[pos] = pos + 0.5
+                np.testing.assert_array_equal(d[()].reshape(-1), want)
+            for start in range(n + 1):
+                for stop in range(start, n + 1):
+                    assert len(store.boxes(start, stop, shape)) <= max(1, 2 * len(shape) - 1)
+
+
+def test_quantile_equals_numpys_nanquantile_cell_by_cell():
+    from jaxsim.model.maps import quantile
+
+    rng = np.random.default_rng(5)
+    for dtype in (np.float32, np.float64):
+        x = rng.exponential(size=(40, 9)).astype(dtype)
+        x[rng.random(x.shape) < 0.3] = np.nan  # trials not run
+        x[rng.random(x.shape) < 0.2] = np.inf  # never
+        x[:3] = np.nan  # cells with no trial run
+        for q in (0.1, 0.5, 0.9):
+            got = quantile(x, q)
+            assert got.dtype == dtype
+            with np.errstate(invalid="ignore"), pytest.warns(RuntimeWarning):
+                ref = [np.nanquantile(row, q, method="inverted_cdf") for row in x]
+            np.testing.assert_array_equal(got, np.array(ref, dtype))

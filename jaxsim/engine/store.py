@@ -8,6 +8,7 @@ same bytes.
 
 from __future__ import annotations
 
+import math
 import os
 import stat
 from contextlib import contextmanager
@@ -383,6 +384,50 @@ def axis_values(f: h5py.File) -> dict[str, np.ndarray]:
             v = np.array([x.decode() if isinstance(x, bytes) else str(x) for x in v], dtype=object)
         out[a] = v
     return out
+
+
+def boxes(start: int, stop: int, shape: tuple[int, ...]) -> list[tuple[tuple, int, int]]:
+    """The flat C-order range [start, stop) of an array of ``shape`` as at most
+    2·len(shape) − 1 boxes ``(index, a, b)``: ``index`` a tuple of slices selecting the
+    elements at flat positions start + a … start + b − 1, which lie contiguous in C order
+    (the box's shape is theirs, reshaped)."""
+    if not shape:
+        return [((), 0, 1)] if stop > start else []
+    inner = math.prod(shape[1:])
+    first, last = start // inner, (stop - 1) // inner
+    if first == last:  # inside one row of the first axis: the rest of the axes decide
+        return [((slice(first, first + 1),) + index, a, b)
+                for index, a, b in boxes(start - first * inner, stop - first * inner,
+                                         shape[1:])]
+    out = []
+    head = -(-start // inner) * inner  # the first whole row's flat start
+    if head > start:
+        out += boxes(start, head, shape)
+    tail = stop // inner * inner  # the end of the last whole row
+    if tail > head:
+        full = tuple(slice(None) for _ in shape[1:])
+        out.append(((slice(head // inner, tail // inner),) + full, head - start, tail - start))
+    if stop > tail:
+        out += [(index, a + tail - start, b + tail - start)
+                for index, a, b in boxes(tail, stop, shape)]
+    return out
+
+
+def write_flat(d: h5py.Dataset, flat: np.ndarray, values) -> None:
+    """``d`` at the flat C-order positions ``flat`` (a trial's global index in a per-trial
+    dataset, a cell's flat index in a map) takes ``values`` (one per position, or a scalar):
+    one hyperslab write per box of each run of consecutive positions (:func:`boxes`), so a
+    block of cells is a few writes, not one per cell."""
+    flat = np.asarray(flat, np.int64).reshape(-1)
+    if not flat.size:
+        return
+    values = np.broadcast_to(np.asarray(values), flat.shape)
+    breaks = np.flatnonzero(np.diff(flat) != 1) + 1
+    for r0, r1 in zip(np.r_[0, breaks], np.r_[breaks, len(flat)]):
+        start = int(flat[r0])
+        for index, a, b in boxes(start, start + int(r1 - r0), d.shape):
+            box = tuple(len(range(*s.indices(n))) for s, n in zip(index, d.shape))
+            d[index] = values[r0 + a:r0 + b].reshape(box)
 
 
 def _early(fill) -> h5py.h5p.PropDCID:

@@ -107,44 +107,48 @@ def check_resumable(out: Path, pl: Plan) -> None:
 
 def write(f, pl: Plan, trials: np.ndarray, result) -> None:
     """Write a finished block: per-trial data, then maps of completed cells, then ``done``.
-    Each stage is flushed before the next, so ``done`` never claims unwritten data.
+    Each stage is flushed before the next, so ``done`` never claims unwritten data. Every
+    stage is a few hyperslab writes per dataset (:func:`store.write_flat`) and the maps of
+    all the cells the block completes are one :func:`cell_maps` call, whatever the number of
+    cells.
 
     A cell split over blocks is completed by its last block, which reads the earlier trials
     back from the file: the blocks of one cell must be written in order (the local loop and
     the Dask executor both keep that order)."""
     tpc = pl.study.trials_per_cell
-    outcome, segments = write_trials(f, pl, trials, result)
-    completed = [(idx, a, b, j0 == 0) for idx, a, b, j0, j1 in segments if j1 == tpc - 1]
+    outcome = write_trials(f, pl, trials, result)
     f.flush()
-    for idx, a, b, whole in completed:
-        key = tuple(int(i) for i in idx)
-        cell = ({k: outcome[k][a:b] for k in ("stable", "diverged", "t_conv", "t_tau")} if whole
-                else {k: f[k][key] for k in ("stable", "diverged", "t_conv", "t_tau")})
-        for k, v in cell_maps(cell, pl.cell_confidence).items():
-            f[k][key] = v
+    last = np.flatnonzero(trials % tpc == tpc - 1)  # where the block completes a cell
+    if not last.size:
+        return
+    cells = trials[last] // tpc
+    first = last - (tpc - 1)  # a cell whose first trial is in the block too lies in it whole
+    whole = first >= 0
+    whole[whole] = trials[first[whole]] == cells[whole] * tpc
+    names = ("stable", "diverged", "t_conv", "t_tau")
+    maps: dict[str, np.ndarray] = {}
+    for sel, data in (
+            (whole, {k: outcome[k][first[whole, None] + np.arange(tpc)] for k in names}),
+            (~whole, {k: np.array([f[k][np.unravel_index(int(c), pl.shape) if pl.axes else ()]
+                                   for c in cells[~whole]]).reshape(-1, tpc) for k in names})):
+        if sel.any():
+            for k, v in cell_maps(data, pl.cell_confidence).items():
+                maps.setdefault(k, np.empty(len(cells), np.float64))[sel] = v
+    for k, v in maps.items():
+        store.write_flat(f[k], cells, v)
     f.flush()
-    for idx, *_ in completed:
-        f["done"][tuple(int(i) for i in idx)] = True
+    store.write_flat(f["done"], cells, True)
     f.flush()
 
 
-def write_trials(f, pl: Plan, trials: np.ndarray, result):
-    """Write a block's per-trial data (not flushed); returns its outcome as NumPy arrays and
-    its segments (cell index, first and end position in the block, first and last trial)."""
-    tpc = pl.study.trials_per_cell
+def write_trials(f, pl: Plan, trials: np.ndarray, result) -> dict[str, np.ndarray]:
+    """Write a block's per-trial data (not flushed); returns its outcome as NumPy arrays. A
+    trial's global index is its flat position in the per-trial datasets (*axes, trial)."""
     n = len(trials)
     outcome = {k: np.asarray(getattr(result, k))[:n] for k in OUTCOME_FIELDS}
-    cells, j = trials // tpc, trials % tpc
-    starts = np.flatnonzero(np.r_[True, cells[1:] != cells[:-1]])
-    ends = np.r_[starts[1:], n]
-    segments = []
-    for a, b in zip(starts, ends):
-        idx = np.unravel_index(cells[a], pl.shape) if pl.axes else ()
-        sl = tuple(int(i) for i in idx) + (slice(int(j[a]), int(j[b - 1]) + 1),)
-        for k in OUTCOME_FIELDS:
-            f[k][sl] = outcome[k][a:b]
-        segments.append((idx, a, b, j[a], j[b - 1]))
-    return outcome, segments
+    for k in OUTCOME_FIELDS:
+        store.write_flat(f[k], trials, outcome[k])
+    return outcome
 
 
 # --- adaptive studies ---------------------------------------------------------------------

@@ -44,12 +44,23 @@ MAP_META.update({
 
 def quantile(x: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
     """An order statistic over trials (no interpolation, so +inf = "never" stays well defined);
-    NaN entries (trials not yet run) are left out, and a cell with none gives NaN."""
-    x = np.asarray(x)
-    if x.shape[axis] == 0:
-        return np.full(np.delete(x.shape, axis), np.nan)
-    with np.errstate(invalid="ignore"):
-        return np.nanquantile(x, q, axis=axis, method="inverted_cdf")
+    NaN entries (trials not yet run) are left out, and a cell with none gives NaN.
+
+    ``np.nanquantile`` of each cell, vectorised: NumPy's own loops over the cells one by one
+    (``apply_along_axis``, 0.1 ms a cell); here the cells are sorted together and those with
+    the same number of trials run share one ``np.quantile`` call (the same element)."""
+    x = np.moveaxis(np.asarray(x), axis, -1)
+    shape, n = x.shape[:-1], x.shape[-1]
+    if n == 0:
+        return np.full(shape, np.nan)
+    rows = np.sort(x.reshape(-1, n), axis=-1)  # NaN last
+    ran = ((~np.isnan(rows)).sum(axis=-1) if rows.dtype.kind in "fc"
+           else np.full(len(rows), n))
+    out = np.full(len(rows), np.nan, rows.dtype if rows.dtype.kind in "fc" else np.float64)
+    for m in np.unique(ran[ran > 0]):
+        sel = ran == m
+        out[sel] = np.quantile(rows[sel, :m], q, axis=-1, method="inverted_cdf")
+    return out.reshape(shape)[()]
 
 
 def cell_maps(outcome: Mapping[str, np.ndarray],
