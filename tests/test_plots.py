@@ -325,3 +325,38 @@ def test_velocities_do_not_clip_the_transient(run_file):
     for ax, data in ((fig.axes[1], s["w"]), (fig.axes[3], s["w"] - s["w_ref"])):
         lo, hi = ax.get_ylim()
         assert lo <= data.min() and hi >= data.max()
+
+
+def test_a_large_grid_is_drawn_as_an_image_with_merged_hatching():
+    """A map of 300 × 400 cells (log G axis, unfinished and uncertain regions): its colours
+    and fills are images, its hatching a few contour regions, no patch per cell; and the
+    cells land where the small-grid mesh puts them."""
+    import matplotlib.collections as mc
+    from matplotlib.image import AxesImage
+
+    tau, G = np.linspace(0.02, 0.2, 300), np.geomspace(1e-3, 0.2, 400)
+    T, Gm = np.meshgrid(tau, G, indexing="ij")
+    v = np.round(np.clip(1.5 - T * 10 * (1 + np.log10(Gm / 1e-3) / 3), 0, 1) * 16) / 16
+    done = np.ones_like(v, bool)
+    done[200:, 250:] = False
+    unsure = done & (np.abs(v - 0.5) < 0.2)
+    d = plots.MapData("big", "stable_fraction", {"tau": tau, "G": G}, np.where(done, v, np.nan),
+                      None, None, done, 1e-3, unsure, "95 % interval holds 0.5", None,
+                      {"trials_per_cell": 16}, {})
+    fig = plots.figure(d)
+    ax = fig.axes[0]
+    images = [a for a in ax.get_children() if isinstance(a, AxesImage)]
+    assert len(images) == 2  # the colours, the unfinished cells' white
+    assert images[0].get_array().shape == v.shape  # one pixel per cell: even in log G
+    assert not [c for c in ax.collections if isinstance(c, (mc.PolyCollection, mc.QuadMesh))]
+    assert sum(len(c.get_paths()) for c in ax.collections) <= 4  # merged hatch regions
+    assert {"unfinished", "95 % interval holds 0.5"} <= set(legend_texts(ax))
+    # a cell's colour is where the mesh of a small grid draws it: sample one cell's centre
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    i, j = 40, 10  # a done cell off the hatching
+    assert not unsure[i, j] and done[i, j]
+    px, py = ax.transData.transform((G[j], tau[i]))
+    got = rgba[int(round(fig.bbox.height - py)), int(round(px)), :3] / 255
+    want = np.array(images[0].cmap(images[0].norm(v[i, j]))[:3])
+    np.testing.assert_allclose(got, want, atol=0.02)

@@ -99,16 +99,20 @@ class Scale:
     def apply(self, ax, which: str) -> None:
         """Scale and ticks of ``ax``'s ``which`` ("x" or "y") axis: every cell labelled on a
         category, a log or an uneven linear axis (thinned by :func:`finish` where labels
-        would overlap); an even grid keeps matplotlib's ticks."""
+        would overlap); an even grid, and a numeric axis of more than :data:`CELL_TICKS`
+        cells, keeps matplotlib's ticks (at 1, 2, 5 × 10^k on a log axis)."""
         from matplotlib.ticker import NullLocator
 
         axis = ax.xaxis if which == "x" else ax.yaxis
+        every = self.kind == "category" or len(self.values) <= CELL_TICKS
         if self.kind == "category" or (self.kind == "linear" and not even(self.values)):
-            axis.set_ticks(self.centres(), [fmt(v, 3) for v in self.values])
+            if every:
+                axis.set_ticks(self.centres(), [fmt(v, 3) for v in self.values])
         elif self.kind == "log":
             (ax.set_xscale if which == "x" else ax.set_yscale)("log")
             axis.set_minor_locator(NullLocator())
-            axis.set_ticks(self.centres(), [fmt(v, 3) for v in self.values])
+            if every:
+                axis.set_ticks(self.centres(), [fmt(v, 3) for v in self.values])
 
 
 def scale(values: np.ndarray) -> Scale:
@@ -128,6 +132,7 @@ def scale(values: np.ndarray) -> Scale:
 
 
 UNEVEN = 3.0
+CELL_TICKS = 40  # a numeric axis of more cells is not ticked at every cell
 
 
 def _spread(d: np.ndarray) -> float:
@@ -266,7 +271,9 @@ def overlapping(labels, pad: float = 0.0) -> bool:
 
 
 def thin_ticks(fig, pad: float = 2.0) -> None:
-    """Keep every k-th label of an axis with fixed ticks (k = 2, 3, …) until none overlap."""
+    """Keep every k-th label of an axis with fixed ticks (k = 2, 3, …) until none overlap.
+    The search starts at the k below which labels must overlap (the narrowest label over the
+    widest tick spacing, both from one drawing): a fine axis is not redrawn once per k."""
     from matplotlib.ticker import FixedLocator
 
     fig.canvas.draw()
@@ -275,9 +282,21 @@ def thin_ticks(fig, pad: float = 2.0) -> None:
             if not isinstance(axis.get_major_locator(), FixedLocator):
                 continue
             ticks = list(axis.get_majorticklocs())
-            texts = [t.get_text() for t in axis.get_ticklabels()]
-            k = 1
-            while overlapping(axis.get_ticklabels(), pad) and k < len(ticks):
-                k += 1
+            labels = axis.get_ticklabels()
+            texts = [t.get_text() for t in labels]
+            if len(ticks) < 2 or not overlapping(labels, pad):
+                continue
+            x = axis is ax.xaxis
+            sizes = [b.width if x else b.height for b in
+                     (t.get_window_extent() for t in labels if t.get_visible() and t.get_text())]
+            px = np.sort(ax.transData.transform(np.column_stack([ticks, ticks]))[:, 0 if x else 1])
+            widest = float(np.max(np.diff(px)))
+            k = max(2, int((min(sizes) + pad) // widest) if widest > 0 else 2)
+            while k < len(ticks):
                 axis.set_ticks(ticks, [s if i % k == 0 else "" for i, s in enumerate(texts)])
                 fig.canvas.draw()
+                if not overlapping(axis.get_ticklabels(), pad):
+                    break
+                k += 1
+            else:
+                axis.set_ticks(ticks, [s if i % k == 0 else "" for i, s in enumerate(texts)])

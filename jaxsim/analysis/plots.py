@@ -225,6 +225,11 @@ def map_scales(d: MapData) -> tuple[S.Scale, S.Scale]:
     return S.scale(d.axes[names[1]]), S.scale(d.axes[names[0]])
 
 
+# Beyond this many cells along an axis a map is drawn as an image (a cell is then 4 pixels or
+# less of a panel at 110 dpi): per-cell patches cost time for every cell and show nothing more.
+IMAGE_CELLS = 100
+
+
 def _heat(ax, d: MapData, sub: tuple):
     import matplotlib.colors as mcolors
 
@@ -239,24 +244,29 @@ def _heat(ax, d: MapData, sub: tuple):
     vmin = norm.vmin
     # on a log scale a time of 0 (settled from the start) is drawn at the bottom of the scale
     masked = np.ma.masked_invalid(np.where(z > 0, z, vmin) if log else z)
-    mesh = ax.pcolormesh(xe, ye, masked, cmap=cmap, norm=norm, shading="flat")
-    never = np.isinf(z) & done
-    if never.any():
-        ax.pcolor(xe, ye, np.ma.masked_where(~never, np.ones_like(z)), hatch="xx",
-                  cmap=mcolors.ListedColormap(["0.75"]), edgecolor="0.4", lw=0, shading="flat")
-        ax.fill([], [], facecolor="0.75", hatch="xx", edgecolor="0.4", label="never")
-    if (~done).any():
-        ax.pcolor(xe, ye, np.ma.masked_where(done, np.ones_like(z)), hatch="..",
-                  cmap=mcolors.ListedColormap(["white"]), edgecolor="0.3", lw=0, shading="flat")
-        ax.fill([], [], facecolor="white", hatch="..", edgecolor="0.3", label="unfinished")
-    if d.uncertain is not None:
-        unsure = d.uncertain[(slice(None), slice(None)) + sub]
-        if unsure.any():
-            ax.pcolor(xe, ye, np.ma.masked_where(~unsure, np.ones_like(z)), hatch="//",
-                      facecolor="none", edgecolor="0.15", lw=0, shading="flat", alpha=None,
-                      cmap=mcolors.ListedColormap([(0, 0, 0, 0)]))
-            ax.fill([], [], facecolor="none", hatch="//", edgecolor="0.15",
-                    label=d.uncertain_label)
+    image = max(z.shape) > IMAGE_CELLS
+    if image:
+        mesh = _image(ax, sx, sy, masked, cmap=cmap, norm=norm)
+    else:
+        mesh = ax.pcolormesh(xe, ye, masked, cmap=cmap, norm=norm, shading="flat")
+    unsure = (d.uncertain[(slice(None), slice(None)) + sub] if d.uncertain is not None
+              else np.zeros_like(done))
+    # (cells, fill, hatch, hatch colour, label): marked over the colours, in this order
+    for mask, fill, hatch, edge, text in ((np.isinf(z) & done, "0.75", "xx", "0.4", "never"),
+                                          (~done, "white", "..", "0.3", "unfinished"),
+                                          (unsure, None, "//", "0.15", d.uncertain_label)):
+        if not mask.any():
+            continue
+        colours = mcolors.ListedColormap([fill or (0, 0, 0, 0)])
+        ones = np.ma.masked_where(~mask, np.ones_like(z))
+        if image:  # the fill as an image, the hatch over the merged regions where it shows
+            if fill is not None:
+                _image(ax, sx, sy, ones, cmap=colours)
+            _hatch(ax, sx, sy, mask, hatch, edge)
+        else:
+            ax.pcolor(xe, ye, ones, hatch=hatch, cmap=colours, edgecolor=edge, lw=0,
+                      shading="flat", **({} if fill else {"facecolor": "none", "alpha": None}))
+        ax.fill([], [], facecolor=fill or "none", hatch=hatch, edgecolor=edge, label=text)
     sx.apply(ax, "x")
     sy.apply(ax, "y")
     ax.set_xlabel(label(x_name))
@@ -265,6 +275,61 @@ def _heat(ax, d: MapData, sub: tuple):
     ax.set_xlim(xe[0], xe[-1])
     ax.set_ylim(ye[0], ye[-1])
     return mesh
+
+
+def _drawn(s: S.Scale) -> tuple[np.ndarray, object]:
+    """A map axis's cell edges in the coordinate its cells are drawn evenly in (log10 of the
+    value on a log axis, else the axis's own), and the transform from it to the axis's data."""
+    from matplotlib.scale import InvertedLogTransform
+    from matplotlib.transforms import IdentityTransform
+
+    if s.kind == "log":
+        return np.log10(s.edges()), InvertedLogTransform(10)
+    return s.edges(), IdentityTransform()
+
+
+def _image(ax, sx: S.Scale, sy: S.Scale, values, **kw):
+    """``values`` (y, x) as one image over the cells of the two scales: each cell's colour,
+    without a patch per cell. The image's pixels are even in the drawn coordinates
+    (:func:`_drawn`); an uneven axis is sampled at half its narrowest cell (at most 4096
+    pixels), each pixel taking the cell it lies in."""
+    from matplotlib.transforms import blended_transform_factory
+
+    (ux, tx), (uy, ty) = _drawn(sx), _drawn(sy)
+    iy, ix = _pixels(uy), _pixels(ux)
+    img = values[iy][:, ix]
+    return ax.imshow(img, origin="lower", extent=(ux[0], ux[-1], uy[0], uy[-1]),
+                     aspect="auto", interpolation="nearest", resample=False,
+                     transform=blended_transform_factory(tx, ty) + ax.transData, **kw)
+
+
+def _pixels(edges: np.ndarray) -> np.ndarray:
+    """The cell of each pixel of an image over ``edges``: one pixel per cell where they are
+    even, else pixels at half the narrowest cell."""
+    w = np.diff(edges)
+    if np.allclose(w, w[0], rtol=1e-6):
+        return np.arange(len(w))
+    n = int(min(4096, max(len(w), np.ceil(2 * (edges[-1] - edges[0]) / w.min()))))
+    centres = edges[0] + (np.arange(n) + 0.5) * (edges[-1] - edges[0]) / n
+    return np.clip(np.searchsorted(edges, centres, side="right") - 1, 0, len(w) - 1)
+
+
+def _hatch(ax, sx: S.Scale, sy: S.Scale, mask: np.ndarray, hatch: str, colour: str) -> None:
+    """``hatch`` over the regions of ``mask`` as a few merged outlines (the 0.5 contour of the
+    mask, which runs along the cells' edges), not one hatched patch per cell: a region of
+    many cells shows its hatch, a cell smaller than the hatch's spacing could not."""
+    from matplotlib.transforms import blended_transform_factory
+
+    (ux, tx), (uy, ty) = _drawn(sx), _drawn(sy)
+    # centres, and the outer edges as one more row and column of the border's own values,
+    # so that a region reaches the map's border
+    cx = np.concatenate([ux[:1], (ux[1:] + ux[:-1]) / 2, ux[-1:]])
+    cy = np.concatenate([uy[:1], (uy[1:] + uy[:-1]) / 2, uy[-1:]])
+    m = np.pad(mask.astype(float), 1, mode="edge")
+    cs = ax.contourf(cx, cy, m, levels=[0.5, 1.5], colors="none", hatches=[hatch],
+                     transform=blended_transform_factory(tx, ty) + ax.transData)
+    cs.set_edgecolor(colour)
+    cs.set_linewidth(0)
 
 
 def _line(ax, d: MapData) -> None:
