@@ -108,6 +108,8 @@ def main() -> None:
     ap.add_argument("--no-plot", action="store_true", help="sweep only")
     ap.add_argument("--no-control", action="store_true", help="skip the 16-cell control")
     ap.add_argument("--keep", type=Path, help="also copy the fine grid's file here")
+    ap.add_argument("--workers", help="passed to the sweeps (default: the command's choice: "
+                    "worker processes from 5e7 trial-steps, else in-process)")
     a = ap.parse_args()
     root = a.root.resolve()
     jaxsim = [sys.executable, "-m", "jaxsim"]
@@ -127,12 +129,14 @@ def main() -> None:
             return p
 
         def sweep(p: Path, out: Path) -> list[str]:
-            return [*jaxsim, "sweep", str(p), "-o", str(out), "--overwrite", "--quiet"]
+            extra = ["--workers", a.workers] if a.workers is not None else []
+            return [*jaxsim, "sweep", str(p), "-o", str(out), "--overwrite", *extra]  # + summary
 
-        # fill the compilation cache for this configuration (both engines a sweep may use)
+        # fill the compilation cache for this configuration and block shape (1024 trials per
+        # device), for both engines a sweep may use
         for w in ("0", "2"):
-            measure(sweep(study("warm", 4, 4, 64), d / "warm.h5") + ["--workers", w],
-                    root, cache)
+            measure([*sweep(study("warm", 4, 4, 128), d / "warm.h5"), "--workers", w], root,
+                    cache)
         fine = d / "fine.h5"
         r = measure(sweep(study("fine", a.side, a.side, a.trials), fine), root, cache)
         print(row("sweep, fine grid", r, cells), flush=True)

@@ -305,14 +305,10 @@ def _value(v) -> str:
 
 def _runs(values, stable, done) -> dict[str, Any]:
     """Runs of consecutive done, stable values as [first, last], and the cells not yet run."""
-    runs, start = [], None
-    for i in range(len(values) + 1):
-        inside = i < len(values) and done[i] and stable[i]
-        if inside and start is None:
-            start = i
-        if not inside and start is not None:
-            runs.append([values[start], values[i - 1]])
-            start = None
+    inside = np.asarray(done, bool) & np.asarray(stable, bool)
+    step = np.diff(np.concatenate([[0], inside.astype(np.int8), [0]]))
+    runs = [[values[a], values[b]] for a, b in zip(np.flatnonzero(step == 1),
+                                                    np.flatnonzero(step == -1) - 1)]
     return {"ranges": runs, "not_run": int(np.sum(~np.asarray(done)))}
 
 
