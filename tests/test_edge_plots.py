@@ -103,7 +103,7 @@ def test_two_base_axes_draw_a_contour_with_missing_edges_hatched(files):
     ax = fig.axes[0]
     from matplotlib.contour import ContourSet
 
-    assert ax.get_xlabel() == "G [s²/rad]" and ax.get_ylabel() == "tau [s]"
+    assert ax.get_xlabel() == "G [s²/rad, s/rad]" and ax.get_ylabel() == "tau [s]"
     filled = [c for c in ax.collections if isinstance(c, ContourSet) and c.filled]
     assert len(filled) == 1
     finite = e.edge[np.isfinite(e.edge)]

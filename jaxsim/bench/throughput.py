@@ -77,7 +77,7 @@ def _plan(resolved: dict, trials: int, axis: str, block: int):
     values = axis_values(axis)
     if values is not None:
         doc["trials_per_cell"] = trials // AXIS_CELLS
-        doc["params"].pop(axis)
+        doc["params"].pop(axis, None)  # G is derived (from w_source): not among them
         doc["grid"] = {axis: [float(v) for v in values]}
     pl = plan.plan(study.from_dict(doc), block=block)
     return pl, np.arange(pl.study.n_cells)
