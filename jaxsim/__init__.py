@@ -2,11 +2,14 @@
 unicycle controller of Guechi, Lauber, Dambrine & Defoort (IET Control Theory & Applications
 6(5):726–733, 2012).
 
-The package has four wings, imported one way (cli and bench → analysis, engine → model):
+The package has four wings and the API, imported one way (cli → api, analysis, bench →
+engine → model):
 
 - :mod:`jaxsim.model` — the paper's closed loop as pure JAX functions;
 - :mod:`jaxsim.engine` — studies, blocks, local and Dask execution, the HDF5 store;
 - :mod:`jaxsim.analysis` — theory, summaries, plots, the paper's figures;
+- :mod:`jaxsim.api` — the Python API: :func:`sweep`, :func:`edge`, :func:`falsify`,
+  :func:`simulate`, :func:`converge` (``docs/api.md``), what the command line runs;
 - :mod:`jaxsim.cli` and :mod:`jaxsim.bench` — the command line and the benchmark.
 
 Importing jaxsim changes nothing global. For one XLA CPU device per core (what the command
@@ -17,10 +20,11 @@ from .engine.devices import configure_cpu_devices
 from .errors import JaxsimError
 from .version import __version__
 
-# Params, Static and resolve load on first use (PEP 562): `import jaxsim` then costs only the
-# standard library, so the command line has its signal handling in place before NumPy and
-# JAX are imported.
+# Params, Static, resolve and the API load on first use (PEP 562): `import jaxsim` then costs
+# only the standard library, so the command line has its signal handling in place before
+# NumPy and JAX are imported.
 _LAZY = {"Params", "Static", "resolve"}
+_API = {"sweep", "edge", "falsify", "simulate", "converge"}
 
 
 def __getattr__(name: str):
@@ -28,7 +32,12 @@ def __getattr__(name: str):
         from .model import params
 
         return getattr(params, name)
+    if name in _API:
+        from . import api
+
+        return getattr(api, name)
     raise AttributeError(f"module 'jaxsim' has no attribute {name!r}")
 
-__all__ = ["JaxsimError", "Params", "Static", "configure_cpu_devices", "resolve",
-           "__version__"]
+
+__all__ = ["JaxsimError", "Params", "Static", "configure_cpu_devices", "converge", "edge",
+           "falsify", "resolve", "simulate", "sweep", "__version__"]

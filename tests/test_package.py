@@ -14,12 +14,13 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "jaxsim"
 
-# What each wing may import from jaxsim (besides itself): apps → analysis, engine → model.
+# What each wing may import from jaxsim (besides itself): apps → api, analysis → engine → model.
 ALLOWED = {
     "model": {"errors", "version"},
     "engine": {"errors", "version", "model"},
     "analysis": {"errors", "version", "model", "engine"},
-    "cli": {"errors", "version", "model", "engine", "analysis", "bench"},
+    "api": {"errors", "version", "model", "engine"},
+    "cli": {"errors", "version", "model", "engine", "analysis", "bench", "api"},
     "bench": {"errors", "version", "model", "engine"},
 }
 

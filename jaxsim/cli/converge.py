@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+from .. import api
 from ..engine import converge, outputs, study
 from ..errors import JaxsimError
 from .args import parse_sets
@@ -22,7 +23,7 @@ def cmd_converge(args) -> int:
         print(f"jaxsim converge: {min(args.cells, s.n_cells)} of {s.n_cells} cells of "
               f"{args.study}, {s.trials_per_cell} trials each, at dt, dt/2, dt/4",
               file=sys.stderr, flush=True)
-    report = converge.converge(s, args.cells, args.devices)
+    report = api.run_converge(s, args.cells, args.devices)
     print(converge.table(report))
     if out is not None:
         text = json.dumps(report, indent=1) + "\n"

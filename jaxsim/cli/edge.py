@@ -1,45 +1,33 @@
 """``jaxsim edge``: a study's stability edge traced by k-section into a resumable HDF5 file,
-locally or on Dask (the options and their behaviour are those of ``jaxsim sweep``)."""
+locally or on Dask (the options and their behaviour are those of ``jaxsim sweep``; run by
+:func:`jaxsim.api.run_edge`, what ``jaxsim.edge`` runs)."""
 
 from __future__ import annotations
 
-import contextlib
-import math
 import signal
 import sys
 from pathlib import Path
 
+from .. import api
 from ..analysis.summary import edge_summary
-from ..engine import cluster, devices, outputs, study
-from ..engine.plan import DEFAULT_MAX_TRIALS, block_size
+from ..engine import study
 from ..engine.progress import Interrupt
-from ..engine.trace import edge_plan, execute
-from ..errors import JaxsimError
 from . import guard, resumable
 from .args import parse_sets
 
 
 def cmd_edge(args) -> int:
     s = study.load(args.study, parse_sets(args.set), origin="--set")
-    if s.edge is None:
-        raise JaxsimError(f"{args.study}: no [edge] table; `jaxsim edge` needs one with "
-                          f"along, lo and hi (see docs/edge.md)")
     out = args.output or Path("results") / f"{s.name}.h5"
-    dask = args.dask
-    n_devices = (args.devices or 1) if dask else len(devices.local(args.devices))
-    first_round = math.prod(len(v) for v in s.base_grid.values()) * s.edge.probes
-    per_device = block_size(first_round * s.trials_per_cell, n_devices, args.block)
-    ep = edge_plan(s, args.max_trials or DEFAULT_MAX_TRIALS, per_device)
-    resumable.check_output(out, args, "edge")  # before the lock: a refused output gets no lock file beside it
-    with outputs.WriterLock(out):  # one writer per file, for the whole trace
-        resumable.check_output(out, args, "edge")
-        intr = Interrupt()
-        engine = cluster.connect(dask, n_devices) if dask else contextlib.nullcontext()
-        progress = not args.quiet and sys.stderr.isatty()
-        stops = resumable.stops("edge", args, out, intr, progress, "round")
-        with engine as executor, stops:
-            complete = execute(ep, out, args.resume, per_device, n_devices, progress, intr,
-                               executor, on_start=lambda: resumable.starting(out, args))
+    intr = Interrupt()
+    progress = not args.quiet and sys.stderr.isatty()
+    complete = api.run_edge(
+        s, out, resume=args.resume, overwrite=args.overwrite, block=args.block,
+        devices=args.devices, dask=args.dask, max_trials=args.max_trials, progress=progress,
+        interrupt=intr,
+        stops=lambda: resumable.stops("edge", args, out, intr, progress, "round"),
+        on_start=lambda: resumable.starting(out, args),
+        check=lambda: resumable.check_output(out, args, "edge"), words=resumable.WORDS)
     if intr.requested or not complete:
         signum = intr.signum or signal.SIGINT
         what = f"{out} is complete" if complete else resumable.stopped("edge", args, out, "round")
@@ -49,5 +37,3 @@ def cmd_edge(args) -> int:
         print(edge_summary(out))
         print(f"wrote {out}")
     return 0
-
-

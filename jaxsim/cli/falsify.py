@@ -1,15 +1,15 @@
-"""``jaxsim falsify``: the worst case of a metric within bounds, by a search, to HDF5."""
+"""``jaxsim falsify``: the worst case of a metric within bounds, by a search, to HDF5 (by
+:func:`jaxsim.api.run_falsify`, what ``jaxsim.falsify`` runs)."""
 
 from __future__ import annotations
 
-import json
 import signal
 import sys
 from pathlib import Path
 
-from ..engine import falsify, outputs, store
-from ..engine.progress import Interrupt, Progress
-from ..errors import JaxsimError
+from .. import api
+from ..engine import falsify, store
+from ..engine.progress import Interrupt
 from . import guard, resumable
 from .args import parse_sets
 
@@ -18,50 +18,22 @@ def cmd_falsify(args) -> int:
     overrides = parse_sets(args.set)
     pb = falsify.load(args.study, overrides, origin="--set")
     out = args.output or Path("results") / f"{pb.study.name}.h5"
-    resumable.check_output(out, args, "falsify")  # before the lock: a refused output gets no lock file
-    with outputs.WriterLock(out):  # one writer per file, for the whole search
-        resumable.check_output(out, args, "falsify")  # and again as the file is now
-        return _search(pb, out, args, overrides)
-
-
-def _search(pb, out: Path, args, overrides) -> int:
-    if args.resume:
-        with store.open_jaxsim(out, "falsify") as f:
-            if f.attrs.get("fingerprint") != pb.fingerprint():
-                raise JaxsimError(f"{out}: made by another study or other settings (study "
-                                  f"{f.attrs.get('study_name')!r}); refusing to resume it "
-                                  f"with {args.study}. Use --overwrite or another -o")
-    else:
-        attrs = {k: v for k, v in pb.resolved.items() if k not in pb.search.bounds}
-        attrs.update(study_name=pb.study.name, study_description=pb.study.description,
-                     study_text=pb.text, study_source=str(args.study),
-                     study_overrides=json.dumps(overrides), seed=pb.study.seed,
-                     fingerprint=pb.fingerprint(), maximize=pb.search.maximize,
-                     optimizer=pb.search.optimizer, budget=pb.search.budget,
-                     population=pb.search.population, restarts=pb.search.restarts,
-                     noise=pb.search.noise, noise_segments=pb.search.noise_segments,
-                     noise_channels=",".join(pb.search.noise_channels),
-                     threshold=pb.search.threshold if pb.search.threshold is not None
-                     else float("nan"),
-                     bounds=json.dumps(pb.search.bounds))
-        store.create_falsify(out, pb, attrs)
-    s = pb.search
     progress = not args.quiet and sys.stderr.isatty()
     intr = Interrupt()
-    stops = resumable.stops("falsify", args, out, intr, progress, "generation",
-                            "generation")
-    with store.open_jaxsim(out, "falsify", mode="r+") as f, stops:
-        left = s.restarts * s.generations - int(f["generations_done"][()].sum())
-        bar = Progress(left * s.population, progress)
-        complete = falsify.run(pb, f, intr, lambda r, g: bar.update(s.population))
-        bar.close()
-        report = _report(f, pb) if complete else ""
+    complete = api.run_falsify(
+        pb, out, overrides, resume=args.resume, overwrite=args.overwrite, progress=progress,
+        interrupt=intr,
+        stops=lambda: resumable.stops("falsify", args, out, intr, progress, "generation",
+                                      "generation"),
+        check=lambda: resumable.check_output(out, args, "falsify"), words=resumable.WORDS)
     if not complete:
         signum = intr.signum or signal.SIGINT
         guard.say(f"jaxsim falsify: {guard.WORD.get(signum, 'interrupted')}: "
                   f"{resumable.stopped('falsify', args, out, 'generation')}")
         return guard.status(signum)
     if not args.quiet:
+        with store.open_jaxsim(out, "falsify") as f:
+            report = _report(f, pb)
         print(report)
         print(f"wrote {out}")
     return 0

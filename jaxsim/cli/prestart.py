@@ -9,29 +9,14 @@ does in this process: a study file, its plan and its blocks' inputs are NumPy.
 
 from __future__ import annotations
 
+from .. import api
 from ..engine import study, workers
-from ..engine.plan import block_size, configurations
 from .args import parse_sets
 
 
 def n_workers(s: study.Study, args) -> int:
-    """Worker processes for this sweep: ``--workers``, or by default one per core for a
-    study worth their start (1.5–4 s: small studies run in this process); 0 with
-    ``--dask`` or ``--devices``."""
-    if args.dask or args.devices:
-        return 0
-    if args.workers is not None:
-        return args.workers
-    if s.adaptive is not None:  # rounds run on the local devices (engine.sweep.rounds)
-        return 0
-    steps = max(st.n_steps for st in configurations(s)[2].values())
-    return workers.default_workers() if s.n_trials * steps >= workers.MIN_TRIAL_STEPS else 0
-
-
-def executor(s: study.Study, n: int, block: int | None) -> workers.ProcessExecutor:
-    """The executor for ``n`` workers: no more workers than the study has blocks."""
-    per_device = block_size(s.n_trials, n, block, "cpu")
-    return workers.ProcessExecutor(min(n, -(-s.n_trials // per_device)))
+    """Worker processes for this sweep (:func:`jaxsim.api.n_workers` of its options)."""
+    return api.n_workers(s, args.workers, args.devices, args.dask)
 
 
 def start(args) -> workers.ProcessExecutor | None:
@@ -44,4 +29,4 @@ def start(args) -> workers.ProcessExecutor | None:
         n = n_workers(s, args)
     except Exception:  # reported by the command itself, in its place
         return None
-    return executor(s, n, args.block).start() if n else None
+    return api.executor(s, n, args.block).start() if n else None

@@ -3,36 +3,25 @@ checks before any work, and the command that continues an interrupted run."""
 
 from __future__ import annotations
 
-import os
 import shlex
 import sys
 from pathlib import Path
 
-from ..engine import outputs, store
+from .. import api
 from . import guard
-from ..errors import JaxsimError
 
 # options that shape a run, in the order the resume command repeats them
 RUN_OPTIONS = ("block", "devices", "workers", "dask", "max_trials")
+# how messages of the Python API's run_* functions name their options on the command line
+WORDS = {"resume": "--resume", "overwrite": "--overwrite", "out": "-o",
+         "devices": "--devices "}
 
 
 def check_output(out: Path, args, kind: str) -> None:
     """Refuse, before any work, an output that may not be written: an existing file without
     ``--resume``/``--overwrite``, ``--resume`` of nothing, ``--overwrite`` of another kind, a
     file ``--resume`` would refuse (checked read-only: a refused file keeps every byte)."""
-    outputs.check_name(out)
-    exists = os.path.lexists(out)
-    if exists and not (args.resume or args.overwrite):
-        if not os.path.isfile(out) or os.path.isdir(out):
-            outputs.check_output(out, kind, False)  # a directory or special file
-        raise JaxsimError(f"{out}: exists; use --resume to continue it or --overwrite to "
-                          f"replace it")
-    if args.resume and not exists:
-        raise JaxsimError(f"{out}: no such file to resume")
-    if args.overwrite:
-        outputs.check_output(out, kind, True)
-    if args.resume:
-        store.open_jaxsim(out, kind).close()
+    api.check_output(out, args.resume, args.overwrite, kind, WORDS)
 
 
 def starting(out: Path, args) -> None:

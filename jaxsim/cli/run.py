@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .. import api
 from ..analysis import paper, summary
 from ..engine import falsify, outputs, record, store, study
 from ..errors import JaxsimError
@@ -25,21 +26,15 @@ def cmd_simulate(args) -> int:
             print(f"note: simulate runs [params] of {args.study} only; its [grid] is ignored",
                   file=sys.stderr)
     sets = parse_sets(args.set)
-    for key, value in sets.items():  # a --set value is refused as --set's
-        params.check_value(key, value, "--set")
-    given.update(sets)
     where = "--set" if args.study is None else (
         f"{args.study}: [params]" + (" with --set" if sets else ""))
-    resolved = params.resolve(given, where=where)
-    n_steps = params.static_for(resolved).n_steps
-    if args.every is not None and args.every > n_steps:
-        raise JaxsimError(f"--every {args.every}: more than the run's {n_steps} steps; choose "
-                          f"1 to {n_steps}")
-    every = args.every or max(1, round(0.01 / resolved["dt"]))
+    # the trial's computation is jaxsim.simulate's; a --set value is refused as --set's
+    resolved, every = api.simulation(given, sets, args.every, origin="--set", where=where,
+                                     every_word="--every ")
     outputs.check_output(args.output, "run", args.overwrite)
     with outputs.WriterLock(args.output):
         outputs.check_output(args.output, "run", args.overwrite)  # as it is now, locked
-        outcome, series = record.simulate(resolved, every)
+        outcome, series = api.record(resolved, every)
         store.write_run(args.output, series, resolved, outcome, every)
     report(args, summary.run_data(args.output, every, outcome))
     return 0
