@@ -270,7 +270,7 @@ def check_output(out: Path, resume: bool, overwrite: bool, kind: str,
     exists = os.path.lexists(out)
     if exists and not (resume or overwrite):
         if not os.path.isfile(out) or os.path.isdir(out):
-            outputs.check_output(out, kind, False, words["overwrite"])  # a directory or special file
+            outputs.check_output(out, kind, False, words["overwrite"])  # a directory, a device
         raise JaxsimError(f"{out}: exists; use {words['resume']} to continue it or "
                           f"{words['overwrite']} to replace it")
     if resume and not exists:

@@ -47,6 +47,7 @@ def no_signal_handlers(monkeypatch):
     assert not [s for s in calls if s in (signal.SIGINT, signal.SIGTERM)], calls
 
 
+@pytest.mark.slow  # about 40 s on 2 shared cores: the 1680 trials twice; the tiny study below
 def test_sweep_of_the_default_study_is_the_command_lines(tmp_path, capsys,
                                                           no_signal_handlers):
     out = tmp_path / "cli.h5"
@@ -145,3 +146,28 @@ def test_edge_returns_the_edge_file(tmp_path, capsys):
     assert capsys.readouterr().out == ""
     with xr.open_dataset(out, engine="h5netcdf") as ref:
         assert_same_dataset(ds, ref.load())
+
+
+FALSIFY = {"name": "fz", "seed": 3,
+           "params": {"duration": 1.0, "dt": 0.01, "tau_known": 1},
+           "search": {"maximize": "peak_heading_estimation_error", "optimizer": "random",
+                      "budget": 48, "population": 16, "threshold": 0.01,
+                      "noise": "adversarial", "noise_segments": 5,
+                      "bounds": {"tau": [0.02, 0.12]}}}
+
+
+def test_falsify_of_a_dict_is_the_command_lines_and_its_case_replays(tmp_path, capsys,
+                                                                      no_signal_handlers):
+    path = tmp_path / "fz.toml"
+    path.write_text(api.to_toml(FALSIFY))
+    ds = jaxsim.falsify(FALSIFY, out=tmp_path / "api.h5")
+    assert capsys.readouterr() == ("", "")
+    assert not no_signal_handlers  # the API's call took no signal
+    assert cli.main(["falsify", str(path), "-o", str(tmp_path / "cli.h5"), "--quiet"]) == 0
+    with xr.open_dataset(tmp_path / "cli.h5", engine="h5netcdf") as ref:
+        assert_same_dataset(ds, ref.load())
+    # the dict's file holds its study as TOML: its case replays from the file alone
+    assert cli.main(["simulate", "--case", f"{tmp_path / 'api.h5'}:0", "-o",
+                     str(tmp_path / "case.h5")]) == 0
+    assert "equal to the stored objective" in capsys.readouterr().out
+    no_signal_handlers.clear()  # the command line in-process takes them; the API did not
