@@ -1,4 +1,4 @@
-"""The hand-written NumPy and Numba baselines (jaxsim.baselines) against the JAX engine.
+"""The hand-written NumPy and Numba baselines (jaxsim.bench.baselines) against the JAX engine.
 
 Bit-equality is not asked (other libm, other operation fusion). Tolerances:
 - noise off: ``stable`` and ``diverged`` identical for every trial; t_conv and t_div within one

@@ -25,7 +25,7 @@ when ρ1 ≤ |w'| ≤ ρ2 and G > 2ρ2/ρ1² (:func:`lemma1_bound`, :func:`path_
 :func:`lemma1_bound` for the two limits that the Euler-discretised closed loop adds.
 
 Fractional delays. The simulator reads its delay lines by linear interpolation between whole
-steps (:func:`jaxsim.delay_line.read`). With N = n + f (n whole, 0 ≤ f < 1) and τ̂ = τ, both
+steps (:func:`jaxsim.model.delay_line.read`). With N = n + f (n whole, 0 ≤ f < 1) and τ̂ = τ, both
 z(t − τ) and x̂(t − τ̂) are read with the same weights, so the error obeys exactly
 
     e_{k+1} = e_k − a·[(1 − f)·e_{k−n} + f·e_{k−n−1}],      a = L·dt,

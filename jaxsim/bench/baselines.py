@@ -168,7 +168,7 @@ def erf_inv(x: np.ndarray) -> np.ndarray:
 
 
 def clipped_normal(keys, step: int, channel: int, std, bound, dtype) -> np.ndarray:
-    """jaxsim.noise.clipped_normal in NumPy."""
+    """jaxsim.model.noise.clipped_normal in NumPy."""
     f = np.dtype(dtype).type
     u = uniform(keys, step, channel, f)
     with np.errstate(all="ignore"):
@@ -236,7 +236,7 @@ _P_TRAJ = _J["traj"]
 
 
 def _prepare(resolved: Mapping[str, Any]) -> dict:
-    """Scalars of a run in its dtype, as jaxsim.loop.cast / metrics.horizon see them."""
+    """Scalars of a run in its dtype, as jaxsim.model.loop.cast / metrics.horizon see them."""
     for k, v in resolved.items():
         if np.ndim(v) != 0:
             raise ValueError(f"baselines take scalar parameters only; {k} has shape "

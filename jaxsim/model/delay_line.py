@@ -48,7 +48,7 @@ def read(line: jnp.ndarray, k, whole, frac) -> jnp.ndarray:
     """Linear interpolation of the line at time k − (whole + frac) steps.
 
     With ``whole`` ≥ 0 and the current sample already written, both taps are in the line as
-    long as whole + 1 < slots (the capacity rule of :func:`jaxsim.params.delay_slots`).
+    long as whole + 1 < slots (the capacity rule of :func:`jaxsim.model.params.delay_slots`).
     """
     a = read_at(line, k - whole)
     b = read_at(line, k - whole - 1)

@@ -5,7 +5,7 @@
     θ̂' = w       + L3 (z_θ(t) − θ̂(t − τ̂))
 
 x̂(t − τ̂) is read from the observer's own delay line. With τ̂ = τ and no noise the heading
-error obeys θ̃' = −L3 θ̃(t − τ): stable iff L3 τ < π/2 (Lemma 2, :mod:`jaxsim.theory`).
+error obeys θ̃' = −L3 θ̃(t − τ): stable iff L3 τ < π/2 (Lemma 2, :mod:`jaxsim.analysis.theory`).
 """
 
 from __future__ import annotations

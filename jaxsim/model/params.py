@@ -401,7 +401,7 @@ def check_relations(p: Mapping[str, Any], where: str) -> None:
 
 def n_steps(duration: Any, dt: Any, dtype: str = "float64") -> np.ndarray:
     """Number of forward-Euler steps of a run (the samples t_0 .. t_{n-1} enter the metrics),
-    rounded in the simulation's dtype exactly as :func:`jaxsim.metrics.horizon` does."""
+    rounded in the simulation's dtype exactly as :func:`jaxsim.model.metrics.horizon` does."""
     d = np.dtype(dtype)
     ratio = np.asarray(duration, d) / np.asarray(dt, d)
     return np.maximum(np.rint(ratio).astype(np.int64), 1)
