@@ -67,7 +67,7 @@ def sweep(study, *, out=None, overrides: Mapping[str, Any] | None = None,
 
     A KeyboardInterrupt stops the sweep; a kept ``out`` then holds every finished cell."""
     s = load_study(study, overrides)
-    return _into_dataset(s, out, lambda path: run_sweep(
+    return _into_dataset(out, lambda path: run_sweep(
         s, path, resume=resume, overwrite=overwrite, block=block, devices=devices,
         workers=workers, max_trials=max_trials, progress=progress))
 
@@ -78,7 +78,7 @@ def edge(study, *, out=None, overrides: Mapping[str, Any] | None = None,
     """Trace a study's stability edge (its ``[edge]`` table, ``docs/edge.md``) and return the
     edge file as an :class:`xarray.Dataset`; the arguments are those of :func:`sweep`."""
     s = load_study(study, overrides)
-    return _into_dataset(s, out, lambda path: run_edge(
+    return _into_dataset(out, lambda path: run_edge(
         s, path, resume=resume, overwrite=overwrite, block=block, devices=devices,
         max_trials=max_trials, progress=progress))
 
@@ -96,7 +96,7 @@ def falsify(study, *, out=None, overrides: Mapping[str, Any] | None = None,
         pb = F.from_dict(doc, text=text, overrides=overrides, origin=OVERRIDES)
     else:
         pb = F.load(_path(study), overrides, origin=OVERRIDES)
-    return _into_dataset(pb.study, out, lambda path: run_falsify(
+    return _into_dataset(out, lambda path: run_falsify(
         pb, path, overrides, resume=resume, overwrite=overwrite, progress=progress))
 
 
@@ -243,7 +243,7 @@ def dataset(path: Path):
                           "xarray extra, pip install 'jaxsim[xarray]'") from None
 
 
-def _into_dataset(s: study_mod.Study, out, run: Callable[[Path], bool]):
+def _into_dataset(out, run: Callable[[Path], bool]):
     """Run into ``out`` (or a temporary file, removed after) and return the file's Dataset."""
     if out is not None:
         out = Path(out)
@@ -251,7 +251,7 @@ def _into_dataset(s: study_mod.Study, out, run: Callable[[Path], bool]):
         return dataset(out)
     tmp = Path(tempfile.mkdtemp(prefix="jaxsim-"))
     try:
-        path = tmp / f"{s.name}.h5"
+        path = tmp / "result.h5"  # not the study's name, which may be longer than a file's
         run(path)
         return dataset(path)
     finally:

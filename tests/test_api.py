@@ -1,7 +1,10 @@
 """The Python API (docs/api.md): the command line's results, bit for bit; no signal handler,
 no exit, no output; errors in the API's words."""
 
+import json
 import signal
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -171,3 +174,13 @@ def test_falsify_of_a_dict_is_the_command_lines_and_its_case_replays(tmp_path, c
                      str(tmp_path / "case.h5")]) == 0
     assert "equal to the stored objective" in capsys.readouterr().out
     no_signal_handlers.clear()  # the command line in-process takes them; the API did not
+
+
+def test_importing_the_api_loads_neither_jax_nor_xarray():
+    """A sweep's parent never imports JAX on the worker path, through the API as through
+    the command line; xarray comes with the first Dataset."""
+    code = ("import json, sys, jaxsim, jaxsim.api\n"
+            "print(json.dumps(sorted(m for m in ('jax', 'xarray') if m in sys.modules)))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, check=True)
+    assert json.loads(p.stdout) == []
