@@ -14,7 +14,6 @@ import subprocess
 import sys
 import time
 
-import h5py
 import pytest
 
 from jaxsim import cli
@@ -283,7 +282,7 @@ def test_a_sweep_past_the_file_size_limit_is_status_1_naming_the_file_and_the_li
     r = _sweep_under(kib, src, "-o", out)
     assert r.returncode == 1, r.stderr
     line = one_line(r.stderr)
-    assert str(out) in line and f"file-size limit of" in line and f"ulimit -f {kib}" in line
+    assert str(out) in line and "file-size limit of" in line and f"ulimit -f {kib}" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
     # an HDF5 write that fails all the same (the limit set below the estimate's own margin)
     # is the same one line, status 1, never "unexpected RuntimeError"

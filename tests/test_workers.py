@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsim import JaxsimError, cli
+from jaxsim import cli
 from jaxsim.engine import plan, progress, study, sweep, workers
 from sweep_helpers import assert_same, datasets, run  # noqa: E402
 
