@@ -52,3 +52,11 @@ def test_the_recorder_compiles_once_whatever_every_is():
     for every in (2, 5, 9):
         record.simulate(r, every=every)
     assert record.compiled_count() == before
+
+
+def test_recorded_times_are_exact_multiples_of_the_recording_step():
+    """Issue 30: ``t`` was k·float32(dt), 0.010000000474974513 for 0.01."""
+    _, series = record.simulate(params.resolve({**OVER, "duration": 0.5}), every=10)
+    assert series["t"][:4].tolist() == [0.0, 0.01, 0.02, 0.03]
+    assert series["t"].tolist() == [round(0.01 * k, 2) for k in range(len(series["t"]))]
+    assert record.multiples(0.1, np.arange(4)).tolist() == [0.0, 0.1, 0.2, 0.3]

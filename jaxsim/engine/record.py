@@ -13,6 +13,7 @@ is that trial's outcome exactly.
 
 from __future__ import annotations
 
+import decimal
 from functools import partial
 from typing import Any, Mapping, NamedTuple
 
@@ -131,6 +132,25 @@ def _record_table(static: Static, every: int, p: Params, keys, table=None):
 
 
 
+def multiples(step: float, k: np.ndarray) -> np.ndarray:
+    """k·step as the floats nearest to the exact decimals (0.01 for k = 10 and step = 0.001,
+    not 0.010000000474974513 as k·float32(step), nor 0.30000000000000004 as 3·0.1): step is
+    read as its shortest decimal m·10^−d, and k·m / 10^d is one correctly rounded division."""
+    m, d = _decimal_fraction(float(step))
+    k = np.asarray(k, np.int64)
+    if d <= 22 and abs(m) * (int(k.max(initial=0)) + 1) < 2**53:  # both operands exact
+        return (k * m).astype(np.float64) / 10.0**d
+    return np.array([float(decimal.Decimal(int(i)) * decimal.Decimal(repr(float(step))))
+                     for i in k.ravel()]).reshape(k.shape)
+
+
+def _decimal_fraction(x: float) -> tuple[int, int]:
+    """(m, d) with x's shortest decimal = m·10^−d (d ≥ 0)."""
+    sign, digits, exp = decimal.Decimal(repr(x)).as_tuple()
+    m = int("".join(map(str, digits)) or "0") * (-1 if sign else 1)
+    return (m * 10**exp, 0) if exp >= 0 else (m, -exp)
+
+
 def simulate(resolved: Mapping[str, Any], every: int = 10, table=None,
              static: Static | None = None) -> tuple[dict, dict]:
     """Run one trial. Returns (outcome: name → float/bool, series: name → 1-D numpy array).
@@ -149,13 +169,12 @@ def simulate(resolved: Mapping[str, Any], every: int = 10, table=None,
     rec = jax.tree.map(lambda a: np.asarray(a)[..., 0] if np.ndim(a) > 1 else np.asarray(a),
                        rec)
     outcome = {f: np.asarray(getattr(outcome, f))[0].item() for f in outcome._fields}
-    dt = np.asarray(resolved["dt"], static.dtype)
     ref, obs = rec.obs.ref, rec.obs
     with devices.x64():  # the horizon in the run's own dtype (float64 needs x64)
         n = int(np.asarray(metrics.horizon(loop.cast(params_of(resolved), static.dtype))[0]))
     keep = np.asarray(rec.k) < n
     series = {
-        "t": np.asarray(rec.k) * dt,
+        "t": multiples(resolved["dt"], np.asarray(rec.k)),
         "x": rec.q.x, "y": rec.q.y, "theta": rec.q.theta,
         "x_ref": ref.x, "y_ref": ref.y, "theta_ref": np.unwrap(np.asarray(paths.heading(ref))),
         "x_hat": rec.qh.x, "y_hat": rec.qh.y, "theta_hat": rec.qh.theta,

@@ -34,6 +34,7 @@ ignores it): the edge of the criterion along one parameter, for each cell of the
 from __future__ import annotations
 
 import codecs
+import decimal
 import difflib
 import math
 import tomllib
@@ -423,12 +424,9 @@ def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
         log = spec.get("log", False)
         if not isinstance(log, bool):
             raise JaxsimError(f"{where}: log={log!r} must be true or false")
-        if log:
-            if start <= 0 or stop <= 0:
-                raise JaxsimError(f"{where}: a log range needs start > 0 and stop > 0")
-            values = np.geomspace(start, stop, num)
-        else:
-            values = np.linspace(start, stop, num)
+        if log and (start <= 0 or stop <= 0):
+            raise JaxsimError(f"{where}: a log range needs start > 0 and stop > 0")
+        values = range_values(start, stop, num, log)
     elif isinstance(spec, list):
         if not spec:
             raise JaxsimError(f"{where}: the axis is empty; give at least one value")
@@ -447,6 +445,29 @@ def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
         for v in values:
             P.check_value(axis, float(v), where)
     return values
+
+
+def range_values(start: float, stop: float, num: int, log: bool = False) -> np.ndarray:
+    """The values a ``{start, stop, num}`` range names, as floats nearest to the exact
+    decimals: start + k·(stop − start)/(num − 1), or start·(stop/start)^(k/(num − 1)) for a log
+    range, computed in 40-digit decimal arithmetic from start and stop as written (their
+    shortest decimals) and rounded once. So ``{start = 0.02, stop = 0.3, num = 29}`` holds 0.1
+    itself, not linspace's 0.09999999999999999, and ``.sel(tau=0.1)`` finds it; the trials run
+    with these same values."""
+    ctx = decimal.Context(prec=40)
+    a, b = decimal.Decimal(repr(float(start))), decimal.Decimal(repr(float(stop)))
+    if num == 1:
+        return np.array([float(a)])
+    n = decimal.Decimal(num - 1)
+    if log:
+        ratio = ctx.divide(b, a)
+        exact = [a if k == 0 else b if k == num - 1 else
+                 ctx.multiply(a, ctx.power(ratio, ctx.divide(decimal.Decimal(k), n)))
+                 for k in range(num)]
+    else:
+        step = ctx.divide(ctx.subtract(b, a), n)
+        exact = [ctx.add(a, ctx.multiply(step, decimal.Decimal(k))) for k in range(num)]
+    return np.array([float(v) for v in exact])
 
 
 def _number(value, key, source) -> float:
