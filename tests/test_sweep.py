@@ -93,9 +93,17 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     out = tmp_path / "part.h5"
     pl = plan.plan(study.load(study_file), block=16)
     stop = progress.Interrupt()
-    stop.requested = True  # as if Ctrl-C came during the first block: it and the block in
-    # flight behind it are written, nothing more
-    assert not sweep.execute(pl, out, False, 16, 1, False, stop)
+    real_write = sweep.write
+
+    def write_then_stop(f, pl, trials, result):
+        real_write(f, pl, trials, result)
+        if f["done"][()].any():  # Ctrl-C in the second block, as the first cell is done
+            stop.request()
+    sweep.write = write_then_stop
+    try:  # the block in flight is written, nothing more (issue 30: not the one behind it)
+        assert not sweep.execute(pl, out, False, 16, 1, False, stop)
+    finally:
+        sweep.write = real_write
     part = datasets(out)
     assert part["done"].sum() == 1  # 32 trials written: one cell of 20 finished, one begun
     written = ~np.isnan(part["t_conv"].reshape(-1, 20))  # unwritten trials hold the NaN fill
@@ -258,3 +266,27 @@ def test_summary_and_info_warn_when_cells_cannot_excite_the_observer(tmp_path, c
     q.write_text(p.read_text().replace("[0.0, 0.01]", "[0.01]").replace('"quiet"', '"noisy"'))
     assert cli.main(["sweep", str(q), "-o", str(tmp_path / "noisy.h5")]) == 0
     assert "excite" not in capsys.readouterr().out
+
+
+def test_a_stop_in_the_first_block_does_not_run_the_block_dispatched_behind_it(
+        study_file, tmp_path, monkeypatch):
+    """Issue 30: Ctrl-C during the first block said "stopping after this block", then also
+    waited for and wrote the block dispatched behind it (for a study of two blocks, all of
+    it). Only the block in flight is written; --resume completes the file."""
+    pl = plan.plan(study.load(study_file), block=16)  # 30 trials: two blocks of 16
+    stop = progress.Interrupt()
+    real_write, writes = sweep.write, []
+
+    def write_then_stop(f, pl, trials, result):
+        real_write(f, pl, trials, result)
+        writes.append(len(trials))
+        stop.request()
+    monkeypatch.setattr(sweep, "write", write_then_stop)
+    out = tmp_path / "part.h5"
+    assert not sweep.execute(pl, out, False, 16, 1, False, stop)
+    assert writes == [16]
+    monkeypatch.undo()
+    ref = tmp_path / "ref.h5"
+    assert run(study_file, "-o", ref) == 0
+    assert run(study_file, "-o", out, "--resume") == 0
+    assert_same(datasets(ref), datasets(out))

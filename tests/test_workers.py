@@ -236,3 +236,47 @@ def test_results_do_not_depend_on_the_compilation_cache(study_file, tmp_path):
     for e in entries:
         e.write_bytes(b"not an executable")
     assert_same(cold, sweep_to(tmp_path / "corrupt.h5"))  # compiled again, same numbers
+
+
+def test_ctrl_c_during_the_first_blocks_does_not_wait_for_the_queued_ones(study_file,
+                                                                       tmp_path, monkeypatch):
+    """Issue 30: Ctrl-C in the first block said "stopping after this block", then ran every
+    block already queued on the workers (the whole of a small study) and ended "interrupted:
+    … is complete". Only the blocks running when it came are finished and written."""
+    ref, out = tmp_path / "ref.h5", tmp_path / "part.h5"
+    assert run(study_file, "-o", ref, "--workers", "0") == 0
+    pl = plan.plan(study.load(study_file), block=16)  # 8 blocks, 4 in flight at once
+    stop = progress.Interrupt()
+    real_write = sweep.write
+
+    def write_then_stop(f, pl, trials, result):
+        real_write(f, pl, trials, result)
+        stop.request()  # Ctrl-C as the first block is written
+    monkeypatch.setattr(sweep, "write", write_then_stop)
+    with workers.ProcessExecutor(2) as ex:
+        assert not sweep.execute(pl, out, False, 16, 1, False, stop, ex)
+    monkeypatch.undo()
+    assert 1 <= ex.writes <= 2  # the first block, and the other worker's running one
+    with h5py.File(out) as f:
+        assert not f.attrs["complete"]
+    assert run(study_file, "-o", out, "--resume", "--workers", "2", "--block", "16") == 0
+    assert_same(datasets(ref), datasets(out))
+
+
+def test_a_stop_heard_in_the_last_block_ends_0_with_the_summary(study_file, tmp_path,
+                                                                 monkeypatch, capsys):
+    """Issue 30: a sweep whose work finished although Ctrl-C came ended "interrupted: … is
+    complete", status 130, without its summary. It is done: status 0, the summary."""
+    out = tmp_path / "one.h5"
+    real_write = sweep.write
+
+    def write_and_signal(f, pl, trials, result):
+        real_write(f, pl, trials, result)
+        os.kill(os.getpid(), signal.SIGINT)  # heard by the sweep's Interrupt
+    monkeypatch.setattr(sweep, "write", write_and_signal)
+    rc = cli.main(["sweep", str(study_file), "-o", str(out), "--workers", "0",
+                   "--block", "128"])  # one block: the stop comes as the work ends
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "stable" in cap.out and f"wrote {out}" in cap.out
+    assert "is complete" in cap.err and "interrupted" not in cap.err

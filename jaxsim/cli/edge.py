@@ -40,11 +40,13 @@ def cmd_edge(args) -> int:
         with engine as executor, stops:
             complete = execute(ep, out, args.resume, per_device, n_devices, progress, intr,
                                executor, on_start=lambda: resumable.starting(out, args))
-    if intr.requested or not complete:
+    if not complete:
         signum = intr.signum or signal.SIGINT
-        what = f"{out} is complete" if complete else resumable.stopped("edge", args, out, "round")
-        guard.say(f"jaxsim edge: {guard.WORD.get(signum, 'interrupted')}: {what}")
+        guard.say(f"jaxsim edge: {guard.WORD.get(signum, 'interrupted')}: "
+                  f"{resumable.stopped('edge', args, out, 'round')}")
         return guard.status(signum)
+    if intr.requested and not args.quiet:  # the work was done: say so, then as usual
+        guard.say(f"jaxsim edge: the last round ended before the stop; {out} is complete")
     if not args.quiet:
         print(edge_summary(out))
         print(f"wrote {out}")

@@ -48,12 +48,13 @@ def cmd_sweep(args) -> int:
         with engine as executor, stops:
             complete = execute(pl, out, args.resume, per_device, n_devices, progress, intr,
                                executor, on_start=lambda: resumable.starting(out, args))
-        if intr.requested:
+        if intr.requested and not complete:
             signum = intr.signum or 2
             word = guard.WORD.get(signum, "interrupted")
-            what = f"{out} is complete" if complete else resumable.stopped("sweep", args, out, "cell")
-            guard.say(f"jaxsim sweep: {word}: {what}")
+            guard.say(f"jaxsim sweep: {word}: {resumable.stopped('sweep', args, out, 'cell')}")
             return guard.status(signum)
+        if intr.requested and not args.quiet:  # the work was done: say so, then as usual
+            guard.say(f"jaxsim sweep: the last block ended before the stop; {out} is complete")
         if args.json:
             jsonout.emit("sweep", sweep_data(out))
         elif not args.quiet:

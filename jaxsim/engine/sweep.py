@@ -75,17 +75,16 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
         for combo, cells in todo:
             pending = None
             for trials in itertools.chain(blocks(cells, tpc, size), [None]):
-                # dispatch the next block before writing the previous one (async dispatch)
-                nxt = None if trials is None else (
+                # dispatch the next block before writing the previous one (async dispatch),
+                # unless a stop was asked for
+                stop = interrupt is not None and interrupt.requested
+                nxt = None if trials is None or stop else (
                     trials, B.dispatch(B.inputs(pl, combo, trials, size), n_devices))
                 if pending is not None:
-                    write(f, pl, *pending)
+                    write(f, pl, *pending)  # the block in flight is finished and kept
                     bar.update(len(pending[0]))
-                    if interrupt is not None and interrupt.requested:
-                        if nxt is not None:  # the block in flight is finished and kept
-                            write(f, pl, *nxt)
-                            bar.update(len(nxt[0]))
-                        break
+                if interrupt is not None and interrupt.requested:
+                    break  # a block dispatched behind it is dropped: it had not begun
                 pending = nxt
             if interrupt is not None and interrupt.requested:
                 break

@@ -230,6 +230,11 @@ class ProcessExecutor:
                 continue
             del worker.sent[i]
             order.arrive(i, outcome)
+            if interrupt is not None and interrupt.requested and worker.sent:
+                # its next blocks were queued before the stop, not started by the user's
+                # wish: stop the worker rather than wait for them (they stay to do)
+                worker.kill()
+                self.workers.remove(worker)
 
     def _replace(self, dead: _Worker, bar=None, then: str = "") -> None:
         """Start a worker in the place of ``dead`` (on its core) and send it the blocks
