@@ -330,6 +330,10 @@ def build(path: Path, metric: str = "stable_fraction",
     kind = file_kind(path)
     if kind == "edge":
         return _edge_main(path, metric, select, over)
+    if kind == "falsify":
+        raise JaxsimError(f"{path}: a jaxsim falsify file (a search's worst cases), which plot "
+                          f"does not draw; plot draws sweep, edge and run files: replay a case "
+                          f"with jaxsim simulate --case {path}[:K], then plot its run file")
     if kind == "run":
         given = [f for f, on in (("--metric", metric != "stable_fraction"),
                                  ("--select", bool(select)), ("--over", over is not None)) if on]

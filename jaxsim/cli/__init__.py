@@ -45,9 +45,26 @@ class _Parser(argparse.ArgumentParser):
     """argparse, with a usage error as one line (``jaxsim sweep: error: ...``), status 2."""
 
     def error(self, message: str):
-        guard.say(f"{self.prog}: error: {message}")
+        guard.say(f"{self.prog}: error: {message} ({self.prog} --help lists the "
+                  f"{'commands' if self.prog == 'jaxsim' else 'options'})")
         raise SystemExit(EXIT_BAD_INPUT)
 
+    def parse_args(self, args=None, namespace=None):
+        """An unknown option is refused by the command it was given to (``jaxsim sweep:
+        error: unrecognized arguments: --bogus``), not by ``jaxsim``."""
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            commands = getattr(self, "commands", {})
+            parser = commands.get(getattr(ns, "command", None), self)
+            parser.error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns
+
+
+DESCRIPTION = ("jaxsim: Monte-Carlo robustness analysis of a unicycle robot's output-feedback "
+               "controller under a delayed measurement: where the closed loop stays stable "
+               "and how fast it converges. `jaxsim COMMAND --help` gives a command's options; "
+               "every failure is one line on stderr with a documented exit status "
+               "(docs/failures.md).")
 
 # commands that start JAX (their start-up failures become one line before any work)
 USES_JAX = {"simulate", "reproduce", "sweep", "edge", "bench"}
@@ -60,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     from ..model.outcomes import OUTCOME_FIELDS
     from ..model.params import SPECS
 
-    ap = _Parser(prog="jaxsim", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="jaxsim", description=DESCRIPTION)
     ap.add_argument("-V", "--version", action="version", version=f"jaxsim {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     setter = dict(action="append", type=key_value, default=[], metavar="KEY=VALUE",
@@ -196,6 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
     m.add_argument("--markdown", action="store_true",
                    help="the table of docs/parameters.md instead of plain text")
+    ap.commands = dict(sub.choices)  # for an unknown option's message (parse_args)
     return ap
 
 

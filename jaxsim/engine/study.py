@@ -172,6 +172,10 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                           f"table (an empty or cut-short file?); give at least one (an empty "
                           f"[params] table runs one cell of the defaults)")
     for key in doc:
+        if key == "search":  # falsify takes its table out before it gets here
+            raise JaxsimError(f"{source}: a [search] table makes a falsify study; run it with "
+                              f"jaxsim falsify {source} (sweep, edge and converge take no "
+                              f"[search])")
         if key not in TOP_KEYS:
             raise JaxsimError(f"{source}: unknown key {key!r}{_close(key, TOP_KEYS)} "
                               f"Allowed: {', '.join(TOP_KEYS)}")

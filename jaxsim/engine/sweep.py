@@ -31,6 +31,9 @@ from . import blocks as B
 from . import outputs, store
 from .plan import Plan, blocks, chunks, round_trials, study_attrs, work
 from .progress import Interrupt, Progress
+from ..model.params import SPECS as _SPECS
+
+P_KEYS = set(_SPECS)  # parameter names (attributes of a sweep file)
 
 
 def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
@@ -103,9 +106,65 @@ def check_resumable(out: Path, pl: Plan) -> None:
     outputs.check_room(out, os.path.getsize(out), grows=False)
     with store.open_jaxsim(out, "sweep") as f:
         if f.attrs.get("fingerprint") != pl.fingerprint():
+            diff = differences(f, pl)
+            made = f.attrs.get("study_overrides", "")
+            made = f", made with --set {made}" if isinstance(made, str) and made else ""
             raise JaxsimError(f"{out}: made by another study or other parameters (study "
-                              f"{f.attrs.get('study_name')!r}); refusing to resume it with "
-                              f"{pl.study.source}. Use --overwrite or another -o")
+                              f"{f.attrs.get('study_name')!r}{made}"
+                              f"{': ' + '; '.join(diff) if diff else ''}); refusing to resume "
+                              f"it with {pl.study.source}. Use --overwrite or another -o")
+
+
+def _same(a, b) -> bool:
+    try:
+        a, b = np.asarray(a), np.asarray(b)
+        if a.dtype.kind in "fiub" and b.dtype.kind in "fiub":
+            return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
+        return a.shape == b.shape and [str(x) for x in a.ravel()] == [str(x) for x in b.ravel()]
+    except Exception:
+        return False
+
+
+def _show(v) -> str:
+    v = np.asarray(v)
+    if v.ndim == 0:
+        x = v.item()
+        return x.decode() if isinstance(x, bytes) else f"{x:g}" if isinstance(x, float) else str(x)
+    vals = [_show(x) for x in v.ravel()[:6]]
+    return "[" + ", ".join(vals) + (", …" if v.size > 6 else "") + "]"
+
+
+def differences(f, pl: Plan) -> list[str]:
+    """What differs between a sweep file and a plan: ``duration: the file has 1, this run
+    10``, for the study's settings, its fixed parameters and its axes (names and values)."""
+    want = study_attrs(pl)
+    out = []
+    skip = {"fingerprint", "study_text", "study_description", "study_overrides",
+            "cell_confidence"}
+    for k in sorted(set(want) | {k for k in f.attrs if k in P_KEYS}):
+        if k in skip or k == "axes":
+            continue
+        have = f.attrs.get(k)
+        if k in want and have is None:
+            if k in P_KEYS:  # swept in the file, fixed here
+                out.append(f"{k}: swept in the file, {_show(want[k])} in this run")
+            continue
+        if k not in want:
+            if k in P_KEYS and k not in pl.axes:
+                out.append(f"{k}: the file has {_show(have)}, this run sweeps or derives it")
+            continue
+        if not _same(have, want[k]):
+            out.append(f"{k}: the file has {_show(have)}, this run {_show(want[k])}")
+    axes = [a for a in str(f.attrs.get("axes", "")).split(",") if a]
+    if axes != list(pl.axes):
+        out.append(f"axes: the file has {', '.join(axes) or 'none'}, this run "
+                   f"{', '.join(pl.axes) or 'none'}")
+    else:
+        for a in axes:
+            if a in f and not _same(f[a][()], pl.axes[a]):
+                out.append(f"[grid] {a}: the file has {_show(f[a][()])}, this run "
+                           f"{_show(pl.axes[a])}")
+    return out
 
 
 def write(f, pl: Plan, trials: np.ndarray, result) -> None:
