@@ -21,6 +21,7 @@ def check_output(out: Path, args, kind: str) -> None:
     ``--resume``/``--overwrite``, ``--resume`` of nothing, ``--overwrite`` of another kind, a
     file ``--resume`` would refuse (checked read-only: a refused file keeps every byte)."""
     outputs.check_name(out)
+    outputs.check_hdf5_name(out)
     exists = os.path.lexists(out)
     if exists and not (args.resume or args.overwrite):
         if not os.path.isfile(out) or os.path.isdir(out):

@@ -202,10 +202,29 @@ def check_name(path: Path) -> None:
                           f" bytes; this file system allows {name_max})")
 
 
+# the kinds of output that are HDF5 files, and suffixes that name something else: such a
+# name is refused (an HDF5 file named m.png would be opened as a picture and fail)
+HDF5_KINDS = ("run", "sweep", "edge", "falsify")
+NOT_HDF5 = (".png", ".pdf", ".svg", ".svgz", ".jpg", ".jpeg", ".tif", ".tiff", ".webp",
+            ".eps", ".ps", ".pgf", ".raw", ".rgba", ".gif", ".bmp", ".json", ".toml", ".txt",
+            ".csv", ".md", ".html", ".npy", ".npz", ".py", ".yaml", ".yml")
+
+
+def check_hdf5_name(path: Path) -> None:
+    """Refuse an HDF5 output whose name says it is something else (``-o m.png``)."""
+    suffix = Path(path).suffix.lower()
+    if suffix in NOT_HDF5:
+        raise JaxsimError(f"{path}: a {suffix} name for an HDF5 file; this command writes "
+                          f"HDF5: give a name ending in .h5 (a figure of it: jaxsim plot "
+                          f"FILE.h5 -o {Path(path).name})")
+
+
 def check_output(path: Path, kind: str, overwrite: bool, flag: str = "--overwrite") -> None:
     """The rule for every output (module docstring); raises a one-line JaxsimError."""
     path = Path(path)
     check_name(path)
+    if kind in HDF5_KINDS:
+        check_hdf5_name(path)
     try:
         st = os.stat(path)
     except FileNotFoundError:
