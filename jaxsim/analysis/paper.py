@@ -119,6 +119,24 @@ FIGURES = {"paths": fig_paths, "tracking_errors": fig_tracking, "velocities": fi
            "tau_hat": fig_tau}
 
 
+def run_title(p) -> str:
+    """What ran, in the run figure's title: the path, the horizon, τ and τ̂(0), the noise (a
+    replayed falsify case's adversarial noise as such), the gains, the estimator form and the
+    integrator."""
+    if "case_file" in p:
+        noise = (f"case {p.get('case')} of {p['case_file']}, "
+                 + ("adversarial noise" if p.get("case_noise") == "adversarial"
+                    else f"noise_std = {p['noise_std']:.3g} [m, rad]"))
+    else:
+        noise = f"noise_std = {p['noise_std']:.3g} [m, rad]"
+    return (f"run: {p.get('trajectory', 'bezier')} path, horizon {p['duration']:g} s, "
+            f"tau = {p['tau']:g} s, tau_hat0 = {p['tau_hat0']:g} s, {noise}, "
+            f"G = {p['G']:g}, L = {p['L1']:g}, {p['L2']:g}, {p['L3']:g} 1/s\n"
+            f"w_source = {p.get('w_source', 'oracle')}, "
+            f"integrator = {p.get('integrator', 'euler')}, dt = {p['dt']:g} s, "
+            f"{p.get('dtype', 'float32')}")
+
+
 def run_figure(s, p):
     """A recorded run (``jaxsim simulate``, ``reproduce``) on one page, as ``jaxsim plot`` draws
     it: the four figures of :data:`FIGURES`, each a panel of its own."""
@@ -130,8 +148,5 @@ def run_figure(s, p):
     fig_velocities(s, p, b)
     fig_tracking(s, p, c)
     fig_tau(s, p, d)
-    head = (f"run: {p.get('trajectory', 'bezier')} path, horizon {p['duration']:g} s, "
-            f"tau = {p['tau']:g} s, noise_std = {p['noise_std']:.3g} [m, rad], "
-            f"G = {p['G']:g}, L = {p['L1']:g}, {p['L2']:g}, {p['L3']:g} 1/s")
-    fig.suptitle(head, fontsize=11)
+    fig.suptitle(run_title(p), fontsize=11)
     return fig

@@ -124,6 +124,10 @@ def load(path: Path, metric: str = "stable_fraction",
                    uncertain_label, ci, attrs, selected)
 
 
+# what a run file replayed from a falsify case records of it (jaxsim simulate --case)
+CASE_ATTRS = ("case_file", "case", "case_objective", "maximize", "case_noise")
+
+
 def figure_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
     """What a figure reads of a file's attributes: the parameters (text decoded), the trials
     per cell and the adaptive rule."""
@@ -352,6 +356,8 @@ def load_run(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     with store.open_jaxsim(path, "run") as f:
         series = {k: f[k][()] for k in f}
         params = figure_attrs(f.attrs)
+        params.update({k: v.decode() if isinstance(v, bytes) else v
+                       for k, v in f.attrs.items() if k in CASE_ATTRS})
     return series, params
 
 

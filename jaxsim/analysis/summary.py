@@ -99,6 +99,14 @@ def info_data(path: Path) -> dict[str, Any]:
             t = f["t"][()]
             d.update(samples=len(t), t_end=float(t[-1]), every=int(a["every"]),
                      trajectory=_text(a["trajectory"]),
+                     changed={k: _text(a[k]) for k in P.SPECS
+                              if k in a and k != "seed" and differs(k, a[k])},
+                     seed=int(a["seed"]) if "seed" in a else None,
+                     case=({"file": _text(a["case_file"]), "case": int(a["case"]),
+                            "maximize": _text(a["maximize"]),
+                            "objective": float(a["case_objective"]),
+                            "noise": _text(a.get("case_noise")) or None}
+                           if "case_file" in a else None),
                      outcome={k[7:]: a[k] for k in a if k.startswith("metric_")})
         elif kind == "edge":
             d.update(edge_data(f))
@@ -116,6 +124,14 @@ def info_text(d: Mapping[str, Any]) -> str:
     if d["kind"] == "run":
         lines.append(f"  {d['samples']} samples over [0, {d['t_end']:g}] s, every "
                      f"{d['every']} steps; trajectory {d['trajectory']}")
+        changed = [f"{k}={fmt_value(v)}" for k, v in d["changed"].items()]
+        lines.append("  parameters other than the defaults: " + (", ".join(changed) or "none")
+                     + (f"; seed {d['seed']}" if d.get("seed") is not None else ""))
+        c = d.get("case")
+        if c is not None:
+            lines.append(f"  replayed case {c['case']} of {c['file']} (maximize "
+                         f"{c['maximize']}, stored objective {c['objective']:.6g}"
+                         + (f", {c['noise']} noise" if c["noise"] else "") + ")")
         lines += ["  " + s for s in outcome_table(d["outcome"]).splitlines()]
     elif d["kind"] == "edge":
         lines += ["  " + x for x in edge_lines(d)]

@@ -116,6 +116,17 @@ SCHEMAS: dict[str, tuple[str, str, list[Entry]]] = {
         ("t_end", "number", "s", "time of the last sample"),
         ("every", "integer", "steps", "steps between samples"),
         ("trajectory", "string", "", "the reference path"),
+        ("changed", "object", "", "parameters other than their defaults: name → value"),
+        ("changed.*", "number|string|null", "parameter unit", "(docs/parameters.md; "
+         "null: not finite)"),
+        ("seed", "integer|null", "", "the trial's seed"),
+        ("case", "object|null", "", "a replayed falsify case (`simulate --case`); else null"),
+        ("case.file", "string", "", "the falsify file"),
+        ("case.case", "integer", "", "the case (restart) number"),
+        ("case.maximize", "string", "", "the metric the search maximised"),
+        ("case.objective", "number|null", "metric unit", "the stored objective"),
+        ("case.noise", "string|null", "", "`adversarial` (the case's searched noise) or "
+         "`random`; null in files from before it was recorded"),
         *_outcome("outcome"),
     ]),
     "info.sweep": ("info", "`jaxsim info --json` of a sweep file", [

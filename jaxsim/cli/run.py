@@ -74,7 +74,8 @@ def _simulate_case(args) -> int:
     metric = pb.search.maximize
     every = args.every or max(1, round(0.01 / resolved["dt"]))
     _, series = record.simulate(resolved, every, table, pb.static)
-    extra = {"case_file": text, "case": k, "case_objective": stored, "maximize": metric}
+    extra = {"case_file": text, "case": k, "case_objective": stored, "maximize": metric,
+             "case_noise": "random" if table is None else "adversarial"}
     outputs.check_output(args.output, "run", args.overwrite)
     with outputs.WriterLock(args.output):
         outputs.check_output(args.output, "run", args.overwrite)

@@ -26,12 +26,24 @@ from . import outputs
 
 
 def provenance(kind: str) -> dict[str, Any]:
-    # no wall-clock time: the same study gives the same bytes, so a regenerated result that
-    # did not change leaves a checkout clean; JAX's version from its package metadata (a
-    # sweep's parent writes the file without importing JAX)
+    """What every file says of where it came from. JAX's version from its package metadata (a
+    sweep's parent writes the file without importing JAX)."""
     from importlib.metadata import version
 
-    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": version("jax")}
+    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": version("jax"),
+            "created": created()}
+
+
+def created() -> str:
+    """When a file is created, ISO 8601 in UTC to the second: now, or the time
+    ``SOURCE_DATE_EPOCH`` names where it is set (the reproducible-builds convention:
+    benchmarks/make_results.sh sets it to the last commit of the code and the studies, so
+    that a regenerated result that did not change is the same bytes)."""
+    import time
+
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    t = int(epoch) if epoch.isdigit() else int(time.time())
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
 
 
 # (units, long name) of the time series of a run file
