@@ -131,3 +131,14 @@ def test_the_report_follows_the_output_rule(tmp_path, capsys):
     assert main(["converge", str(path), "--cells", "1", "-o", str(report), "--overwrite",
                  "--quiet"]) == 0
     assert len(json.loads(report.read_text())["cells"]) == 1
+
+
+def test_a_verdict_states_only_what_was_compared():
+    """Issue 30: with duration = 2 no trial converged, yet the verdict said the convergence
+    times change "by at most 50 ms". It names what it judged and what it could not."""
+    c = {"stable_changed": 0.0, "diverged_changed": 0.0, "t_conv_median_change": None,
+         "t_conv_compared": 0, "t_tau_median_change": 0.001, "t_tau_compared": 30}
+    text = converge.verdict(True, True, 1e-3, False, c, 32)
+    assert text.startswith("dt = 1 ms is fine enough for stable, diverged, t_tau:")
+    assert "no t_conv compared" in text and "median over 30 trials" in text
+    assert "convergence times by at most" not in text and "of 32 trials" in text

@@ -131,16 +131,43 @@ def converge(study: Study, n_cells: int = DEFAULT_CELLS, n_devices: int | None =
         "integrator": _values(study, "integrator"), "dt": dts, "comparisons": comparisons,
         "thresholds": {"flip_max": FLIP_MAX, "t_max_s": T_MAX},
         "fine_enough": ok, "changes_shrink": bool(shrinks),
-        "verdict": verdict(ok, shrinks, dts[0], _per_step_noise(study)),
+        "verdict": verdict(ok, shrinks, dts[0], _per_step_noise(study), first,
+                           int(len(cells) * study.trials_per_cell)),
     }
 
 
-def verdict(ok: bool, shrinks: bool, dt, per_step_noise: bool = False) -> str:
+def compared(c: dict[str, Any] | None, n_trials: int | None = None) -> str:
+    """What the comparison of dt with dt/2 compared: the outcomes of how many trials, and the
+    median changes over the trials with finite times, or that there were none."""
+    if c is None:
+        return ""
+    of = f" of {n_trials} trials" if n_trials is not None else ""
+    parts = [f"stable changes in {c['stable_changed']:.1%}, diverged in "
+             f"{c['diverged_changed']:.1%}{of}"]
+    for k in ("t_conv", "t_tau"):
+        n = c.get(f"{k}_compared", 0)
+        if c.get(f"{k}_median_change") is None or not n:
+            parts.append(f"no {k} compared (no trial has a finite {k} at both dt)")
+        else:
+            parts.append(f"{k} by {c[f'{k}_median_change'] * 1e3:.3g} ms (median over {n} "
+                         f"trials)")
+    return "; ".join(parts)
+
+
+def verdict(ok: bool, shrinks: bool, dt, per_step_noise: bool = False,
+            first: dict[str, Any] | None = None, n_trials: int | None = None) -> str:
+    """The verdict, stating only what was compared (``first``: dt against dt/2)."""
     dt_text = _fmt_dt(dt)
     if ok:
-        return (f"dt = {dt_text} is fine enough: halving it changes at most "
-                f"{FLIP_MAX:.0%} of the outcomes and the convergence times by at most "
-                f"{T_MAX * 1e3:g} ms (median)")
+        if first is None:
+            return (f"dt = {dt_text} is fine enough: halving it changes at most "
+                    f"{FLIP_MAX:.0%} of the outcomes and the convergence times by at most "
+                    f"{T_MAX * 1e3:g} ms (median)")
+        judged = ["stable", "diverged"] + [k for k in ("t_conv", "t_tau")
+                                           if first.get(f"{k}_median_change") is not None]
+        return (f"dt = {dt_text} is fine enough for {', '.join(judged)}: halving it, "
+                f"{compared(first, n_trials)} (thresholds: {FLIP_MAX:.0%} of the outcomes, "
+                f"{T_MAX * 1e3:g} ms median)")
     why = ("the changes shrink with dt: use a smaller dt (or integrator = \"heun\")"
            if shrinks else "the changes do not shrink as dt is halved again, so they are not "
            "the integrator's error alone: " + (
