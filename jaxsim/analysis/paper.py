@@ -34,12 +34,20 @@ def report(outcome: Mapping[str, Any], resolved: Mapping[str, Any]) -> str:
                  f"{rho.rho1:.3g}, {rho.rho2:.3g}", "not published"))
     rows.append(("  its sufficient gain 2ρ2/ρ1² [s²/rad] vs G used", f"{bound:.3g}",
                  f"G = {resolved['G']:g} (docs: choosing G)"))
-    w = max(len(r[0]) for r in rows)
+    w = max(columns(r[0]) for r in rows)
     lines = [f"Paper scenario (Guechi et al. 2012, Section 4), G = {resolved['G']:g}, "
              f"noise σ = {resolved['noise_std']:.4g}, {resolved['trajectory']} path",
              f"{'':<{w}}  {'measured':>10}   paper"]
-    lines += [f"{a:<{w}}  {b:>10}   {c}" for a, b, c in rows]
+    lines += [f"{a}{' ' * (w - columns(a))}  {b:>10}   {c}" for a, b, c in rows]
     return "\n".join(lines)
+
+
+def columns(text: str) -> int:
+    """The columns ``text`` takes on a terminal: a combining character (the hat of τ̂) takes
+    none, so ``len`` would pad its row one column short."""
+    import unicodedata
+
+    return sum(not unicodedata.combining(ch) for ch in text)
 
 
 def _errors(s):

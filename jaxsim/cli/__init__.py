@@ -130,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("edge", help="trace a study's stability edge by k-section (its [edge] "
                        "table) into HDF5")
-    e.add_argument("study", type=Path)
+    e.add_argument("study", type=Path, help="study file (TOML) with an [edge] table "
+                   "(along, lo, hi; docs/edge.md)")
     e.add_argument("-o", "--output", type=Path, default=None,
                    help="output file (default: results/<name>.h5)")
     e.add_argument("--set", **setter)
@@ -161,7 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "dt/2 and dt/4, outcomes compared")
     c.add_argument("study", type=Path, help="study file (TOML)")
     c.add_argument("--cells", type=positive_int, default=8,  # engine.converge.DEFAULT_CELLS
-                   help="how many random cells (drawn from the study's seed) to rerun")
+                   help="how many random cells (drawn from the study's seed) to rerun "
+                   "(default 8)")
     c.add_argument("-o", "--output", type=Path, default=None, metavar="OUT.json",
                    help="also write the report as JSON")
     c.add_argument("--overwrite", action="store_true", help="replace an existing report")

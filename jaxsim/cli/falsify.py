@@ -46,6 +46,7 @@ def _search(pb, out: Path, args, overrides) -> int:
                      bounds=json.dumps(pb.search.bounds))
         store.create_falsify(out, pb, attrs)
     s = pb.search
+    resumable.starting(out, args)  # "writing …" / "resuming …", as sweep and edge say
     progress = not args.quiet and sys.stderr.isatty()
     intr = Interrupt()
     stops = resumable.stops("falsify", args, out, intr, progress, "generation",

@@ -70,7 +70,11 @@ def meta(name: str) -> tuple[str, str] | None:
     if key in P.SPECS:
         unit = P.SPECS[key].unit
         unit = {"-": "1", "deg": "degree"}.get(unit, unit)
-        return unit, f"{name}: {P.SPECS[key].doc}" if name in P.ALIASES else P.SPECS[key].doc
+        if name in P.ALIASES:  # L sets L1, L2, L3: say so, not L1's meaning alone
+            members = P.ALIASES[name]
+            return unit, (f"{name}: sets {', '.join(members)} to one value ("
+                          + "; ".join(f"{m}: {P.SPECS[m].doc}" for m in members) + ")")
+        return unit, P.SPECS[key].doc
     return None
 
 
