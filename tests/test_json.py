@@ -277,3 +277,47 @@ def test_a_replayed_case_is_documented_and_says_what_the_text_says():
     other = summary.run_data(Path("r.h5"), 5, outcome, {**case, "objective": 0.5})
     assert "DIFFERENT from" in summary.run_text(other)
     assert jsonout.document("simulate", other)["case"]["equal"] is False
+
+
+def test_edge_json_is_the_traced_edge_of_the_file(tmp_path, capsys):
+    """Issue 30: `--json` on every command that prints a result; edge's is info's of its
+    file, with the file written."""
+    from test_edge import EASY
+    study = tmp_path / "easy.toml"
+    study.write_text(EASY.replace("rtol = 0.01", "rtol = 0.2").replace("duration = 2.0",
+                                                                     "duration = 1.0"))
+    out = tmp_path / "e.h5"
+    rc, text, err = jaxsim(capsys, "edge", study, "-o", out, "--devices", "1", "--json")
+    assert rc == 0 and f"wrote {out}" in err
+    doc = document(text)
+    assert doc["schema"] == "jaxsim.edge/1" and doc["output"] == str(out)
+    info = document(jaxsim(capsys, "info", out, "--json")[1])
+    assert {k: v for k, v in doc.items() if k not in ("schema", "output")} == {
+        k: v for k, v in info.items() if k not in ("schema", "file", "kind", "jaxsim_version",
+                                                   "jax_version", "created")}
+
+
+def test_falsify_json_is_the_best_cases_of_the_file(tmp_path, capsys):
+    from test_falsify import STUDY
+    study = tmp_path / "fz.toml"
+    study.write_text(STUDY)
+    out = tmp_path / "fz.h5"
+    rc, text, err = jaxsim(capsys, "falsify", study, "-o", out, "--json")
+    assert rc == 0 and f"writing {out}" in err and f"wrote {out}" in err
+    doc = document(text)
+    assert doc["schema"] == "jaxsim.falsify/1" and doc["complete"]
+    assert [c["case"] for c in doc["cases"]] == [0]
+
+
+def test_converge_json_is_its_report(tmp_path, capsys):
+    study = tmp_path / "c.toml"
+    study.write_text('seed = 1\ntrials_per_cell = 2\n[params]\nduration = 0.5\n'
+                     '[grid]\ntau = [0.05, 0.1]\n')
+    report = tmp_path / "r.json"
+    rc, text, err = jaxsim(capsys, "converge", study, "--cells", "1", "-o", report, "--json",
+                           "--devices", "1")
+    assert rc == 0 and f"wrote {report}" in err
+    doc = document(text)
+    assert doc["schema"] == "jaxsim.converge/1" and doc["output"] == str(report)
+    assert {k: v for k, v in doc.items() if k not in ("schema", "output")} == \
+        json.loads(report.read_text())

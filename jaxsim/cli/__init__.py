@@ -148,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tcp://host:8786), or local:N for N local worker processes")
     e.add_argument("--max-trials", type=positive_int, default=None,
                    help="refuse edges that may need more trials than this (default 1e8)")
+    e.add_argument("--json", action="store_true", help="the traced edge as one JSON document "
+                   "on stdout (docs/json.md); progress and messages stay on stderr")
     fz = sub.add_parser("falsify", help="search the worst case of a metric within bounds")
     fz.add_argument("study", type=Path, help="study file with a [search] table")
     fz.add_argument("-o", "--output", type=Path, default=None,
@@ -157,6 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--resume", action="store_true", help="continue an interrupted search")
     g.add_argument("--overwrite", action="store_true", help="replace an existing file")
     fz.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    fz.add_argument("--json", action="store_true", help="the best cases as one JSON document "
+                    "on stdout (docs/json.md); progress and messages stay on stderr")
 
     c = sub.add_parser("converge", help="is a study's dt fine enough? some cells rerun at "
                        "dt/2 and dt/4, outcomes compared")
@@ -171,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--devices", type=positive_int, default=None,
                    help="number of local devices to use (default: all)")
     c.add_argument("--quiet", action="store_true", help="no progress line")
+    c.add_argument("--json", action="store_true", help="the report as one JSON document on "
+                   "stdout (docs/json.md); the progress line and `wrote` go to stderr")
 
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")

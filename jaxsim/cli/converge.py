@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..engine import converge, outputs, study
 from ..errors import JaxsimError
+from . import jsonout
 from .args import parse_sets
 
 
@@ -23,12 +24,15 @@ def cmd_converge(args) -> int:
               f"{args.study}, {s.trials_per_cell} trials each, at dt, dt/2, dt/4",
               file=sys.stderr, flush=True)
     report = converge.converge(s, args.cells, args.devices)
-    print(converge.table(report))
+    if args.json:
+        jsonout.emit("converge", {"output": None if out is None else str(out), **report})
+    else:
+        print(converge.table(report))
     if out is not None:
         text = json.dumps(report, indent=1) + "\n"
         with outputs.WriterLock(out):  # one writer per file; the report appears whole or not
             outputs.check_output(out, "json", args.overwrite)
             outputs.atomic_write(out, lambda tmp: tmp.write_text(text, encoding="utf-8"))
         if not args.quiet:
-            print(f"wrote {out}")
+            print(f"wrote {out}", file=sys.stderr if args.json else sys.stdout)
     return 0

@@ -9,13 +9,13 @@ import signal
 import sys
 from pathlib import Path
 
-from ..analysis.summary import edge_summary
-from ..engine import cluster, devices, outputs, study
+from ..analysis.summary import edge_data, edge_summary
+from ..engine import cluster, devices, outputs, store, study
 from ..engine.plan import DEFAULT_MAX_TRIALS, block_size
 from ..engine.progress import Interrupt
 from ..engine.trace import edge_plan, execute
 from ..errors import JaxsimError
-from . import guard, resumable
+from . import guard, jsonout, resumable
 from .args import parse_sets
 
 
@@ -47,9 +47,13 @@ def cmd_edge(args) -> int:
         return guard.status(signum)
     if intr.requested and not args.quiet:  # the work was done: say so, then as usual
         guard.say(f"jaxsim edge: the last round ended before the stop; {out} is complete")
-    if not args.quiet:
+    if args.json:
+        with store.open_jaxsim(out, "edge") as f:
+            jsonout.emit("edge", {"output": str(out), **edge_data(f)})
+    elif not args.quiet:
         print(edge_summary(out))
-        print(f"wrote {out}")
+    if not args.quiet:
+        (guard.say if args.json else print)(f"wrote {out}")
     return 0
 
 

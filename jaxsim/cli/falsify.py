@@ -10,7 +10,8 @@ from pathlib import Path
 from ..engine import falsify, outputs, store
 from ..engine.progress import Interrupt, Progress
 from ..errors import JaxsimError
-from . import guard, resumable
+from ..analysis.summary import falsify_data
+from . import guard, jsonout, resumable
 from .args import parse_sets
 
 
@@ -57,14 +58,18 @@ def _search(pb, out: Path, args, overrides) -> int:
         complete = falsify.run(pb, f, intr, lambda r, g: bar.update(s.population))
         bar.close()
         report = _report(f, pb) if complete else ""
+        doc = {"output": str(out), **falsify_data(f)} if complete and args.json else None
     if not complete:
         signum = intr.signum or signal.SIGINT
         guard.say(f"jaxsim falsify: {guard.WORD.get(signum, 'interrupted')}: "
                   f"{resumable.stopped('falsify', args, out, 'generation')}")
         return guard.status(signum)
-    if not args.quiet:
+    if doc is not None:
+        jsonout.emit("falsify", doc)
+    elif not args.quiet:
         print(report)
-        print(f"wrote {out}")
+    if not args.quiet:
+        (guard.say if args.json else print)(f"wrote {out}")
     return 0
 
 

@@ -244,6 +244,64 @@ SCHEMAS: dict[str, tuple[str, str, list[Entry]]] = {
 }
 
 
+def _result_of(info: str, what: str) -> list[Entry]:
+    """A command's document of the file it wrote: ``output``, then what ``info`` says of
+    that file (less ``file``, ``kind`` and the provenance)."""
+    skip = {"file", "kind", *(e[0] for e in _FILE)}
+    return [("output", "string", "", what)] + [e for e in SCHEMAS[info][2] if e[0] not in skip]
+
+
+SCHEMAS["edge"] = ("edge", "`jaxsim edge --json`: the traced edge of the finished file",
+                   _result_of("info.edge", "the edge file written"))
+SCHEMAS["falsify"] = ("falsify", "`jaxsim falsify --json`: the search's best cases",
+                      _result_of("info.falsify", "the falsify file written"))
+SCHEMAS["converge"] = ("converge", "`jaxsim converge --json`: the report (the same as `-o`'s "
+                       "file, with `output`)", [
+    ("output", "string|null", "", "the report file written with `-o` (null: none)"),
+    ("study", "string", "", "the study's name"),
+    ("source", "string", "", "the study file"),
+    ("seed", "integer", "", "the study's seed (it draws the cells)"),
+    ("trials_per_cell", "integer", "trials", "trials per cell"),
+    ("cells", "array", "", "the flat indices of the cells rerun"),
+    ("cells[]", "integer", "", ""),
+    ("cell_values", "array", "", "their axis values, in the order of `cells`"),
+    ("cell_values[]", "object", "", "axis name → value"),
+    ("cell_values[].*", "number|string", "axis unit", ""),
+    ("n_trials", "integer", "trials", "trials compared at each dt"),
+    ("integrator", "string|array", "", "the study's integrator (a list where it is an axis)"),
+    ("integrator[]", "string", "", ""),
+    ("dt", "number|array", "s", "the dt of each level: dt, dt/2, dt/4 (a list of the dt "
+     "axis's values where dt is an axis)"),
+    ("dt[]", "number|array", "s", ""),
+    ("dt[][]", "number", "s", ""),
+    ("comparisons", "array", "", "dt → dt/2, then dt/2 → dt/4"),
+    ("comparisons[]", "object", "", "one comparison"),
+    ("comparisons[].dt_from", "number|array", "s", "the coarser dt"),
+    ("comparisons[].dt_from[]", "number", "s", ""),
+    ("comparisons[].dt_to", "number|array", "s", "the finer dt"),
+    ("comparisons[].dt_to[]", "number", "s", ""),
+    ("comparisons[].stable_changed", "number", "1", "fraction of trials whose `stable` "
+     "changes"),
+    ("comparisons[].diverged_changed", "number", "1", "fraction whose `diverged` changes"),
+    ("comparisons[].t_conv_median_change", "number|null", "s", "median |Δt_conv| over the "
+     "trials finite at both (null: none)"),
+    ("comparisons[].t_conv_compared", "integer", "trials", "trials with t_conv finite at both"),
+    ("comparisons[].t_conv_finite_changed", "number", "1", "fraction whose t_conv turns finite "
+     "or infinite"),
+    ("comparisons[].t_tau_median_change", "number|null", "s", "median |Δt_tau| (null: none)"),
+    ("comparisons[].t_tau_compared", "integer", "trials", "trials with t_tau finite at both"),
+    ("comparisons[].t_tau_finite_changed", "number", "1", "fraction whose t_tau turns finite "
+     "or infinite"),
+    ("thresholds", "object", "", "the verdict's thresholds"),
+    ("thresholds.flip_max", "number", "1", "most outcomes that may change"),
+    ("thresholds.t_max_s", "number", "s", "largest median change of a time"),
+    ("fine_enough", "boolean", "", "whether dt passed (docs/accuracy.md)"),
+    ("changes_shrink", "boolean", "", "whether the changes shrink from dt → dt/2 to "
+     "dt/2 → dt/4"),
+    ("verdict", "string", "", "the verdict, as printed"),
+])
+
+
 def schema_id(name: str) -> str:
     return f"jaxsim.{SCHEMAS[name][0]}/{VERSION}"
 
@@ -347,8 +405,8 @@ def problems(doc: dict) -> list[str]:
 
 PAGE_HEADER = """# JSON output
 
-`jaxsim simulate`, `jaxsim sweep`, `jaxsim info` and `jaxsim bench` take `--json`: stdout is
-then exactly one JSON document (nothing else is printed on it: notes, `wrote …` and progress go
+Every command that prints a result takes `--json` (`simulate`, `sweep`, `edge`, `falsify`,
+`converge`, `info`, `bench`): stdout is then exactly one JSON document (nothing else is printed on it: notes, `wrote …` and progress go
 to stderr), for scripts and notebooks:
 
 ```sh
@@ -360,9 +418,9 @@ key changes meaning or goes away; new keys may be added within a version. Number
 numbers in the units given; a value JSON cannot hold (NaN, ±inf: a time that never came, a
 growth rate that diverged) is `null`, as is a value that does not apply. A path below joins
 keys with `.`; `[]` is an item of a list, `*` any key of an object keyed by names (axes,
-parameters). `jaxsim sweep --json` prints its document only when the sweep completes (an
-interrupted sweep prints nothing on stdout and says how to resume on stderr, status 130);
-with `--quiet` it still prints it, and nothing on stderr but errors.
+parameters). `jaxsim sweep --json` (and `edge`, `falsify`) prints its document only when the
+run completes (an interrupted run prints nothing on stdout and says how to resume on stderr,
+status 130); with `--quiet` it still prints it, and nothing on stderr but errors.
 
 This page is generated from `jaxsim/cli/jsonout.py`, which `tests/test_json.py` checks every
 command's output against; regenerate it with
