@@ -326,3 +326,53 @@ def test_velocities_do_not_clip_the_transient(run_file):
     for ax, data in ((fig.axes[1], s["w"]), (fig.axes[3], s["w"] - s["w_ref"])):
         lo, hi = ax.get_ylim()
         assert lo <= data.min() and hi >= data.max()
+
+
+# --- issue 30, item 6: colour scales that say what the numbers are -----------------------
+
+TAU_L = {"tau": np.array([0.05, 0.1, 0.15]), "L": np.array([2.0, 5.0, 10.0])}
+
+
+def test_a_signed_rate_is_drawn_on_a_diverging_scale_with_its_unit_and_its_infinities():
+    value = np.array([[-2.0, 0.5, np.inf], [-1.0, 0.0, 3.0], [-np.inf, 1.0, 2.0]])
+    fig = plots.figure(synthetic(TAU_L, "growth_rate", value))
+    ax, bar = fig.axes[0], fig.axes[-1]
+    mesh = ax.collections[0]
+    assert mesh.cmap.name == "RdBu_r" and mesh.norm.vmin == -mesh.norm.vmax == -3.0
+    assert "[1/s]" in bar.get_ylabel()
+    texts = legend_texts(ax)
+    assert "diverged (+inf)" in texts and "decayed below rounding (−inf)" in texts
+    assert "never" not in texts
+
+
+def test_a_constant_map_has_one_tick_at_its_value():
+    fig = plots.figure(synthetic(TAU_L, "n_trials", np.full((3, 3), 16.0)))
+    bar = fig.axes[-1]
+    ticks = [t.get_text() for t in bar.get_yticklabels() if t.get_text()]
+    assert ticks == ["16"], ticks
+
+
+def test_a_time_of_zero_on_a_log_scale_is_named_not_drawn_as_the_fastest():
+    value = np.array([[0.0, 0.5, 1.0], [0.0, 0.2, 2.0], [0.3, 0.4, 5.0]])
+    fig = plots.figure(synthetic(TAU_L, "t_tau_median", value))
+    ax = fig.axes[0]
+    mesh = ax.collections[0]
+    assert np.ma.count_masked(mesh.get_array()) == 2  # not coloured as 0.2 s
+    assert any(t.startswith("0 s (from the start") for t in legend_texts(ax))
+
+
+def test_an_edge_over_a_map_is_drawn_where_it_leaves_the_map():
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    fig = plots.build(root / "results/edge_tau_L.h5", "stable_fraction", {},
+                      root / "results/tau_L.h5")
+    ax = fig.axes[0]
+    (x0, x1), (y0, y1) = sorted(ax.get_xlim()), sorted(ax.get_ylim())
+    for c in ax.containers:  # the edge's error bars
+        for ln in c.get_children():
+            if hasattr(ln, "get_xdata"):
+                x, y = np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float)
+                ok = np.isfinite(x) & np.isfinite(y)
+                assert (x[ok] >= x0).all() and (x[ok] <= x1).all()
+                assert (y[ok] >= y0).all() and (y[ok] <= y1).all()
+    assert ax.containers

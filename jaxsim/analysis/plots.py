@@ -34,11 +34,15 @@ from . import paper
 
 SOURCE = {"t_conv_median": "t_conv", "t_conv_p90": "t_conv", "t_tau_median": "t_tau"}
 LOG_METRICS = {"t_conv_median", "t_conv_p90", "t_tau_median", "t_conv", "t_tau", "t_div"}
+SIGNED_METRICS = {"growth_rate"}  # drawn on a diverging colour map centred on 0
+# what a cell whose value is ±inf means, per metric (default: a time that never came)
+INF_LABELS = {"growth_rate": ("diverged (+inf)", "decayed below rounding (−inf)")}
 LABELS = {"stable_fraction": "stable fraction", "diverged_fraction": "diverged fraction",
           "t_conv_median": "median convergence time t_conv [s]",
           "t_conv_p90": "90th percentile of t_conv [s]",
           "t_tau_median": "median delay-estimate settling time t_tau [s]",
-          "n_trials": "trials run per cell"}
+          "n_trials": "trials run per cell",
+          "growth_rate": "median growth rate of the estimation error [1/s]"}
 MAX_PANELS = 12
 
 
@@ -187,6 +191,10 @@ def figure(d: MapData):
         cb.set_label(label(d.metric))
         if d.metric in LOG_METRICS:
             S.plain_log_colorbar(cb)
+        else:
+            finite = d.value[np.isfinite(d.value)]
+            if finite.size and finite.min() == finite.max():  # a constant map: one tick
+                cb.set_ticks([float(finite.min())], labels=[S.fmt(finite.min(), 4)])
     fig.suptitle(_title(d, fig), fontsize=10)
     S.finish(fig)
     return fig
@@ -211,6 +219,10 @@ def _norm(d: MapData):
     import matplotlib.colors as mcolors
 
     finite = d.value[np.isfinite(d.value)]
+    if d.metric in SIGNED_METRICS:  # a signed rate: a diverging map, white at 0
+        top = float(np.abs(finite).max()) if finite.size else 1.0
+        top = top if top > 0 else 1.0
+        return mcolors.Normalize(vmin=-top, vmax=top), "RdBu_r"
     if d.metric in LOG_METRICS:
         pos = finite[finite > 0]
         vmin, vmax = (float(pos.min()), float(pos.max())) if pos.size else (1e-2, 1.0)
@@ -220,7 +232,9 @@ def _norm(d: MapData):
     if "fraction" in d.metric:
         return mcolors.Normalize(vmin=0, vmax=1), "viridis"
     vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    return mcolors.Normalize(vmin=vmin, vmax=vmax if vmax > vmin else vmin + 1), "viridis"
+    if vmax == vmin:  # a constant map: its one value in the middle of the bar
+        return mcolors.Normalize(vmin=vmin - 0.5, vmax=vmin + 0.5), "viridis"
+    return mcolors.Normalize(vmin=vmin, vmax=vmax), "viridis"
 
 
 def map_scales(d: MapData) -> tuple[S.Scale, S.Scale]:
@@ -240,15 +254,25 @@ def _heat(ax, d: MapData, sub: tuple):
     xe, ye = sx.edges(), sy.edges()
     log = d.metric in LOG_METRICS
     norm, cmap = _norm(d)
-    vmin = norm.vmin
-    # on a log scale a time of 0 (settled from the start) is drawn at the bottom of the scale
-    masked = np.ma.masked_invalid(np.where(z > 0, z, vmin) if log else z)
+    # a log scale cannot show a time of 0 (settled from the start): such cells are drawn
+    # in their own colour and named in the legend, not as the fastest colour of the scale
+    masked = np.ma.masked_invalid(np.where(z > 0, z, np.nan) if log else z)
     mesh = ax.pcolormesh(xe, ye, masked, cmap=cmap, norm=norm, shading="flat")
-    never = np.isinf(z) & done
-    if never.any():
-        ax.pcolor(xe, ye, np.ma.masked_where(~never, np.ones_like(z)), hatch="xx",
-                  cmap=mcolors.ListedColormap(["0.75"]), edgecolor="0.4", lw=0, shading="flat")
-        ax.fill([], [], facecolor="0.75", hatch="xx", edgecolor="0.4", label="never")
+    zero = (z == 0) & done if log else np.zeros(z.shape, bool)
+    if zero.any():
+        ax.pcolor(xe, ye, np.ma.masked_where(~zero, np.ones_like(z)), hatch="++",
+                  cmap=mcolors.ListedColormap(["#cc79a7"]), edgecolor="0.4", lw=0,
+                  shading="flat")
+        ax.fill([], [], facecolor="#cc79a7", hatch="++", edgecolor="0.4",
+                label="0 s (from the start; below the log scale)")
+    plus, minus = INF_LABELS.get(d.metric, ("never", "−inf"))
+    for sign, name, colour, hatch in ((1, plus, "0.75", "xx"), (-1, minus, "0.9", "\\\\")):
+        cells = (z == sign * np.inf) & done
+        if cells.any():
+            ax.pcolor(xe, ye, np.ma.masked_where(~cells, np.ones_like(z)), hatch=hatch,
+                      cmap=mcolors.ListedColormap([colour]), edgecolor="0.4", lw=0,
+                      shading="flat")
+            ax.fill([], [], facecolor=colour, hatch=hatch, edgecolor="0.4", label=name)
     if (~done).any():
         ax.pcolor(xe, ye, np.ma.masked_where(done, np.ones_like(z)), hatch="..",
                   cmap=mcolors.ListedColormap(["white"]), edgecolor="0.3", lw=0, shading="flat")
@@ -513,7 +537,9 @@ def edge_figure(e: EdgeData, over: MapData | None = None):
         y_name, x_name = list(over.axes)[:2]
         scales = map_scales(over)
         if len(names) == 1:
+            before = (len(ax.lines), len(ax.collections))
             _edge_line(ax, e, flip=(x_name == e.along), over=True, scales=scales)
+            _extend_to(ax, ax.lines[before[0]:], ax.collections[before[1]:])
         else:
             _edge_contour(ax, e, x_name, y_name, lines_only=True, scales=scales)
         fig.suptitle(_title(over, fig, f"; edge of {e.along} from {e.study!r}"), fontsize=10)
@@ -538,6 +564,39 @@ def edge_figure(e: EdgeData, over: MapData | None = None):
                  fontsize=9)
     S.finish(fig)
     return fig
+
+
+def _extend_to(ax, lines, collections) -> None:
+    """Widen ``ax``'s limits (never narrow them) to every finite point of ``lines`` and of the
+    line ``collections`` (error bars), so that an edge drawn over a map is not clipped where
+    it leaves the map's range; the map ends there, the edge goes on over white."""
+    from matplotlib.collections import LineCollection
+
+    pts = [np.column_stack([np.asarray(ln.get_xdata(), float),
+                            np.asarray(ln.get_ydata(), float)]) for ln in lines]
+    pts += [np.asarray(seg, float) for c in collections if isinstance(c, LineCollection)
+            for seg in c.get_segments() if len(seg)]
+    pts = [p for p in pts if p.size]
+    if not pts:
+        return
+    xy = np.concatenate(pts)
+    for i, (get, put, scale) in enumerate(((ax.get_xlim, ax.set_xlim, ax.get_xscale()),
+                                           (ax.get_ylim, ax.set_ylim, ax.get_yscale()))):
+        v = xy[:, i][np.isfinite(xy[:, i]) & ((xy[:, i] > 0) if scale == "log" else True)]
+        if not v.size:
+            continue
+        lo, hi = get()
+        flip = lo > hi
+        a, b = sorted((lo, hi))
+        if v.min() >= a and v.max() <= b:
+            continue
+        if scale == "log":
+            a, b = min(a, v.min() / 1.05), max(b, v.max() * 1.05)
+        else:
+            pad = 0.03 * (max(b, v.max()) - min(a, v.min()))
+            a, b = (min(a, v.min() - pad) if v.min() < a else a,
+                    max(b, v.max() + pad) if v.max() > b else b)
+        put((b, a) if flip else (a, b))
 
 
 def _line_scale(values: np.ndarray) -> S.Scale:
