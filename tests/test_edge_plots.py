@@ -220,7 +220,9 @@ def test_over_a_map_with_along_on_its_y_axis_keeps_the_maps_scales_and_labels(fi
     ax = plots.edge_figure(e, m).axes[0]
     assert ax.get_ylabel() == "tau [s]" and ax.get_xlabel() == "L [1/s]"
     assert (ax.get_yscale(), ax.get_xscale()) == (alone.get_yscale(), alone.get_xscale())
-    assert ax.get_ylim() == alone.get_ylim() and ax.get_xlim() == alone.get_xlim()
+    for get in ("get_xlim", "get_ylim"):  # the map whole; wider only where the edge leaves
+        (a0, a1), (b0, b1) = sorted(getattr(alone, get)()), sorted(getattr(ax, get)())
+        assert b0 <= a0 and a1 <= b1, get  # it (issue 30: an edge was clipped there)
     (bars,) = ax.containers
     x, y = bars.lines[0].get_data()
     np.testing.assert_array_equal(x, [4.0, 10.0, 20.0])
