@@ -267,6 +267,7 @@ def check_output(out: Path, resume: bool, overwrite: bool, kind: str,
     refuse (checked read-only: a refused file keeps every byte). ``words``: how messages name
     the options (the command line: ``--resume``, ``--overwrite``)."""
     outputs.check_name(out)
+    outputs.check_hdf5_name(out)
     exists = os.path.lexists(out)
     if exists and not (resume or overwrite):
         if not os.path.isfile(out) or os.path.isdir(out):
@@ -416,7 +417,8 @@ def run_falsify(pb, out: Path, overrides: Mapping[str, Any], *, resume: bool = F
                 overwrite: bool = False, progress: bool = False,
                 interrupt: Interrupt | None = None, stops=None,
                 check: Callable[[], None] | None = None,
-                words: Mapping[str, str] = WORDS) -> bool:
+                words: Mapping[str, str] = WORDS,
+                on_start: Callable[[], None] | None = None) -> bool:
     """Search the worst case of the falsify problem ``pb`` into ``out``; True when complete
     (``jaxsim falsify``). The command line's additions are those of :func:`run_sweep`."""
     from .engine import falsify as F
@@ -449,6 +451,8 @@ def run_falsify(pb, out: Path, overrides: Mapping[str, Any], *, resume: bool = F
                          else float("nan"),
                          bounds=json.dumps(srch.bounds))
             store.create_falsify(out, pb, attrs)
+        if on_start is not None:
+            on_start()
         srch = pb.search
         intr = interrupt or Interrupt()
         with store.open_jaxsim(out, "falsify", mode="r+") as f, \

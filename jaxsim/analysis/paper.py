@@ -34,12 +34,20 @@ def report(outcome: Mapping[str, Any], resolved: Mapping[str, Any]) -> str:
                  f"{rho.rho1:.3g}, {rho.rho2:.3g}", "not published"))
     rows.append(("  its sufficient gain 2ρ2/ρ1² [s²/rad] vs G used", f"{bound:.3g}",
                  f"G = {resolved['G']:g} (docs: choosing G)"))
-    w = max(len(r[0]) for r in rows)
+    w = max(columns(r[0]) for r in rows)
     lines = [f"Paper scenario (Guechi et al. 2012, Section 4), G = {resolved['G']:g}, "
              f"noise σ = {resolved['noise_std']:.4g}, {resolved['trajectory']} path",
              f"{'':<{w}}  {'measured':>10}   paper"]
-    lines += [f"{a:<{w}}  {b:>10}   {c}" for a, b, c in rows]
+    lines += [f"{a}{' ' * (w - columns(a))}  {b:>10}   {c}" for a, b, c in rows]
     return "\n".join(lines)
+
+
+def columns(text: str) -> int:
+    """The columns ``text`` takes on a terminal: a combining character (the hat of τ̂) takes
+    none, so ``len`` would pad its row one column short."""
+    import unicodedata
+
+    return sum(not unicodedata.combining(ch) for ch in text)
 
 
 def _errors(s):
@@ -119,6 +127,24 @@ FIGURES = {"paths": fig_paths, "tracking_errors": fig_tracking, "velocities": fi
            "tau_hat": fig_tau}
 
 
+def run_title(p) -> str:
+    """What ran, in the run figure's title: the path, the horizon, τ and τ̂(0), the noise (a
+    replayed falsify case's adversarial noise as such), the gains, the estimator form and the
+    integrator."""
+    if "case_file" in p:
+        noise = (f"case {p.get('case')} of {p['case_file']}, "
+                 + ("adversarial noise" if p.get("case_noise") == "adversarial"
+                    else f"noise_std = {p['noise_std']:.3g} [m, rad]"))
+    else:
+        noise = f"noise_std = {p['noise_std']:.3g} [m, rad]"
+    return (f"run: {p.get('trajectory', 'bezier')} path, horizon {p['duration']:g} s, "
+            f"tau = {p['tau']:g} s, tau_hat0 = {p['tau_hat0']:g} s, {noise}, "
+            f"G = {p['G']:g}, L = {p['L1']:g}, {p['L2']:g}, {p['L3']:g} 1/s\n"
+            f"w_source = {p.get('w_source', 'oracle')}, "
+            f"integrator = {p.get('integrator', 'euler')}, dt = {p['dt']:g} s, "
+            f"{p.get('dtype', 'float32')}")
+
+
 def run_figure(s, p):
     """A recorded run (``jaxsim simulate``, ``reproduce``) on one page, as ``jaxsim plot`` draws
     it: the four figures of :data:`FIGURES`, each a panel of its own."""
@@ -130,8 +156,5 @@ def run_figure(s, p):
     fig_velocities(s, p, b)
     fig_tracking(s, p, c)
     fig_tau(s, p, d)
-    head = (f"run: {p.get('trajectory', 'bezier')} path, horizon {p['duration']:g} s, "
-            f"tau = {p['tau']:g} s, noise_std = {p['noise_std']:.3g} [m, rad], "
-            f"G = {p['G']:g}, L = {p['L1']:g}, {p['L2']:g}, {p['L3']:g} 1/s")
-    fig.suptitle(head, fontsize=11)
+    fig.suptitle(run_title(p), fontsize=11)
     return fig

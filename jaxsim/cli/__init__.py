@@ -45,9 +45,26 @@ class _Parser(argparse.ArgumentParser):
     """argparse, with a usage error as one line (``jaxsim sweep: error: ...``), status 2."""
 
     def error(self, message: str):
-        guard.say(f"{self.prog}: error: {message}")
+        guard.say(f"{self.prog}: error: {message} ({self.prog} --help lists the "
+                  f"{'commands' if self.prog == 'jaxsim' else 'options'})")
         raise SystemExit(EXIT_BAD_INPUT)
 
+    def parse_args(self, args=None, namespace=None):
+        """An unknown option is refused by the command it was given to (``jaxsim sweep:
+        error: unrecognized arguments: --bogus``), not by ``jaxsim``."""
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:
+            commands = getattr(self, "commands", {})
+            parser = commands.get(getattr(ns, "command", None), self)
+            parser.error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns
+
+
+DESCRIPTION = ("jaxsim: Monte-Carlo robustness analysis of a unicycle robot's output-feedback "
+               "controller under a delayed measurement: where the closed loop stays stable "
+               "and how fast it converges. `jaxsim COMMAND --help` gives a command's options; "
+               "every failure is one line on stderr with a documented exit status "
+               "(docs/failures.md).")
 
 # commands that start JAX (their start-up failures become one line before any work)
 USES_JAX = {"simulate", "reproduce", "sweep", "edge", "bench"}
@@ -60,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     from ..model.outcomes import OUTCOME_FIELDS
     from ..model.params import SPECS
 
-    ap = _Parser(prog="jaxsim", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="jaxsim", description=DESCRIPTION)
     ap.add_argument("-V", "--version", action="version", version=f"jaxsim {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     setter = dict(action="append", type=key_value, default=[], metavar="KEY=VALUE",
@@ -113,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("edge", help="trace a study's stability edge by k-section (its [edge] "
                        "table) into HDF5")
-    e.add_argument("study", type=Path)
+    e.add_argument("study", type=Path, help="study file (TOML) with an [edge] table "
+                   "(along, lo, hi; docs/edge.md)")
     e.add_argument("-o", "--output", type=Path, default=None,
                    help="output file (default: results/<name>.h5)")
     e.add_argument("--set", **setter)
@@ -130,6 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(tcp://host:8786), or local:N for N local worker processes")
     e.add_argument("--max-trials", type=positive_int, default=None,
                    help="refuse edges that may need more trials than this (default 1e8)")
+    e.add_argument("--json", action="store_true", help="the traced edge as one JSON document "
+                   "on stdout (docs/json.md); progress and messages stay on stderr")
     fz = sub.add_parser("falsify", help="search the worst case of a metric within bounds")
     fz.add_argument("study", type=Path, help="study file with a [search] table")
     fz.add_argument("-o", "--output", type=Path, default=None,
@@ -139,12 +159,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--resume", action="store_true", help="continue an interrupted search")
     g.add_argument("--overwrite", action="store_true", help="replace an existing file")
     fz.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    fz.add_argument("--json", action="store_true", help="the best cases as one JSON document "
+                    "on stdout (docs/json.md); progress and messages stay on stderr")
 
     c = sub.add_parser("converge", help="is a study's dt fine enough? some cells rerun at "
                        "dt/2 and dt/4, outcomes compared")
     c.add_argument("study", type=Path, help="study file (TOML)")
     c.add_argument("--cells", type=positive_int, default=8,  # engine.converge.DEFAULT_CELLS
-                   help="how many random cells (drawn from the study's seed) to rerun")
+                   help="how many random cells (drawn from the study's seed) to rerun "
+                   "(default 8)")
     c.add_argument("-o", "--output", type=Path, default=None, metavar="OUT.json",
                    help="also write the report as JSON")
     c.add_argument("--overwrite", action="store_true", help="replace an existing report")
@@ -152,6 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--devices", type=positive_int, default=None,
                    help="number of local devices to use (default: all)")
     c.add_argument("--quiet", action="store_true", help="no progress line")
+    c.add_argument("--json", action="store_true", help="the report as one JSON document on "
+                   "stdout (docs/json.md); the progress line and `wrote` go to stderr")
 
     i = sub.add_parser("info", help="describe a result file")
     i.add_argument("file", type=Path, help="a jaxsim result file (.h5)")
@@ -196,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
     m.add_argument("--markdown", action="store_true",
                    help="the table of docs/parameters.md instead of plain text")
+    ap.commands = dict(sub.choices)  # for an unknown option's message (parse_args)
     return ap
 
 

@@ -9,10 +9,10 @@ import sys
 from pathlib import Path
 
 from .. import api
-from ..analysis.summary import edge_summary
-from ..engine import study
+from ..analysis.summary import edge_data, edge_summary
+from ..engine import store, study
 from ..engine.progress import Interrupt
-from . import guard, resumable
+from . import guard, jsonout, resumable
 from .args import parse_sets
 
 
@@ -28,12 +28,18 @@ def cmd_edge(args) -> int:
         stops=lambda: resumable.stops("edge", args, out, intr, progress, "round"),
         on_start=lambda: resumable.starting(out, args),
         check=lambda: resumable.check_output(out, args, "edge"), words=resumable.WORDS)
-    if intr.requested or not complete:
+    if not complete:
         signum = intr.signum or signal.SIGINT
-        what = f"{out} is complete" if complete else resumable.stopped("edge", args, out, "round")
-        guard.say(f"jaxsim edge: {guard.WORD.get(signum, 'interrupted')}: {what}")
+        guard.say(f"jaxsim edge: {guard.WORD.get(signum, 'interrupted')}: "
+                  f"{resumable.stopped('edge', args, out, 'round')}")
         return guard.status(signum)
-    if not args.quiet:
+    if intr.requested and not args.quiet:  # the work was done: say so, then as usual
+        guard.say(f"jaxsim edge: the last round ended before the stop; {out} is complete")
+    if args.json:
+        with store.open_jaxsim(out, "edge") as f:
+            jsonout.emit("edge", {"output": str(out), **edge_data(f)})
+    elif not args.quiet:
         print(edge_summary(out))
-        print(f"wrote {out}")
+    if not args.quiet:
+        (guard.say if args.json else print)(f"wrote {out}")
     return 0

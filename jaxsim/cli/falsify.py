@@ -8,9 +8,10 @@ import sys
 from pathlib import Path
 
 from .. import api
+from ..analysis.summary import falsify_data
 from ..engine import falsify, store
 from ..engine.progress import Interrupt
-from . import guard, resumable
+from . import guard, jsonout, resumable
 from .args import parse_sets
 
 
@@ -25,17 +26,22 @@ def cmd_falsify(args) -> int:
         interrupt=intr,
         stops=lambda: resumable.stops("falsify", args, out, intr, progress, "generation",
                                       "generation"),
-        check=lambda: resumable.check_output(out, args, "falsify"), words=resumable.WORDS)
+        check=lambda: resumable.check_output(out, args, "falsify"), words=resumable.WORDS,
+        on_start=lambda: resumable.starting(out, args))  # "writing …", as sweep and edge say
     if not complete:
         signum = intr.signum or signal.SIGINT
         guard.say(f"jaxsim falsify: {guard.WORD.get(signum, 'interrupted')}: "
                   f"{resumable.stopped('falsify', args, out, 'generation')}")
         return guard.status(signum)
-    if not args.quiet:
+    if args.json:
+        with store.open_jaxsim(out, "falsify") as f:
+            jsonout.emit("falsify", {"output": str(out), **falsify_data(f)})
+    elif not args.quiet:
         with store.open_jaxsim(out, "falsify") as f:
             report = _report(f, pb)
         print(report)
-        print(f"wrote {out}")
+    if not args.quiet:
+        (guard.say if args.json else print)(f"wrote {out}")
     return 0
 
 
