@@ -3,7 +3,7 @@
 import h5py
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import assume, given, settings, strategies as st
 
 from jaxsim import cli
 from jaxsim.analysis import theory
@@ -56,6 +56,64 @@ def test_decaying_edge_is_the_euler_boundary(tmp_path_factory, N, dt):
         assert bool(f["found"][0]) and bool(f["monotone"][0])
         assert f["edge_lo"][0] <= edge <= f["edge_hi"][0]
     exact = float(theory.euler_boundary_L(tau, dt))
+    assert abs(edge / exact - 1) < 1e-3, (edge, exact)
+
+
+ANY_START = """name = "edge_any_start"
+seed = 0
+trials_per_cell = 1
+[params]
+duration = 20.0
+dt = 1e-3
+dtype = "float64"
+integrator = "{integrator}"
+tau_known = 1
+tau_max = 0.35
+noise_std = 0.0
+eh0_x = {ex}
+eh0_y = {ey}
+eh0_theta_deg = {et}
+diverge_pos = 1e9
+[grid]
+tau = [{tau}]
+[edge]
+along = "L"
+lo = {lo}
+hi = {hi}
+log = {log}
+criterion = "decaying"
+"""
+
+
+def _error(limit):  # an initial estimation error in one channel: zero, or up to ±limit
+    return st.one_of(st.just(0.0), st.floats(-limit, limit).filter(lambda x: abs(x) > 1e-5))
+
+
+@pytest.mark.slow
+@settings(max_examples=6, deadline=None)
+@given(tau=st.floats(0.02, 0.3), on_grid=st.booleans(),
+       integrator=st.sampled_from(["euler", "heun"]),
+       ex=_error(0.01), ey=_error(0.01), et=_error(2.0),
+       below=st.floats(0.80, 0.995), above=st.floats(1.005, 1.25), log=st.booleans())
+def test_decaying_edge_does_not_depend_on_the_start(tmp_path_factory, tau, on_grid,
+                                                    integrator, ex, ey, et, below, above, log):
+    """The traced L-edge (τ̂ = τ, no noise) is the exact discrete boundary (forward Euler or
+    Heun) to 0.1 % whatever the initial estimation error: x, y up to 1 cm, θ up to 2°, zero
+    in some channels; τ on and off the 1 ms grid; a random bracket around the boundary.
+    0.1 % is the final bracket's width (rtol 1e-3); mode_rate's sign is right that close to
+    the boundary (the heading channel is an exact scalar mode; docs/edge.md)."""
+    assume(ex or ey or et)
+    if on_grid:
+        tau = round(tau, 3)
+    exact = float((theory.euler_boundary_L if integrator == "euler"
+                   else theory.heun_boundary_L)(tau, 1e-3))
+    text = ANY_START.format(integrator=integrator, ex=ex, ey=ey, et=et, tau=repr(tau),
+                            lo=below * exact, hi=above * exact, log=str(log).lower())
+    rc, out = edge_cli(tmp_path_factory.mktemp("e"), text, "--overwrite")
+    assert rc == 0
+    with h5py.File(out) as f:
+        edge = float(f["edge"][0])
+        assert bool(f["found"][0]) and bool(f["monotone"][0])
     assert abs(edge / exact - 1) < 1e-3, (edge, exact)
 
 

@@ -37,10 +37,11 @@ from ..model.params import delay_slots, n_steps, resolve
 from ..model.paths import (BEZIER_CONTROL_POINTS, BEZIER_SEGMENT_TIME, BEZIER_SEGMENTS,
                            TRAJECTORIES)
 
-# The outcome fields the baselines compute: all of the engine's but the worst-case search's
-# estimation-error diagnostics, which the throughput comparison does not need.
+# The outcome fields the baselines compute: all of the engine's but the per-channel mode_rate
+# and the worst-case search's estimation-error diagnostics, which the throughput comparison
+# does not need.
 FIELDS = tuple(k for k in OUTCOME_FIELDS if k not in (
-    "peak_estimation_error", "peak_heading_estimation_error", "tau_error"))
+    "mode_rate", "peak_estimation_error", "peak_heading_estimation_error", "tau_error"))
 
 __all__ = ["HAVE_NUMBA", "OUTCOME_FIELDS", "FIELDS", "numpy_run", "numba_run", "numba_compile",
            "trial_keys", "uniform", "clipped_normal", "erf_inv"]

@@ -30,8 +30,8 @@ CRITERIA = {
     "stable": "stable fraction ≥ level",
     "settled": "fraction of trials with a finite t_tau ≥ level",
     "not_diverged": "fraction of trials not diverged ≥ level",
-    "decaying": "fraction of trials with growth_rate < 0 ≥ level (level 0.5: the median "
-                "growth_rate is negative)",
+    "decaying": "fraction of trials with mode_rate < 0 ≥ level (level 0.5: the median "
+                "mode_rate is negative)",
 }
 EDGE_KEYS = ("along", "lo", "hi", "log", "rtol", "criterion", "level", "probes")
 DEFAULT_RTOL = 1e-3
@@ -68,7 +68,7 @@ def successes(criterion: str, outcome: Mapping[str, np.ndarray]) -> np.ndarray:
         return ~np.asarray(outcome["diverged"], bool)
     if criterion == "decaying":
         with np.errstate(invalid="ignore"):
-            return np.asarray(outcome["growth_rate"]) < 0  # NaN (too short a run) does not
+            return np.asarray(outcome["mode_rate"]) < 0  # NaN (too short a run) does not
     raise ValueError(f"unknown criterion {criterion!r}")
 
 

@@ -487,12 +487,14 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     too_far = pos_error > p.diverge_pos
     dies = in_run & (too_far | ~finite)
     live = in_run & finite
-    est_error_sq = ((s.qh.x - s.q.x) ** 2 + (s.qh.y - s.q.y) ** 2
-                    + (s.qh.theta - s.q.theta) ** 2)  # ‖q̂_k − q_k‖², for growth_rate
+    est_pos_sq = (s.qh.x - s.q.x) ** 2 + (s.qh.y - s.q.y) ** 2
+    est_theta_sq = (s.qh.theta - s.q.theta) ** 2
+    est_error_sq = est_pos_sq + est_theta_sq  # ‖q̂_k − q_k‖², for growth_rate
     acc = metrics.update(s.acc, k, live, pos_error, heading_error,
                          jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, p, est_error_sq, n_k,
                          jnp.hypot(s.qh.x - s.q.x, s.qh.y - s.q.y),
-                         metrics.wrap_angle(s.qh.theta - s.q.theta))
+                         metrics.wrap_angle(s.qh.theta - s.q.theta),
+                         (est_pos_sq, est_theta_sq))
     acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(

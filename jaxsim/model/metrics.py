@@ -22,6 +22,18 @@ counts as the smallest normal number (so an identically zero error has rate 0 ex
 −inf where the error has decayed past what the arithmetic resolves: every sample of the last
 quarter below √eps (1.5e-8 in float64, 3.5e-4 in float32) times the initial error e_0, where
 rounding noise, not the mode, would set the rate.
+
+``mode_rate`` is the rate of the loop's slowest mode, read per channel with the same windows
+and weights: r_θ of the heading error θ̃ = θ̂ − θ and r_p of the position error ‖(x̃, ỹ)‖, each
+with its own ±inf rule. With τ̂ = τ and no noise θ̃ obeys a scalar delay equation of its own
+(θ̃' = −L3 θ̃(t − τ)), while x̃, ỹ are driven by it through v·(cos θ̂ − cos θ) and
+v·(sin θ̂ − sin θ): their two-window rate is the heading's times a bounded envelope that
+follows the path (measured: off by −0.24 … +0.07 /s at the L-edge in 20 s runs), not a mode.
+So mode_rate = r_θ where the heading error is not identically zero, unless r_p exceeds r_θ by
+more than ln(10)/span (the position channels then have a slower mode of their own, a
+different L1, L2); elsewhere r_p (0 for an identically zero error). span is the time between
+the windows' centres. The price of the margin: where the position channels' own mode is
+slower than the heading's by less than ln(10)/span, mode_rate reports the heading's.
 """
 
 from __future__ import annotations
@@ -48,6 +60,13 @@ class Accumulator(NamedTuple):
     last_max_sq: jnp.ndarray  # max e² over the last quarter
     peak_est: jnp.ndarray  # largest ‖(x̂ − x, ŷ − y)‖
     peak_est_theta: jnp.ndarray  # largest |θ̂ − θ| (wrapped)
+    # mode_rate: the same two windows, per channel (positions ‖(x̃, ỹ)‖ and heading θ̃)
+    log_pos: jnp.ndarray  # Σ w ln ‖(x̃, ỹ)‖² over the last quarter − over the second
+    log_theta: jnp.ndarray  # Σ w ln θ̃² over the last quarter − over the second
+    pos0_sq: jnp.ndarray  # ‖(x̃_0, ỹ_0)‖²
+    theta0_sq: jnp.ndarray  # θ̃_0²
+    last_max_pos_sq: jnp.ndarray  # max ‖(x̃, ỹ)‖² over the last quarter
+    last_max_theta_sq: jnp.ndarray  # max θ̃² over the last quarter
 
 
 def wrap_angle(a):
@@ -60,7 +79,7 @@ def init(shape, tau_hat0, dtype) -> Accumulator:
     zero = jnp.zeros(shape, dtype)
     return Accumulator(minus_one, minus_one, minus_one, zero, zero, zero, zero,
                        jnp.broadcast_to(jnp.asarray(tau_hat0, dtype), shape), zero, zero,
-                       zero, zero, zero, zero)
+                       zero, zero, zero, zero, zero, zero, zero, zero, zero, zero)
 
 
 def growth_windows(n):
@@ -71,15 +90,18 @@ def growth_windows(n):
 
 def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
            rms_from, p, est_error_sq=None, n=None, est_error=None,
-           est_heading_error=None) -> Accumulator:
+           est_heading_error=None, est_channels_sq=None) -> Accumulator:
     """Fold sample k into the accumulator where ``live`` (alive and inside its horizon);
     ``est_error_sq`` = ‖q̂_k − q_k‖² and ``n`` (the horizon in steps) feed ``growth_rate``;
-    ``est_error``, ``est_heading_error``: the observer's ‖(x̂ − x, ŷ − y)‖ and θ̂ − θ."""
+    ``est_error``, ``est_heading_error``: the observer's ‖(x̂ − x, ŷ − y)‖ and θ̂ − θ;
+    ``est_channels_sq``: (‖(x̂ − x, ŷ − y)‖², (θ̂ − θ)²), which feed ``mode_rate``."""
     out = (pos_error > p.band_pos) | (jnp.abs(heading_error) > p.band_theta)
     tau_out = tau_error > p.band_tau
     sq = jnp.where(k >= rms_from, pos_error * pos_error, 0)
     log_growth, growth_weight = acc.log_growth, acc.growth_weight
     error0_sq, last_max_sq = acc.error0_sq, acc.last_max_sq
+    per_channel = (acc.log_pos, acc.log_theta, acc.pos0_sq, acc.theta0_sq,
+                   acc.last_max_pos_sq, acc.last_max_theta_sq)
     if est_error_sq is not None:
         dtype = acc.log_growth.dtype
         m, second, last = growth_windows(n)
@@ -95,6 +117,15 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         error0_sq = jnp.where(k == 0, est_error_sq, error0_sq)
         last_max_sq = jnp.where(live & in_last, jnp.maximum(last_max_sq, est_error_sq),
                                 last_max_sq)
+        if est_channels_sq is not None:
+            sums, firsts, maxes = [], [], []
+            for c, e_sq in enumerate(est_channels_sq):
+                ln_c = jnp.log(jnp.maximum(e_sq, tiny)) - jnp.log(tiny)
+                sums.append(jnp.where(live, per_channel[c] + signed * ln_c, per_channel[c]))
+                firsts.append(jnp.where(k == 0, e_sq, per_channel[2 + c]))
+                maxes.append(jnp.where(live & in_last, jnp.maximum(per_channel[4 + c], e_sq),
+                                       per_channel[4 + c]))
+            per_channel = (*sums, *firsts, *maxes)
     return Accumulator(
         last_out=jnp.where(live & out, k, acc.last_out),
         last_tau_out=jnp.where(live & tau_out, k, acc.last_tau_out),
@@ -113,6 +144,9 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         peak_est_theta=acc.peak_est_theta if est_heading_error is None else jnp.where(
             live, jnp.maximum(acc.peak_est_theta, jnp.abs(est_heading_error)),
             acc.peak_est_theta),
+        log_pos=per_channel[0], log_theta=per_channel[1], pos0_sq=per_channel[2],
+        theta0_sq=per_channel[3], last_max_pos_sq=per_channel[4],
+        last_max_theta_sq=per_channel[5],
     )
 
 
@@ -121,6 +155,31 @@ def horizon(p):
     n = jnp.maximum(jnp.rint(p.duration / p.dt), 1).astype(jnp.int32)
     window = jnp.maximum(jnp.rint(p.rms_window / p.dt), 1).astype(jnp.int32)
     return n, jnp.maximum(n - window, 0)
+
+
+# A position channel's rate stands for the loop where it exceeds the heading's by more than
+# this log-ratio over the windows (a factor of 10): see mode_rate.
+DRIVEN_MARGIN = 2.302585092994046  # ln 10
+
+
+def mode_rate(acc: Accumulator, span, m, dtype):
+    """The rate of the loop's slowest mode (1/s), from the per-channel window sums: the
+    heading channel's rate where the heading error is not identically zero, unless the
+    position channel's exceeds it by more than ln(10)/span; otherwise the position channel's
+    (see the module docstring). ``span``: the time between the windows' centres."""
+    inf = jnp.asarray(jnp.inf, dtype)
+    eps = jnp.finfo(dtype).eps
+
+    def rate(log_sum, e0_sq, max_sq):
+        r = log_sum / (2 * acc.growth_weight * span)
+        return jnp.where(max_sq >= e0_sq * eps, r, -inf)
+
+    r_pos = rate(acc.log_pos, acc.pos0_sq, acc.last_max_pos_sq)
+    r_theta = rate(acc.log_theta, acc.theta0_sq, acc.last_max_theta_sq)
+    heading = acc.last_max_theta_sq > 0  # an identically zero heading error carries no mode
+    own = (acc.last_max_pos_sq > 0) & (r_pos > r_theta + DRIVEN_MARGIN / span)
+    r = jnp.where(heading & ~own, r_theta, r_pos)
+    return jnp.where(m > 0, r, jnp.nan)
 
 
 def finalize(acc: Accumulator, p) -> Outcome:
@@ -141,6 +200,7 @@ def finalize(acc: Accumulator, p) -> Outcome:
     growth = acc.log_growth / (2 * acc.growth_weight * ((last - second) * dt))
     resolved = acc.last_max_sq >= acc.error0_sq * jnp.finfo(tau_hat.dtype).eps
     growth = jnp.where(m > 0, jnp.where(resolved, growth, -inf), jnp.nan)
+    mode = mode_rate(acc, (last - second) * dt, m, tau_hat.dtype)
     return Outcome(
         stable=~diverged & jnp.isfinite(t_conv),
         diverged=diverged,
@@ -153,6 +213,7 @@ def finalize(acc: Accumulator, p) -> Outcome:
         peak_v=acc.peak_v,
         peak_w=acc.peak_w,
         growth_rate=jnp.where(diverged, inf, growth).astype(tau_hat.dtype),
+        mode_rate=jnp.where(diverged, inf, mode).astype(tau_hat.dtype),
         peak_estimation_error=acc.peak_est,
         peak_heading_estimation_error=acc.peak_est_theta,
         tau_error=jnp.abs(tau_hat - p.tau),

@@ -22,6 +22,7 @@ class Outcome(NamedTuple):
     peak_v: Any  # m/s
     peak_w: Any  # rad/s
     growth_rate: Any  # 1/s, of ‖q̂ − q‖ (:mod:`.metrics`); +inf if diverged
+    mode_rate: Any  # 1/s, of the loop's slowest mode, per channel (:mod:`.metrics`)
     peak_estimation_error: Any  # m, largest ‖(x̂ − x, ŷ − y)‖ over the run
     peak_heading_estimation_error: Any  # rad, largest |θ̂ − θ| (wrapped) over the run
     tau_error: Any  # s, |final τ̂ − τ|
@@ -44,6 +45,8 @@ OUTCOME_META = {
     "peak_w": ("rad/s", "peak |w|"),
     "growth_rate": ("1/s", "exponential rate of the estimation error ‖q̂ − q‖ (+inf diverged, "
                     "−inf decayed below rounding)"),
+    "mode_rate": ("1/s", "rate of the slowest mode of the estimation error, per channel "
+                  "(+inf diverged, −inf decayed below rounding)"),
     "peak_estimation_error": ("m", "peak position estimation error of the observer"),
     "peak_heading_estimation_error": ("rad", "peak heading estimation error of the observer"),
     "tau_error": ("s", "final delay-estimation error |tau_hat - tau|"),
