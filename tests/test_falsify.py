@@ -172,6 +172,52 @@ def test_same_seed_same_search_and_resume_per_generation(tmp_path):
             np.testing.assert_array_equal(f[k][()], v, err_msg=k)
 
 
+def test_auto_explores_then_runs_cma_then_refines_and_resumes_bit_identical(tmp_path):
+    """The default optimiser's blocks: a quarter Latin-hypercube exploration, CMA-ES
+    restarts, a quarter gradient refinement (its gradients stored); stopped inside the CMA
+    phase and resumed, it ends in the same file as an uninterrupted search."""
+    pb = problem(optimizer="auto", budget=16 * 8)
+    assert falsify.from_dict({"name": "d", "params": dict(KNOWN), "search": {
+        "maximize": "peak_heading_estimation_error", "noise": "adversarial"}}
+    ).search.optimizer == "auto"  # the default
+    opt = falsify.optimiser(pb, 0)
+    assert (opt.n_explore, opt.n_cma, opt.n_refine) == (2, 4, 2)
+
+    class StopAfter:
+        def __init__(self, n):
+            self.n, self.seen = n, 0
+
+        @property
+        def requested(self):
+            self.seen += 1
+            return self.seen >= self.n
+
+    keys = ("x", "objective", "gradient", "best_x", "generation_best")
+    with search(pb, tmp_path / "a.h5") as a:
+        ref = {k: a[k][()] for k in keys}
+    assert np.isnan(ref["gradient"][0, :6]).all() and np.isfinite(ref["gradient"][0, 6:]).all()
+    X = ref["x"][0, 0]  # a Latin hypercube: each block has one point in each 1/16 of each axis
+    assert all(len(np.unique(np.floor(X[:, d] * 16))) == 16 for d in range(pb.dim))
+    path = tmp_path / "b.h5"
+    store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
+                                    "fingerprint": pb.fingerprint()})
+    with h5py.File(path, "r+") as f:
+        assert not falsify.run(pb, f, StopAfter(4))
+        assert int(f["generations_done"][0]) == 4
+    with h5py.File(path, "r+") as f:
+        assert falsify.run(pb, f)
+        for k, v in ref.items():
+            np.testing.assert_array_equal(f[k][()], v, err_msg=k)
+
+
+def test_auto_reaches_95_percent_of_the_known_worst_case(tmp_path):
+    """float32; the same 5 % as the other optimisers, at a fifth of cmaes's budget."""
+    bound = l1_bound()
+    with search(problem(optimizer="auto", budget=320), tmp_path / "f.h5") as f:
+        best = float(f["overall_objective"][()])
+        assert 0.95 * bound <= best <= bound * (1 + 1e-5), best / bound
+
+
 def test_segments_cover_the_run_evenly():
     import jax.numpy as jnp
 

@@ -21,7 +21,14 @@ A number in the prose is written the same way, inline::
 
 with a statistic (``min``, ``max`` or ``range``; of a run file's metric, any) over the done cells left after ``select=`` and
 ``where=AXIS OP VALUE`` (OP one of ``>= <= > < = !=``; repeatable), and ``pct`` to write fractions
-as percentages. ``python -m jaxsim.analysis.tables`` rewrites every table and value of README.md
+as percentages. A generated markdown file is included whole (the falsification benchmark's
+table and the conclusions it draws, written by ``benchmarks/falsify.py``)::
+
+    <!-- include results/falsify_benchmark.md -->
+    …
+    <!-- end include -->
+
+``python -m jaxsim.analysis.tables`` rewrites every table and value of README.md
 and docs/*.md from the files; ``--check`` only says which pages are stale (tests/test_docs.py
 runs it).
 """
@@ -47,6 +54,8 @@ VALUE = re.compile(r"<!-- value (?P<args>[^\n]*?) -->(?P<body>[^<]*)<!-- end val
 WHERE = re.compile(r"(?P<axis>\w+)(?P<op>>=|<=|!=|>|<|=)(?P<value>[^\s]+)$")
 OPS = {">=": np.greater_equal, "<=": np.less_equal, ">": np.greater, "<": np.less,
        "=": np.isclose, "!=": lambda a, b: ~np.isclose(a, b)}
+INCLUDE = re.compile(r"<!-- include (?P<path>[^\s>]+) -->\n(?P<body>.*?)<!-- end include -->",
+                     re.S)
 STATS = ("min", "max", "range")
 
 
@@ -260,7 +269,10 @@ def render(args: str, root: Path) -> str:
 
 
 def refresh(text: str, root: Path) -> str:
-    """``text`` with every table and value regenerated."""
+    """``text`` with every table, value and included file regenerated."""
+    text = INCLUDE.sub(lambda m: f"<!-- include {m['path']} -->\n"
+                                 f"{(root / m['path']).read_text(encoding='utf-8').rstrip()}\n"
+                                 f"<!-- end include -->", text)
     text = MARKER.sub(lambda m: f"<!-- table {m['args']} -->\n{render(m['args'], root)}\n"
                                 f"<!-- end table -->", text)
     return VALUE.sub(lambda m: f"<!-- value {m['args']} -->{render_value(m['args'], root)}"

@@ -5,7 +5,7 @@ A falsify study is a study file with a ``[search]`` table::
     [search]
     maximize = "peak_heading_estimation_error"   # a per-trial metric
     threshold = 0.05          # the requirement metric ≤ threshold (optional)
-    optimizer = "cmaes"       # cmaes | gradient | random
+    optimizer = "auto"        # auto (default) | cmaes | gradient | random
     budget = 1500             # trials, all restarts together
     population = 16           # trials per generation (one block)
     restarts = 1              # independent searches; the budget is shared evenly
@@ -21,6 +21,8 @@ one trial's wall time per lane. With random noise every candidate sees the same 
 realisation (common random numbers), so the search compares cases, not noise draws.
 
 Optimisers (each an ask/tell object over the unit cube):
+- ``auto`` (the default): Latin-hypercube exploration, IPOP/BIPOP CMA-ES restarts from the
+  best cases, then sign-gradient refinement where the metric has a gradient (:class:`Auto`);
 - ``cmaes``: pycma's CMA-ES with its bound handling on [0, 1]; one generation = one block;
 - ``gradient``: projected gradient ascent, ``population`` starts in parallel, with
   ``jax.grad`` through the whole closed loop (:func:`jaxsim.model.loop.run_checkpointed`);
@@ -58,7 +60,7 @@ from . import study as study_mod
 SEARCH_KEYS = ("maximize", "threshold", "optimizer", "budget", "population", "restarts",
                "noise", "noise_segments", "noise_channels", "sigma0", "step", "checkpoint",
                "bounds")
-OPTIMIZERS = ("cmaes", "gradient", "random")
+OPTIMIZERS = ("auto", "cmaes", "gradient", "random")
 NOISE_MODES = ("random", "adversarial")
 CHANNEL_NAMES = ("x", "y", "theta")
 # metrics that can be maximised (floats; the booleans stable/diverged are not objectives)
@@ -215,7 +217,7 @@ def _search(t: Mapping[str, Any], where: str) -> Search:
     if metric not in METRICS:
         raise JaxsimError(f"{where}: maximize={metric!r} is not a per-trial metric; one of "
                           f"{', '.join(METRICS)}")
-    optimizer = _choice(t, "optimizer", OPTIMIZERS, "cmaes", where)
+    optimizer = _choice(t, "optimizer", OPTIMIZERS, "auto", where)
     mode = _choice(t, "noise", NOISE_MODES, "random", where)
     population = _int(t, "population", 16, 1, 1_000_000, where)
     restarts = _int(t, "restarts", 1, 1, 10_000, where)
@@ -227,8 +229,8 @@ def _search(t: Mapping[str, Any], where: str) -> Search:
         raise JaxsimError(f"{where}: budget={budget} over restarts={restarts} is "
                           f"{budget // restarts} trials per restart, less than "
                           f"population={population}; raise the budget or lower restarts")
-    if optimizer == "cmaes" and population < 2:
-        raise JaxsimError(f"{where}: population={population}; cmaes needs at least 2")
+    if optimizer in ("cmaes", "auto") and population < 2:
+        raise JaxsimError(f"{where}: population={population}; {optimizer} needs at least 2")
     if optimizer == "gradient" and metric in STEP_METRICS:
         raise JaxsimError(f"{where}: maximize={metric!r} is a settling time (a step count, "
                           f"gradient zero almost everywhere); optimizer \"gradient\" needs "
@@ -426,8 +428,15 @@ class RandomSearch:
         pass
 
 
+# Above this many searched numbers CMA-ES learns a diagonal covariance (separable CMA-ES,
+# pycma's CMA_diagonal): a full one needs O(dim²) samples to learn and O(dim³) to factor, and
+# most of a long noise signal's numbers matter one by one, not in pairs.
+DIAGONAL_ABOVE = 100
+
+
 class CMAES:
-    """pycma's CMA-ES on [0, 1]^dim (its BoundTransform), minimising −objective."""
+    """pycma's CMA-ES on [0, 1]^dim (its BoundTransform), minimising −objective; separable
+    (diagonal covariance) above DIAGONAL_ABOVE searched numbers."""
 
     needs_gradient = False
 
@@ -442,6 +451,8 @@ class CMAES:
         opts = {"bounds": [0, 1], "popsize": population, "seed": seed, "verbose": -9,
                 "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolflatfitness": 10**9,
                 "tolstagnation": 10**9, "maxiter": 10**9, "maxfevals": 10**12}
+        if dim > DIAGONAL_ABOVE:
+            opts["CMA_diagonal"] = True
         if dim == 1:  # pycma needs at least two dimensions
             raise JaxsimError("optimizer \"cmaes\" needs at least two searched numbers; use "
                               "\"random\" or \"gradient\" for one")
@@ -478,11 +489,145 @@ class GradientAscent:
         self.it += 1
 
 
+class Auto:
+    """Explore, then refine: the default optimiser. Its blocks (one generation each, of
+    ``population`` candidates) go, in order, to
+
+    1. **exploration**: a quarter of the blocks (at least one), each a Latin hypercube of the
+       unit cube (scipy's ``qmc.LatinHypercube``): space-filling, so it falsifies at least
+       as readily as uniform random sampling where the failing region is not tiny;
+    2. **CMA-ES restarts with growing populations** (IPOP): restart i has λ = population·2^i
+       candidates, asked as λ/population consecutive blocks and told when all are back;
+       even restarts start from the best case so far (σ = sigma0), odd ones from a fresh
+       uniform point (σ = 2·sigma0, BIPOP-style), and a restart ends when pycma stops or when
+       its best has not improved for 10 generations. Above DIAGONAL_ABOVE searched numbers
+       the covariance is diagonal (separable CMA-ES), as for ``cmaes``;
+    3. **gradient refinement** where the metric has a gradient (not a settling time): the last
+       quarter of the blocks (at least one, from 4 blocks on), projected sign-gradient ascent
+       (:class:`GradientAscent`) from the ``population`` best distinct cases seen.
+
+    Deterministic for a seed, like the others, so a resumed search replays it exactly."""
+
+    EXPLORE = 0.25
+    REFINE = 0.25
+    PATIENCE = 10
+
+    def __init__(self, dim: int, population: int, seed: int, sigma0: float = 0.3,
+                 step: float = 0.2, generations: int = 1, gradient: bool = True, **_):
+        self.dim, self.population, self.seed = dim, population, seed
+        self.sigma0, self.step = sigma0, step
+        G = max(1, generations)
+        self.n_explore = max(1, math.ceil(self.EXPLORE * G))
+        self.n_refine = (max(1, math.floor(self.REFINE * G)) if gradient and G >= 4 else 0)
+        if dim < 2:  # pycma needs two dimensions: explore instead
+            self.n_explore = G - self.n_refine
+        self.n_cma = G - self.n_explore - self.n_refine
+        self.rng = np.random.Generator(np.random.PCG64(seed))
+        self.block = 0  # blocks asked so far
+        self.phase = None  # the phase of the block asked last
+        self.archive_x: list[np.ndarray] = []
+        self.archive_f: list[np.ndarray] = []
+        self.best_x, self.best_f = None, -np.inf
+        self.restart = -1
+        self.es = None
+        self.pending: list[np.ndarray] = []  # the current CMA generation's blocks to hand out
+        self.asked = None  # the current CMA generation (pycma's points)
+        self.told: list[np.ndarray] = []
+        self.es_best, self.es_stale = -np.inf, 0
+        self.grad = None
+
+    @property
+    def needs_gradient(self) -> bool:
+        return self.phase == "refine"
+
+    def _lhs(self) -> np.ndarray:
+        from scipy.stats import qmc
+
+        return qmc.LatinHypercube(d=self.dim, seed=self.rng).random(self.population)
+
+    def _new_restart(self) -> None:
+        import cma
+
+        self.restart += 1
+        i = self.restart
+        blocks_left = self.n_explore + self.n_cma - self.block
+        k = min(2 ** i, max(1, blocks_left))
+        lam = self.population * k
+        if lam < 2:
+            k = 2
+            lam = self.population * k
+        if i % 2 == 0 and self.best_x is not None:
+            x0, sigma = self.best_x, self.sigma0
+        else:
+            x0, sigma = self.rng.random(self.dim), min(2 * self.sigma0, 0.5)
+        opts = {"bounds": [0, 1], "popsize": lam, "seed": _seed(self.seed, 1000 + i),
+                "verbose": -9, "maxiter": 10**9, "maxfevals": 10**12,
+                "CMA_diagonal": self.dim > DIAGONAL_ABOVE}
+        self.es = cma.CMAEvolutionStrategy(np.clip(x0, 1e-9, 1 - 1e-9), sigma, opts)
+        self.es_best, self.es_stale = -np.inf, 0
+
+    def _next_cma_block(self) -> np.ndarray:
+        if not self.pending:
+            if (self.es is None or self.es.stop() or self.es_stale >= self.PATIENCE):
+                self._new_restart()
+            self.asked = self.es.ask()
+            X = np.clip(np.array(self.asked, np.float64), 0.0, 1.0)
+            self.pending = [X[j:j + self.population] for j in range(0, len(X), self.population)]
+            self.told = []
+        return self.pending.pop(0)
+
+    def ask(self) -> np.ndarray:
+        b = self.block
+        if b < self.n_explore:
+            self.phase, X = "explore", self._lhs()
+        elif b < self.n_explore + self.n_cma:
+            self.phase, X = "cma", self._next_cma_block()
+        else:
+            self.phase = "refine"
+            if self.grad is None:
+                self.grad = GradientAscent(self.dim, self.population, self.seed, self.step)
+                self.grad.x = self._best_distinct(self.population)
+            X = self.grad.ask()
+        self.block += 1
+        return X
+
+    def _best_distinct(self, n: int) -> np.ndarray:
+        """The n best distinct cases seen (fresh uniform points where there are fewer)."""
+        X = np.concatenate(self.archive_x)
+        order = np.argsort(-np.concatenate(self.archive_f), kind="stable")
+        _, first = np.unique(X[order], axis=0, return_index=True)
+        best = X[order[np.sort(first)][:n]]
+        return np.concatenate([best, self.rng.random((n - len(best), self.dim))])
+
+    def tell(self, X, f, g=None) -> None:
+        X = np.asarray(X, np.float64)
+        rank = _rank_value(f)
+        self.archive_x.append(X)
+        self.archive_f.append(rank)
+        j = int(np.argmax(rank))
+        if self.best_x is None or rank[j] > self.best_f:
+            self.best_x, self.best_f = X[j].copy(), float(rank[j])
+        if self.phase == "cma":
+            self.told.append(rank)
+            if not self.pending:  # the whole CMA generation is back
+                values = np.concatenate(self.told)
+                self.es.tell(self.asked, list(-values))
+                top = float(values.max())
+                if top > self.es_best + 1e-12 * max(1.0, abs(self.es_best)):
+                    self.es_best, self.es_stale = top, 0
+                else:
+                    self.es_stale += 1
+        elif self.phase == "refine":
+            self.grad.tell(X, f, g)
+
+
 def optimiser(pb: Problem, restart: int):
     s = pb.search
-    cls = {"cmaes": CMAES, "gradient": GradientAscent, "random": RandomSearch}[s.optimizer]
+    cls = {"cmaes": CMAES, "gradient": GradientAscent, "random": RandomSearch,
+           "auto": Auto}[s.optimizer]
     return cls(pb.dim, s.population, _seed(pb.study.seed, restart), sigma0=s.sigma0,
-               step=s.step)
+               step=s.step, generations=s.generations,
+               gradient=s.maximize not in STEP_METRICS)
 
 
 # --- the search loop ------------------------------------------------------------------

@@ -608,7 +608,7 @@ def create_falsify(path: Path, pb, attrs: Mapping[str, Any]) -> None:  # pb: fal
         f64 = np.float64
         make("x", ("restart", "generation", "member", "dim"), f64, np.nan)
         make("objective", ("restart", "generation", "member"), f64, np.nan)
-        if s.optimizer == "gradient":
+        if s.optimizer in ("gradient", "auto"):  # auto: its refinement generations
             make("gradient", ("restart", "generation", "member", "dim"), f64, np.nan)
         make("generation_best", ("restart", "generation"), f64, np.nan)
         make("generation_median", ("restart", "generation"), f64, np.nan)
