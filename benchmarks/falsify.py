@@ -222,7 +222,7 @@ def main() -> None:
     for q in qs:
         doc, known[q] = question(q)
         first_seed = QUESTIONS[q][2]
-        results[q] = {}
+        results.setdefault(q, {})
         for opt in opts:
             rs = []
             for run in range(args.runs):
@@ -236,7 +236,7 @@ def main() -> None:
         partial.write_text(json.dumps({"results": results, "known": known}, indent=1),
                            encoding="utf-8")
     order = [q for q in QUESTIONS if q in results]
-    results = {q: results[q] for q in order}
+    results = {q: {o: results[q][o] for o in OPTIMIZERS if o in results[q]} for q in order}
     text = (table(results, known) + "\n\n" + "\n".join(
         f"- **{q}**: {QUESTIONS[q][3]}." for q in order) + "\n\nGenerated conclusions "
         "(auto against random search at the same budget; known answers: best reached):\n\n"

@@ -173,15 +173,15 @@ def test_same_seed_same_search_and_resume_per_generation(tmp_path):
 
 
 def test_auto_explores_then_runs_cma_then_refines_and_resumes_bit_identical(tmp_path):
-    """The default optimiser's blocks: a quarter Latin-hypercube exploration, CMA-ES
-    restarts, a quarter gradient refinement (its gradients stored); stopped inside the CMA
-    phase and resumed, it ends in the same file as an uninterrupted search."""
+    """The default optimiser's blocks: half Latin-hypercube exploration, CMA-ES restarts, a
+    quarter gradient refinement (its gradients stored); stopped inside the CMA phase and
+    resumed, it ends in the same file as an uninterrupted search."""
     pb = problem(optimizer="auto", budget=16 * 8)
     assert falsify.from_dict({"name": "d", "params": dict(KNOWN), "search": {
         "maximize": "peak_heading_estimation_error", "noise": "adversarial"}}
     ).search.optimizer == "auto"  # the default
     opt = falsify.optimiser(pb, 0)
-    assert (opt.n_explore, opt.n_cma, opt.n_refine) == (2, 4, 2)
+    assert (opt.n_explore, opt.n_cma, opt.n_refine) == (4, 2, 2)
 
     class StopAfter:
         def __init__(self, n):
@@ -202,8 +202,8 @@ def test_auto_explores_then_runs_cma_then_refines_and_resumes_bit_identical(tmp_
     store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
                                     "fingerprint": pb.fingerprint()})
     with h5py.File(path, "r+") as f:
-        assert not falsify.run(pb, f, StopAfter(4))
-        assert int(f["generations_done"][0]) == 4
+        assert not falsify.run(pb, f, StopAfter(5))
+        assert int(f["generations_done"][0]) == 5
     with h5py.File(path, "r+") as f:
         assert falsify.run(pb, f)
         for k, v in ref.items():

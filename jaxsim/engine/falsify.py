@@ -493,28 +493,39 @@ class Auto:
     """Explore, then refine: the default optimiser. Its blocks (one generation each, of
     ``population`` candidates) go, in order, to
 
-    1. **exploration**: a quarter of the blocks (at least one), each a Latin hypercube of the
-       unit cube (scipy's ``qmc.LatinHypercube``): space-filling, so it falsifies at least
-       as readily as uniform random sampling where the failing region is not tiny;
+    1. **exploration**: half the blocks (at least one), each a Latin hypercube of the unit
+       cube (scipy's ``qmc.LatinHypercube``): space-filling, as likely as uniform sampling to
+       land in a failing region per trial (where that region is a needle with no slope
+       around it, as on the benchmark's tracking question, nothing else finds it);
     2. **CMA-ES restarts with growing populations** (IPOP): restart i has λ = population·2^i
        candidates, asked as λ/population consecutive blocks and told when all are back;
-       even restarts start from the best case so far (σ = sigma0), odd ones from a fresh
-       uniform point (σ = 2·sigma0, BIPOP-style), and a restart ends when pycma stops or when
-       its best has not improved for 10 generations. Above DIAGONAL_ABOVE searched numbers
+       each starts from the best case seen that is at least SPREAD from every earlier
+       restart's start and best in the bounded parameters (σ = sigma0/3: a local search of a
+       distinct basin), or from a fresh uniform point (σ = 2·sigma0) where none is left, and
+       ends when pycma stops it, when its best has not improved for 10 generations, or after
+       a third of the CMA blocks. Above DIAGONAL_ABOVE searched numbers
        the covariance is diagonal (separable CMA-ES), as for ``cmaes``;
     3. **gradient refinement** where the metric has a gradient (not a settling time): the last
        quarter of the blocks (at least one, from 4 blocks on), projected sign-gradient ascent
-       (:class:`GradientAscent`) from the ``population`` best distinct cases seen.
+       (:class:`GradientAscent`) from the population/2 best distinct cases seen and as many
+       fresh uniform points (a peak over time has a local optimum per time step: the best
+       cases, alike, tend to share one, fresh starts reach the others).
 
     Deterministic for a seed, like the others, so a resumed search replays it exactly."""
 
-    EXPLORE = 0.25
+    EXPLORE = 0.5
     REFINE = 0.25
     PATIENCE = 10
+    SPREAD = 0.25
+    LOCAL = 1 / 3  # a restart from a case seen searches around it: σ = sigma0·LOCAL
+    RESTARTS = 3  # a restart's budget: at most 1/RESTARTS of the CMA phase (its blocks)
 
     def __init__(self, dim: int, population: int, seed: int, sigma0: float = 0.3,
-                 step: float = 0.2, generations: int = 1, gradient: bool = True, **_):
+                 step: float = 0.2, generations: int = 1, gradient: bool = True,
+                 n_params: int = 0, **_):
         self.dim, self.population, self.seed = dim, population, seed
+        self.n_params = n_params
+        self.visited: list[np.ndarray] = []
         self.sigma0, self.step = sigma0, step
         G = max(1, generations)
         self.n_explore = max(1, math.ceil(self.EXPLORE * G))
@@ -522,6 +533,7 @@ class Auto:
         if dim < 2:  # pycma needs two dimensions: explore instead
             self.n_explore = G - self.n_refine
         self.n_cma = G - self.n_explore - self.n_refine
+        self.cap = max(4, math.ceil(self.n_cma / self.RESTARTS))
         self.rng = np.random.Generator(np.random.PCG64(seed))
         self.block = 0  # blocks asked so far
         self.phase = None  # the phase of the block asked last
@@ -545,35 +557,50 @@ class Auto:
 
         return qmc.LatinHypercube(d=self.dim, seed=self.rng).random(self.population)
 
+    def _start_point(self) -> tuple[np.ndarray, float]:
+        """Where restart i starts: the best case seen that is at least SPREAD (∞-norm over
+        the bounded parameters, or over everything without any) from every earlier
+        restart's start and best, so that the restarts visit distinct basins; a fresh
+        uniform point with twice the step where none is left."""
+        cols = slice(0, self.n_params) if self.n_params else slice(None)
+        X = np.concatenate(self.archive_x)
+        f = np.concatenate(self.archive_f)
+        for j in np.argsort(-f, kind="stable"):
+            if all(np.max(np.abs(X[j, cols] - v[cols])) >= self.SPREAD for v in self.visited):
+                return X[j], self.sigma0 * self.LOCAL
+        return self.rng.random(self.dim), min(2 * self.sigma0, 0.5)
+
     def _new_restart(self) -> None:
         import cma
 
+        if self.es is not None:
+            self.visited.append(self.es_best_x)
         self.restart += 1
         i = self.restart
         blocks_left = self.n_explore + self.n_cma - self.block
-        k = min(2 ** i, max(1, blocks_left))
+        k = max(1, min(2 ** i, blocks_left))
         lam = self.population * k
         if lam < 2:
             k = 2
             lam = self.population * k
-        if i % 2 == 0 and self.best_x is not None:
-            x0, sigma = self.best_x, self.sigma0
-        else:
-            x0, sigma = self.rng.random(self.dim), min(2 * self.sigma0, 0.5)
+        x0, sigma = self._start_point()
+        self.visited.append(x0)
         opts = {"bounds": [0, 1], "popsize": lam, "seed": _seed(self.seed, 1000 + i),
                 "verbose": -9, "maxiter": 10**9, "maxfevals": 10**12,
                 "CMA_diagonal": self.dim > DIAGONAL_ABOVE}
         self.es = cma.CMAEvolutionStrategy(np.clip(x0, 1e-9, 1 - 1e-9), sigma, opts)
-        self.es_best, self.es_stale = -np.inf, 0
+        self.es_best, self.es_best_x, self.es_stale, self.es_blocks = -np.inf, x0, 0, 0
 
     def _next_cma_block(self) -> np.ndarray:
         if not self.pending:
-            if (self.es is None or self.es.stop() or self.es_stale >= self.PATIENCE):
+            if (self.es is None or self.es.stop() or self.es_stale >= self.PATIENCE
+                    or self.es_blocks >= self.cap):
                 self._new_restart()
             self.asked = self.es.ask()
             X = np.clip(np.array(self.asked, np.float64), 0.0, 1.0)
             self.pending = [X[j:j + self.population] for j in range(0, len(X), self.population)]
             self.told = []
+        self.es_blocks += 1
         return self.pending.pop(0)
 
     def ask(self) -> np.ndarray:
@@ -584,20 +611,21 @@ class Auto:
             self.phase, X = "cma", self._next_cma_block()
         else:
             self.phase = "refine"
-            if self.grad is None:
+            if self.grad is None:  # half from the best distinct cases, half from fresh
                 self.grad = GradientAscent(self.dim, self.population, self.seed, self.step)
-                self.grad.x = self._best_distinct(self.population)
+                best = self._best_distinct(max(1, self.population // 2))
+                self.grad.x = np.concatenate(
+                    [best, self.rng.random((self.population - len(best), self.dim))])
             X = self.grad.ask()
         self.block += 1
         return X
 
     def _best_distinct(self, n: int) -> np.ndarray:
-        """The n best distinct cases seen (fresh uniform points where there are fewer)."""
+        """The (at most) n best distinct cases seen."""
         X = np.concatenate(self.archive_x)
         order = np.argsort(-np.concatenate(self.archive_f), kind="stable")
         _, first = np.unique(X[order], axis=0, return_index=True)
-        best = X[order[np.sort(first)][:n]]
-        return np.concatenate([best, self.rng.random((n - len(best), self.dim))])
+        return X[order[np.sort(first)][:n]]
 
     def tell(self, X, f, g=None) -> None:
         X = np.asarray(X, np.float64)
@@ -615,6 +643,8 @@ class Auto:
                 top = float(values.max())
                 if top > self.es_best + 1e-12 * max(1.0, abs(self.es_best)):
                     self.es_best, self.es_stale = top, 0
+                    self.es_best_x = np.clip(np.asarray(self.asked[int(values.argmax())],
+                                                        np.float64), 0.0, 1.0)
                 else:
                     self.es_stale += 1
         elif self.phase == "refine":
@@ -627,7 +657,7 @@ def optimiser(pb: Problem, restart: int):
            "auto": Auto}[s.optimizer]
     return cls(pb.dim, s.population, _seed(pb.study.seed, restart), sigma0=s.sigma0,
                step=s.step, generations=s.generations,
-               gradient=s.maximize not in STEP_METRICS)
+               gradient=s.maximize not in STEP_METRICS, n_params=len(s.bounds))
 
 
 # --- the search loop ------------------------------------------------------------------
