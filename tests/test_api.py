@@ -17,8 +17,9 @@ xr = pytest.importorskip("xarray")
 TINY = {"name": "tiny", "seed": 3, "trials_per_cell": 5, "params": {"duration": 0.5},
         "grid": {"tau": [0.05, 0.1, 0.2], "L": [5, 10]}}
 
-# what may differ between two files of the same study: where the study came from
-SOURCE = {"study_source"}
+# what may differ between two files of the same study: where the study came from, and when
+# the file was made
+SOURCE = {"study_source", "created"}
 
 
 def assert_same_dataset(a, b):
