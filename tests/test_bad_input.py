@@ -696,7 +696,7 @@ SCENARIOS = {  # name → (fixed params, the diverging axis: [healthy value, div
                    ("k2", [25, 1e6])),
 }
 MAY_BE_INF = {"t_conv", "t_tau", "t_div", "rms_error",  # documented: +inf = "never"/"diverged"
-              "growth_rate"}  # +inf diverged, −inf decayed below rounding (docs/edge.md)
+              "growth_rate", "mode_rate"}  # +inf diverged, −inf decayed below rounding (edge.md)
 
 
 def _study_text(fixed, axis, values):
