@@ -43,8 +43,8 @@ def test_falsify_says_the_file_it_writes(tmp_path, capsys):
 
 
 def test_doc_examples_do_not_refuse_a_committed_result():
-    """A documented `jaxsim sweep|edge|falsify studies/X.toml` without -o writes
-    results/X.h5, which is committed: without --overwrite it exits 2 on a fresh clone."""
+    """A documented `jaxsim sweep|edge|falsify` of a shipped study without -o writes
+    its results/ file, which is committed: without --overwrite it exits 2 on a fresh clone."""
     for page in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
         for line in page.read_text().splitlines():
             m = re.match(r"\s*jaxsim (sweep|edge|falsify) studies/(\w+)\.toml(.*)", line)
