@@ -111,9 +111,10 @@ def test_simulate_is_trial_zero_of_a_block():
     another XLA program than the engine's (tests/test_record.py asks bit-identity of those),
     where XLA may contract a multiply-add differently: the accumulated floats agree to
     rounding (float32: 1e-6 relative; the fitted growth_rate, a least-squares slope of a
-    logarithm over the run, 1e-4; the peak estimation errors, differences of two states of
-    size |θ| ≈ 5 rad that are 0.2 apart, 1e-5: a few ulp of the states), the discrete
-    outcomes exactly."""
+    logarithm over the run, 1e-4; mode_rate, the same fit of the heading error alone, whose
+    late samples are a few ulp of θ ≈ 5 rad, 1e-3 (measured 3.1e-4); the peak estimation
+    errors, differences of two states of size |θ| ≈ 5 rad that are 0.2 apart, 1e-5: a few ulp
+    of the states), the discrete outcomes exactly."""
     r = params.resolve({"duration": 2.0})
     outcome, _ = simulate.simulate(r)
     block = run_block(16, duration=2.0)
@@ -121,7 +122,7 @@ def test_simulate_is_trial_zero_of_a_block():
         if k in ("stable", "diverged", "t_conv", "t_tau", "t_div"):
             assert block[k][0] == v, k
         else:
-            rel = {"growth_rate": 1e-4, "peak_estimation_error": 1e-5,
+            rel = {"growth_rate": 1e-4, "mode_rate": 1e-3, "peak_estimation_error": 1e-5,
                    "peak_heading_estimation_error": 1e-5}.get(k, 1e-6)
             assert block[k][0] == pytest.approx(v, rel=rel), k
 
