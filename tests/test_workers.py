@@ -256,7 +256,10 @@ def test_ctrl_c_during_the_first_blocks_does_not_wait_for_the_queued_ones(study_
     with workers.ProcessExecutor(2) as ex:
         assert not sweep.execute(pl, out, False, 16, 1, False, stop, ex)
     monkeypatch.undo()
-    assert 1 <= ex.writes <= 2  # the first block, and the other worker's running one
+    # the first block and those running when the stop reached the workers: at most the 4 in
+    # flight (a worker may start its queued block before the stop reaches it: 3 writes seen
+    # on a loaded machine), never the study's 8
+    assert 1 <= ex.writes <= 4
     with h5py.File(out) as f:
         assert not f.attrs["complete"]
     assert run(study_file, "-o", out, "--resume", "--workers", "2", "--block", "16") == 0
