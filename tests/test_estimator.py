@@ -31,7 +31,10 @@ from jaxsim.model.keys import trial_key
 N = 64
 ALPHA = 1e-3
 DT = 1e-3
-BASE = {"duration": 3.0, "tau_max": 0.15}  # G, noise and the rest: the defaults
+# G, noise and the rest: the defaults. 4 s: at τ = 130 ms the tracking settles near 3 s once
+# τ̂ waits for the start transient (release_band), so a 3 s run made `stable` a coin toss on
+# t_conv against the horizon (measured medians 2.96 and 2.98 s at τ = 130 and 130.75 ms)
+BASE = {"duration": 4.0, "tau_max": 0.15}
 LITERAL = {"sign_step": "explicit", "dw_scheme": "backward", "G": 0.01,  # the paper, stepped
            "release_band": float("inf")}  # literally, released at hold_until
 
