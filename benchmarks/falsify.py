@@ -59,6 +59,13 @@ QUESTIONS = {
                                  "e0_theta_deg": [-20.0, 20.0]}}, 200,
                      "not tuned for: τ ∈ [0, 0.08] s, initial errors ±0.1 m and ±20°, 40 "
                      "segments, seeds 200–209"),
+    "tracking_5s": ("studies/falsify_tracking.toml",
+                    {"params": {"duration": 5.0}, "search": {"noise_segments": 25},
+                     "bounds": {"tau": [0.002, 0.12], "e0_x": [-0.15, 0.15],
+                                "e0_y": [-0.15, 0.15], "e0_theta_deg": [-30.0, 30.0]}}, 300,
+                    "not tuned for (added after auto's exploration was put on the bounds): "
+                    "RMS over [3, 5] s of a 5 s run, τ ∈ [2 ms, 0.12 s], initial errors "
+                    "±0.15 m and ±30°, 25 segments, seeds 300–309"),
     "tau": ("studies/falsify_tau.toml", {}, 0,
             "worst final |τ̂ − τ| after 4 s, τ, τ̂(0) ∈ [0.05, 0.15] s, adversarial noise "
             "≤ 0.02 in 200 ms segments"),

@@ -196,8 +196,16 @@ def test_auto_explores_then_runs_cma_then_refines_and_resumes_bit_identical(tmp_
     with search(pb, tmp_path / "a.h5") as a:
         ref = {k: a[k][()] for k in keys}
     assert np.isnan(ref["gradient"][0, :6]).all() and np.isfinite(ref["gradient"][0, 6:]).all()
-    X = ref["x"][0, 0]  # a Latin hypercube: each block has one point in each 1/16 of each axis
-    assert all(len(np.unique(np.floor(X[:, d] * 16))) == 16 for d in range(pb.dim))
+    # a Latin hypercube with about half its numbers put on a bound: the others keep one
+    # point in each 1/16 of each axis (at most one per stratum), the snapped ones are 0 or 1
+    X = ref["x"][0, 0]
+    on = (X == 0) | (X == 1)
+    for d in range(pb.dim):
+        strata = np.floor(X[~on[:, d], d] * 16)
+        assert len(np.unique(strata)) == len(strata)
+    # 16·dim numbers, each snapped with probability 1/2: 4.5 standard deviations either side
+    n = X.size
+    assert abs(on.sum() - n / 2) <= 4.5 * np.sqrt(n / 4), (on.sum(), n)
     path = tmp_path / "b.h5"
     store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
                                     "fingerprint": pb.fingerprint()})

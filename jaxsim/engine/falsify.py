@@ -21,9 +21,11 @@ one trial's wall time per lane. With random noise every candidate sees the same 
 realisation (common random numbers), so the search compares cases, not noise draws.
 
 Optimisers (each an ask/tell object over the unit cube):
-- ``auto`` (the default): Latin-hypercube exploration, IPOP/BIPOP CMA-ES restarts from the
-  best cases, then sign-gradient refinement where the metric has a gradient (:class:`Auto`);
-- ``cmaes``: pycma's CMA-ES with its bound handling on [0, 1]; one generation = one block;
+- ``auto`` (the default): Latin-hypercube exploration with half its numbers on the bounds,
+  IPOP/BIPOP CMA-ES restarts from the best cases, then sign-gradient refinement where the
+  metric has a gradient (:class:`Auto`);
+- ``cmaes``: pycma's CMA-ES with its bound handling on [0, 1] (separable, with projection
+  onto the box, above DIAGONAL_ABOVE numbers); one generation = one block;
 - ``gradient``: projected gradient ascent, ``population`` starts in parallel, with
   ``jax.grad`` through the whole closed loop (:func:`jaxsim.model.loop.run_checkpointed`);
   each iteration costs one trial per start (the forward value is taken from the same block
@@ -430,8 +432,21 @@ class RandomSearch:
 
 # Above this many searched numbers CMA-ES learns a diagonal covariance (separable CMA-ES,
 # pycma's CMA_diagonal): a full one needs O(dim²) samples to learn and O(dim³) to factor, and
-# most of a long noise signal's numbers matter one by one, not in pairs.
+# most of a long noise signal's numbers matter one by one, not in pairs. Its bounds are then
+# kept by projection (a candidate past a bound is evaluated on it: the search is unbounded
+# and every candidate is clipped to the box) rather than pycma's default transform, which
+# folds a step past a bound back inside: a bounded signal's worst case puts most of its
+# numbers on a bound, and in 900 dimensions the folding held separable CMA-ES at 86-87 % of
+# the benchmark's known answer, projection at 93-97 % (seeds 0 and 1). pycma's BoundPenalty
+# reached 92-99 % too, at 1.2 s of Python per generation of 64 (projection: 0.12 s).
 DIAGONAL_ABOVE = 100
+
+
+def _cma_options(dim: int) -> dict:
+    """The options that depend on the dimension (separable CMA-ES and its bound handling)."""
+    if dim <= DIAGONAL_ABOVE:
+        return {"bounds": [0, 1]}
+    return {"bounds": [None, None], "CMA_diagonal": True}
 
 
 class CMAES:
@@ -451,8 +466,7 @@ class CMAES:
         opts = {"bounds": [0, 1], "popsize": population, "seed": seed, "verbose": -9,
                 "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolflatfitness": 10**9,
                 "tolstagnation": 10**9, "maxiter": 10**9, "maxfevals": 10**12}
-        if dim > DIAGONAL_ABOVE:
-            opts["CMA_diagonal"] = True
+        opts.update(_cma_options(dim))
         if dim == 1:  # pycma needs at least two dimensions
             raise JaxsimError("optimizer \"cmaes\" needs at least two searched numbers; use "
                               "\"random\" or \"gradient\" for one")
@@ -494,9 +508,14 @@ class Auto:
     ``population`` candidates) go, in order, to
 
     1. **exploration**: half the blocks (at least one), each a Latin hypercube of the unit
-       cube (scipy's ``qmc.LatinHypercube``): space-filling, as likely as uniform sampling to
-       land in a failing region per trial (where that region is a needle with no slope
-       around it, as on the benchmark's tracking question, nothing else finds it);
+       cube (scipy's ``qmc.LatinHypercube``) with each of its numbers put on the nearer bound
+       with probability SNAP = 1/2: space-filling in the interior and on every face, edge
+       and vertex of the box. Worst cases of bounded inputs lie on the bounds (bang-bang
+       noise; the smallest or largest delay), and a failing region with no slope around it
+       is found only by landing in it: on the benchmark's tracking questions, whose failures
+       need τ near 0 and the initial errors near a corner, a snapped case fails 4-15 times
+       as often as a uniform one (measured: 1 024 cases each). An interior region that
+       depends on k of the numbers is hit at 2^-k of the uniform rate;
     2. **CMA-ES restarts with growing populations** (IPOP): restart i has λ = population·2^i
        candidates, asked as λ/population consecutive blocks and told when all are back;
        each starts from the best case seen that is at least SPREAD from every earlier
@@ -514,6 +533,7 @@ class Auto:
     Deterministic for a seed, like the others, so a resumed search replays it exactly."""
 
     EXPLORE = 0.5
+    SNAP = 0.5  # the share of an exploration point's numbers put on a bound
     REFINE = 0.25
     PATIENCE = 10
     SPREAD = 0.25
@@ -555,7 +575,9 @@ class Auto:
     def _lhs(self) -> np.ndarray:
         from scipy.stats import qmc
 
-        return qmc.LatinHypercube(d=self.dim, seed=self.rng).random(self.population)
+        X = qmc.LatinHypercube(d=self.dim, seed=self.rng).random(self.population)
+        snap = self.rng.random(X.shape) < self.SNAP  # to the nearer bound
+        return np.where(snap, np.round(X), X)
 
     def _start_point(self) -> tuple[np.ndarray, float]:
         """Where restart i starts: the best case seen that is at least SPREAD (∞-norm over
@@ -587,7 +609,7 @@ class Auto:
         self.visited.append(x0)
         opts = {"bounds": [0, 1], "popsize": lam, "seed": _seed(self.seed, 1000 + i),
                 "verbose": -9, "maxiter": 10**9, "maxfevals": 10**12,
-                "CMA_diagonal": self.dim > DIAGONAL_ABOVE}
+                **_cma_options(self.dim)}
         self.es = cma.CMAEvolutionStrategy(np.clip(x0, 1e-9, 1 - 1e-9), sigma, opts)
         self.es_best, self.es_best_x, self.es_stale, self.es_blocks = -np.inf, x0, 0, 0
 
