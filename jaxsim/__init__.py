@@ -10,7 +10,10 @@ engine → model):
 - :mod:`jaxsim.analysis` — theory, summaries, plots, the paper's figures;
 - :mod:`jaxsim.api` — the Python API: :func:`sweep`, :func:`edge`, :func:`falsify`,
   :func:`simulate`, :func:`converge` (``docs/api.md``), what the command line runs;
-- :mod:`jaxsim.cli` and :mod:`jaxsim.bench` — the command line and the benchmark.
+- :mod:`jaxsim.cli` and :mod:`jaxsim.bench` — the command line and the benchmark;
+- :func:`register` and :func:`components` — the registries of the loop's components
+  (controllers, estimator forms, trajectories, noise, integrators, metrics:
+  :mod:`jaxsim.model.registry`), where a module of one's own adds more.
 
 Importing jaxsim changes nothing global. For one XLA CPU device per core (what the command
 line does), call :func:`configure_cpu_devices` before JAX's first computation.
@@ -25,6 +28,7 @@ from .version import __version__
 # NumPy and JAX are imported.
 _LAZY = {"Params", "Static", "resolve"}
 _API = {"sweep", "edge", "falsify", "simulate", "converge"}
+_REGISTRY = {"register", "components"}
 
 
 def __getattr__(name: str):
@@ -32,6 +36,15 @@ def __getattr__(name: str):
         from .model import params
 
         return getattr(params, name)
+    if name in _REGISTRY:
+        from .model import params  # noqa: F401 (its parameters follow every registration)
+        from .model import registry
+
+        return getattr(registry, name)
+    if name == "Spec":
+        from .model.params import Spec
+
+        return Spec
     if name in _API:
         from . import api
 
@@ -39,5 +52,6 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'jaxsim' has no attribute {name!r}")
 
 
-__all__ = ["JaxsimError", "Params", "Static", "configure_cpu_devices", "converge", "edge",
-           "falsify", "resolve", "simulate", "sweep", "__version__"]
+__all__ = ["JaxsimError", "Params", "Spec", "Static", "components", "configure_cpu_devices",
+           "converge", "edge", "falsify", "register", "resolve", "simulate", "sweep",
+           "__version__"]

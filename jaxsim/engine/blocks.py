@@ -14,7 +14,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..model import params as P
+from ..model import params as P, registry
 from ..model.keys import trial_key
 from ..model.lanes import LANES
 from . import devices
@@ -82,18 +82,29 @@ def _trailing(a) -> Any:
     return PS(*([None] * (a.ndim - 1)), "trials") if a.ndim else PS()
 
 
+def layout(p: P.Params) -> tuple:
+    """Which leaves of a block's Params the block shares (scalars), with the names of the
+    components' own parameters (``extra``): what :func:`compiled` is keyed by."""
+    return (tuple(np.ndim(leaf) == 0 for leaf in P.leaves(p)), tuple(sorted(p.extra)))
+
+
 @lru_cache(maxsize=None)
-def compiled(static: P.Static, n_devices: int, shared: tuple[bool, ...]) -> Program:
-    """The block programs for one static configuration, sharded over devices."""
+def compiled(static: P.Static, n_devices: int, shared: tuple) -> Program:
+    """The block programs for one static configuration, sharded over devices; ``shared``:
+    :func:`layout`. The modules of the study's ``components`` are imported first (in the
+    parent, in every worker process and on every Dask worker alike), so that what they
+    register is there when the block is traced."""
     import jax
     from jax.sharding import Mesh, PartitionSpec as PS
 
     from ..model import loop
 
+    registry.import_modules(static.components)
+    scalars, extra = shared
     mesh = Mesh(np.array(devices.local(n_devices)), ("trials",))
-    spec = P.Params(*(PS() if s else PS("trials") for s in shared))
+    spec = P.from_leaves([PS() if s else PS("trials") for s in scalars], extra)
     with devices.x64():  # the structure of a state (leaf ranks do not depend on the sizes)
-        dummy = P.Params(*(np.zeros((), static.dtype) for _ in P.TRACED_KEYS))
+        dummy = P.from_leaves([np.zeros((), static.dtype) for _ in scalars], extra)
         shape = jax.eval_shape(partial(loop.start, static), dummy,
                                np.zeros(LANES, np.uint32))
     state = jax.tree.map(_trailing, shape)
@@ -116,7 +127,7 @@ def compiled(static: P.Static, n_devices: int, shared: tuple[bool, ...]) -> Prog
 
 def function(b: BlockInputs, n_devices: int) -> Program:
     """The compiled programs that run ``b`` on ``n_devices`` local devices."""
-    return compiled(b.static, n_devices, tuple(np.ndim(leaf) == 0 for leaf in b.params))
+    return compiled(b.static, n_devices, layout(b.params))
 
 
 def dispatch(b: BlockInputs, n_devices: int):

@@ -192,7 +192,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     for key, (lo, hi) in bounds.items():
         probe[key] = np.array([lo, hi])
     P.check_relations(probe, f"{where} bounds")
-    static = P.static_for(probe)
+    static = P.static_for(probe, st.components)
     if search.adversarial:
         if not math.isfinite(resolved["noise_bound"]) or resolved["noise_bound"] <= 0:
             raise JaxsimError(f"{where}: noise = \"adversarial\" needs a finite noise_bound "
@@ -283,7 +283,7 @@ def _bound(key, member, value, where, fixed) -> tuple[float, float]:
     spec = P.spec_of(key, where)  # unknown → error with a suggestion
     if member in NOT_SEARCHABLE:
         raise JaxsimError(f"{where}: {key} cannot be searched: {NOT_SEARCHABLE[member]}")
-    if spec.is_choice or member not in P.TRACED_KEYS:
+    if spec.is_choice or member not in (*P.TRACED_KEYS, *P.EXTRA_KEYS):
         raise JaxsimError(f"{where}: {key} is not a numeric parameter; bounds take numbers")
     if key in fixed or member in fixed:
         raise JaxsimError(f"{where}: {key!r} is both in [params] (or --set) and "
@@ -329,7 +329,7 @@ def _block(pb: Problem, values: Mapping[str, np.ndarray], table, n: int):
     P.derive(v, set(pb.study.params) | set(values)
              | {m for a in pb.study.params for m in P.ALIASES.get(a, ())})
     dtype = np.dtype(pb.static.dtype)
-    params = P.Params(*(np.asarray(v[k], dtype) for k in P.TRACED_KEYS))
+    params = P.params_of(v, lambda x: np.asarray(x, dtype))
     with devices.x64():
         key0 = np.asarray(trial_key(pb.study.seed, np.zeros(size, np.uint32)))
     tab = None if table is None else pad(np.asarray(table, dtype))

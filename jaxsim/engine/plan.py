@@ -60,10 +60,11 @@ class Plan:
         s = self.study
         doc = {"name": self.study.name, "seed": self.study.seed,
                "trials_per_cell": self.study.trials_per_cell,
-               # integrator = "euler" (the default) is left out: a study keeps the
-               # fingerprint it had before the choice of integrator existed
+               # the parameters added later (integrator, controller, noise, a component's
+               # own) are left out at their defaults: a study keeps the fingerprint it had
+               # before the choice existed
                "base": {k: v for k, v in sorted(self.base.items()) if k not in self.axes
-                        and not (k == "integrator" and v == "euler")},
+                        and not P.quiet_default(k, v)},
                "axes": {k: [str(x) if isinstance(x, str) else float(x) for x in v]
                         for k, v in self.axes.items()}}
         # the interval settings enter only where they differ from the defaults, so that a
@@ -74,6 +75,8 @@ class Plan:
             doc["bonferroni"] = True
         if s.adaptive is not None:
             doc["adaptive"] = s.adaptive.as_dict()
+        if s.components:
+            doc["components"] = list(s.components)
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -112,7 +115,8 @@ def configurations(study: Study, extra: dict[str, np.ndarray] | None = None):
             probe[m] = np.asarray(v, float)
     statics = {}
     for combo in itertools.product(*(axes[a] for a in static_axes)):
-        statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))})
+        statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))},
+                                      study.components)
     return axes, static_axes, statics
 
 
@@ -136,7 +140,7 @@ def block_params(pl: Plan, cells: np.ndarray,
             given = given | {a, m}
     P.derive(values, given)
     dtype = np.dtype(pl.base["dtype"])
-    return P.Params(*(np.asarray(values[k], dtype) for k in P.TRACED_KEYS))
+    return P.params_of(values, lambda x: np.asarray(x, dtype))
 
 
 def study_attrs(pl: Plan) -> dict[str, Any]:

@@ -24,7 +24,7 @@ from jax import lax
 
 from ..model import loop, metrics, paths
 from ..model.keys import trial_key
-from ..model.params import TRACED_KEYS, Params, Static, static_for
+from ..model.params import Params, Static, leaves, params_of as params_of_values, static_for
 from . import blocks, devices
 
 # time series written by `jaxsim simulate`, in this order (SI units, angles unwrapped)
@@ -45,7 +45,7 @@ class Sample(NamedTuple):
 
 
 def params_of(resolved: Mapping[str, Any]) -> Params:
-    return Params(*(resolved[k] for k in TRACED_KEYS))
+    return params_of_values(resolved)
 
 
 def record(static: Static, every: int, p: Params, keys) -> tuple[metrics.Outcome, Sample]:
@@ -58,8 +58,8 @@ def record(static: Static, every: int, p: Params, keys) -> tuple[metrics.Outcome
     every = max(1, int(every))
     # the parameters as a sweep block passes them (arrays in the dtype), so that the
     # program is the sweep's; on the device once, not at every chunk
-    p = Params(*(np.asarray(leaf, static.dtype) for leaf in p))
-    prog = blocks.compiled(static, 1, tuple(np.ndim(leaf) == 0 for leaf in p))
+    p = jax.tree.map(lambda leaf: np.asarray(leaf, static.dtype), p)
+    prog = blocks.compiled(static, 1, blocks.layout(p))
     n = static.n_steps
     kept = []
     with devices.x64():
@@ -88,9 +88,9 @@ def _path_at(static: Static, p: Params, k):
     def at(q):
         return paths.reference(static.trajectory, q, k.astype(static.dtype) * q.dt)
 
-    if all(jnp.ndim(leaf) == 0 for leaf in pc):
+    if all(jnp.ndim(leaf) == 0 for leaf in leaves(pc)):
         return at(pc)
-    axes = Params(*(0 if jnp.ndim(leaf) else None for leaf in pc))
+    axes = jax.tree.map(lambda leaf: 0 if jnp.ndim(leaf) else None, pc)
     return jax.tree.map(lambda a: a.T, jax.vmap(at, in_axes=(axes,))(pc))
 
 

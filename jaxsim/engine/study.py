@@ -44,7 +44,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..model import params as P
+from ..model import params as P, registry
 from ..model.excitation import excited
 from ..model.confidence import (cell_confidence, trials_for_half_width,
                                 trials_for_half_width_estimate)
@@ -53,7 +53,7 @@ from ..errors import JaxsimError
 from . import edge as E
 
 TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid", "edge",
-            "confidence", "bonferroni", "adaptive")
+            "confidence", "bonferroni", "adaptive", "components")
 RANGE_KEYS = ("start", "stop", "num", "log")
 ADAPTIVE_KEYS = ("half_width", "decide", "indifference", "alpha", "beta", "round",
                  "max_trials_per_cell")
@@ -100,6 +100,7 @@ class Study:
     bonferroni: bool = False  # intervals hold jointly over each map's cells
     adaptive: Adaptive | None = None  # trials_per_cell is then its max_trials_per_cell
     edge: E.EdgeSpec | None = None  # the [edge] table, if any (jaxsim edge)
+    components: tuple[str, ...] = ()  # modules imported before the parameters are resolved
 
     @property
     def base_grid(self) -> dict[str, np.ndarray]:
@@ -179,6 +180,10 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         if key not in TOP_KEYS:
             raise JaxsimError(f"{source}: unknown key {key!r}{_close(key, TOP_KEYS)} "
                               f"Allowed: {', '.join(TOP_KEYS)}")
+    # the modules that register components, imported before any parameter is checked (a
+    # study file that names modules runs their code: docs/api.md, "Components")
+    components = _components(doc.get("components", []), source)
+    registry.import_modules(components, f"{source}: components")
     name = doc.get("name", Path(source).stem)
     if not isinstance(name, str) or not name or any(c in name for c in "/\\\0"):
         raise JaxsimError(f"{source}: name={name!r} must be a non-empty string without slashes")
@@ -262,8 +267,20 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         P.check_relations(probe, f"{source}: [edge]")
     return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
                  description=description, text=text, source=source, resolved=resolved,
-                 overrides=dict(overrides or {}), edge=edge,
+                 overrides=dict(overrides or {}), edge=edge, components=components,
                  confidence=confidence, bonferroni=bonferroni, adaptive=adaptive)
+
+
+def _components(value: Any, source: str) -> tuple[str, ...]:
+    """The ``components`` key: a list of dotted module names (never paths)."""
+    where = f"{source}: components"
+    if not isinstance(value, list):
+        raise JaxsimError(f"{where}={value!r} must be a list of module names, e.g. "
+                          f"components = [\"mypkg.controllers\"]")
+    names = tuple(registry.check_module_name(v, where) for v in value)
+    if len(set(names)) != len(names):
+        raise JaxsimError(f"{where}: {list(names)!r} names a module twice; name each once")
+    return names
 
 
 def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, np.ndarray],

@@ -31,6 +31,7 @@ from . import blocks as B
 from . import outputs, store
 from .plan import Plan, blocks, chunks, round_trials, study_attrs, work
 from .progress import Interrupt, Progress
+from ..model import params as P
 from ..model.params import SPECS as _SPECS
 
 P_KEYS = set(_SPECS)  # parameter names (attributes of a sweep file)
@@ -145,6 +146,8 @@ def differences(f, pl: Plan) -> list[str]:
         if k in skip or k == "axes":
             continue
         have = f.attrs.get(k)
+        if have is None and k in want and P.quiet_default(k, want[k]):
+            continue  # a file from before the parameter existed: it ran at this value
         if k in want and have is None:
             if k in P_KEYS:  # swept in the file, fixed here
                 out.append(f"{k}: swept in the file, {_show(want[k])} in this run")

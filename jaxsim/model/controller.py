@@ -27,3 +27,9 @@ def flatness_controller(ref: Flat, x_hat, y_hat, v, cos_th, sin_th, k1, k2, v_mi
     v_guarded = jnp.where(jnp.abs(v) < v_min, jnp.where(v < 0, -v_min, v_min), v)
     w = (u2 * cos_th - u1 * sin_th) / v_guarded
     return dv, w
+
+
+def component(ref: Flat, qh, v, cos_th, sin_th, p):
+    """The registered controller ``flatness`` (:mod:`.registry`): (v', w) of (19) with the
+    gains k1, k2 and the guard v_min of ``p``."""
+    return flatness_controller(ref, qh.x, qh.y, v, cos_th, sin_th, p.k1, p.k2, p.v_min)

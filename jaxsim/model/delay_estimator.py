@@ -37,6 +37,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from . import registry as _registry
+
 # Levant's recommended constants of the first-order robust exact differentiator.
 LAMBDA0 = 1.1
 LAMBDA1 = 1.5
@@ -49,20 +51,17 @@ class EstimatorState(NamedTuple):
     x: tuple  # the form's own integrated states (FORM_STATES), [B] each
 
 
-# The integrated states each w_source form carries (advanced by the loop's integrator):
-FORM_STATES = {
-    "oracle": (),
-    "differentiator": ("d0", "d1"),  # estimates of z_θ and of z_θ' = w(t − τ)
-    "increments": ("theta_int",),  # Θ = ∫ w, the commanded heading change since t = 0
-    "washout": ("z_low", "theta_washed"),  # low-pass of z_θ; Θ through the same washout
-}
-WINDOW_FORMS = ("increments", "washout")  # σ compares heading changes, not rates
+# The integrated states each w_source form carries (advanced by the loop's integrator), and
+# the window forms: from the estimator registry (:mod:`.registry`, :mod:`.estimator_forms`)
+FORM_STATES = {c: _registry.components("estimator").entry(c).meta.get("states", ())
+               for c in _registry.components("estimator")}
+WINDOW_FORMS = tuple(c for c in _registry.components("estimator")
+                     if _registry.components("estimator").entry(c).meta.get("window"))
 
 
 def form_init(w_source: str, z_theta0, full) -> tuple:
     """The form's integrated states at t = 0 (``full`` broadcasts to the block)."""
-    return {"oracle": (), "differentiator": (full(z_theta0), full(0)),
-            "increments": (full(0),), "washout": (full(z_theta0), full(0))}[w_source]
+    return _registry.components("estimator")[w_source].init_states(z_theta0, full)
 
 
 def increments_sigma(z_now, z_old, theta_hat, theta_hat_old):

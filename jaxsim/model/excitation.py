@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import registry
+
 
 def excited(values) -> np.ndarray:
     """Whether the observer error can leave zero, per trial (numpy, not for jit).
@@ -25,8 +27,14 @@ def excited(values) -> np.ndarray:
     # τ̂(0) within 1 µs of τ counts as τ: float32 cannot tell them apart near 0.1 s, and even
     # in float64 σ is then too small to excite anything
     same = np.abs(v["tau_hat0"].astype(float) - v["tau"].astype(float)) <= 1e-6
-    tau_exact = (v["tau_known"] != 0) | (same & (v["w_source"] == "oracle"))
+    tau_exact = (v["tau_known"] != 0) | (same & np.isin(v["w_source"], _true_w_forms()))
     quiet = ((v["noise_std"] == 0) & (v["eh0_x"] == 0) & (v["eh0_y"] == 0)
              & (v["eh0_theta_deg"] == 0) & (v["tau_jitter"] == 0)
              & ((v["frame_rate"] == 0) | (v["frame_age"] == "compensated")))
     return ~(tau_exact & quiet)
+
+
+def _true_w_forms() -> list[str]:
+    """The estimator forms that read the true w(t − τ) (σ ≡ 0 at τ̂ = τ: the oracle)."""
+    forms = registry.components("estimator")
+    return [c for c in forms if forms.entry(c).meta.get("reads_true_w")]

@@ -28,16 +28,21 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-from . import bounded_noise, delay_line, metrics, noise, paths
+from . import bounded_noise, delay_line, metrics, noise, paths, registry
 from .lanes import LANES, padded  # noqa: F401 (a block's width, importable without JAX)
-from .controller import flatness_controller
 from . import delay_estimator as de
-from .delay_estimator import (EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate,
-                              super_twisting_rates, update_tau_hat, update_tau_hat_heun)
+from .delay_estimator import EstimatorState, implicit_sliding_mode_rate, sliding_mode_rate
+from .estimator_forms import FormInputs
+from .integrators import Stage
 from .observer import predictor_observer
 from .params import Params, Static
-from .plant import Pose, euler, unicycle
+from .plant import Pose, unicycle
 from .trig import sincos
+
+
+def _form(static: Static):
+    """The estimator form of ``static.w_source`` (the estimator registry)."""
+    return registry.components("estimator")[static.w_source]
 
 
 class Lines(NamedTuple):
@@ -77,7 +82,8 @@ class Observation(NamedTuple):
 
 
 def cast(p: Params, dtype) -> Params:
-    return Params(*(jnp.asarray(leaf, dtype) for leaf in p))
+    return Params(*(jnp.asarray(leaf, dtype) for leaf in p[:-1]),
+                  extra={k: jnp.asarray(v, dtype) for k, v in p.extra.items()})
 
 
 def init(static: Static, p: Params, keys, table=None) -> State:
@@ -90,24 +96,19 @@ def init(static: Static, p: Params, keys, table=None) -> State:
     q = Pose(full(ref.x + p.e0_x), full(ref.y + p.e0_y),
              full(theta_r + jnp.deg2rad(p.e0_theta_deg)))
     # z(0) = q(−τ) + n_0 = q(0) + n_0 (constant history); q̂(0) = z(0) + ê
-    n0 = _noise(keys, 0, p, dtype, static.noise_held, table, static.n_steps)
+    n0 = _noise(keys, 0, p, dtype, static.noise_held, table, static.n_steps, static.noise)
     qh = Pose(q.x + n0.x + p.eh0_x, q.y + n0.y + p.eh0_y,
               q.theta + n0.theta + jnp.deg2rad(p.eh0_theta_deg))
     slots = static.slots
     z_theta0 = q.theta + n0.theta
-    form = static.w_source
-    wide = static.window_slots
+    form = _form(static)
     lines = Lines(delay_line.filled(slots, jnp.stack(q)),
                   delay_line.filled(slots, jnp.stack(qh)),
                   delay_line.filled(slots, full(0)),  # w = 0 before t = 0
-                  # before t = 0 the measured heading is the first one, and Θ = 0
-                  delay_line.filled(wide, jnp.stack([full(z_theta0), full(0)]))
-                  if form == "increments" else None,
-                  delay_line.filled(wide, full(0)) if form == "increments" else None,
-                  delay_line.filled(slots, full(0)) if form == "washout" else None)
+                  *form.init_lines(slots, static.window_slots, full, z_theta0))
     tau_hat = full(jnp.where(p.tau_known != 0, p.tau, p.tau_hat0))
     est = EstimatorState(tau_hat, full(0), jnp.zeros(shape, bool),
-                         de.form_init(form, z_theta0, full))
+                         form.init_states(z_theta0, full))
     v0 = full(paths.speed(ref))
     if static.saturated:
         v0 = jnp.clip(v0, -p.v_max, p.v_max)
@@ -121,14 +122,17 @@ def _per_channel(whole):
     return whole if jnp.ndim(whole) == 0 else whole[None]
 
 
-def _noise(keys, k, p: Params, dtype, held: bool, table=None, n_steps=None) -> Pose:
-    """n at step k: sample k, or the held sample of the noise period at t_k (noise_rate);
-    with a ``table``, a search's bounded noise instead (:mod:`.bounded_noise`)."""
+def _noise(keys, k, p: Params, dtype, held: bool, table=None, n_steps=None,
+           model: str = "clipped_normal") -> Pose:
+    """n at step k: sample k, or the held sample of the noise period at t_k (noise_rate),
+    of the noise component ``model`` (the noise registry); with a ``table``, a search's
+    bounded noise instead (:mod:`.bounded_noise`)."""
     if table is not None:
         return Pose(*bounded_noise.sample(table, k, n_steps, p.noise_bound))
     t = dtype.type
     i = noise.sample_index(k, p.dt, p.noise_rate) if held else k
-    return Pose(*(noise.clipped_normal(keys, i, c, p.noise_std, p.noise_bound, t)
+    sample = registry.components("noise")[model]
+    return Pose(*(sample(keys, i, c, p.noise_std, p.noise_bound, t)
                   for c in range(noise.CHANNELS)))
 
 
@@ -274,7 +278,7 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
     dt = p.dt
     # controller on the estimated pose (19)
     sin_h, cos_h = sincos(qh.theta)
-    dv, w = flatness_controller(ref, qh.x, qh.y, v, cos_h, sin_h, p.k1, p.k2, p.v_min)
+    dv, w = registry.components("controller")[static.controller](ref, qh, v, cos_h, sin_h, p)
     if static.saturated:  # what the wheels really apply
         w = jnp.clip(w, -p.w_max, p.w_max)
 
@@ -298,30 +302,9 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
         dw = jnp.where(hat_whole > 0, (w_after - w_before) / (2 * dt), (w_hat - w_before) / dt)
     else:
         dw = (w_hat - w_before) / dt  # w'(t − τ̂), one-step backward difference
-    form = static.w_source
-    w_m = sigma = None
-    if form == "oracle":
-        tau_whole, tau_frac = tau_split
-        a, b, _ = h.w_taps(tau_whole, w)
-        w_m = a + tau_frac * (b - a)  # the true w(t − τ)
-        if w_m_hold is not None:  # seen at frames only
-            w_m = jnp.where(w_m_hold[0], w_m, w_m_hold[1])
-        dx = ()
-    elif form == "differentiator":  # Remark 3: differentiate the noisy delayed heading
-        d0, d1 = est.x
-        dx = super_twisting_rates(d0, d1, z.theta, p.diff_lipschitz)
-        # forward Euler uses the estimate that already includes z_θ(t_k): d1 + dt·d1'
-        w_m = d1 + dt * dx[1] if static.integrator == "euler" else d1
-    elif form == "increments":
-        dx = (w,)  # Θ' = w
-        if not h.ahead:
-            sigma, dw = _increments(p, z, age, hat_whole, hat_frac, h)
-    else:  # washout
-        dx = de.washout_rates(z.theta, *est.x, w, 1 / p.washout_time)
-        if not h.ahead:
-            ya, yb = (delay_line.read_at(h.lines.washed, h.k - hat_whole - j) for j in (0, 1))
-            sigma = (z.theta - est.x[0]) - (ya + hat_frac * (yb - ya))
-            dw = (ya - yb) / dt  # ∂σ/∂τ̂
+    # the estimator form (the estimator registry): w_m(t − τ), or σ and its slope itself
+    w_m, sigma, dw, dx = _form(static).evaluate(FormInputs(
+        static, p, h, est, z, w, tau_split, w_m_hold, age, hat_whole, hat_frac, dw))
     if w_m is not None:
         sigma = w_m - w_hat  # (8)
     if sigma is None:
@@ -344,30 +327,10 @@ def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est
     return Rates(dq, dqh, dv, rate, dx), Seen(w, w_m, dw, dw_f, cos_h, sin_h, taps)
 
 
-def _increments(p: Params, z: Pose, age, hat_whole, hat_frac, h: History):
-    """σ_W and ∂σ_W/∂τ̂ of the increments form at t_k (:func:`.delay_estimator.increments_sigma`).
-
-    The lines hold samples up to k. ``hat_whole`` includes the held frame's age (``age``,
-    None: 0); the window's older end is read at that frame's own age, stored beside it. The
-    slope is the exact derivative of the interpolated reads: (Θ_a − Θ_b)/dt at each end."""
-    dt, k = p.dt, h.k
-    n_w = jnp.rint(p.increment_window / dt).astype(jnp.int32)
-    z_old = delay_line.read_at(h.lines.z_win, k - n_w)  # [2, B]: z_θ(t − W), its age
-    whole_old = hat_whole + n_w + z_old[1].astype(jnp.int32)
-    if age is not None:
-        whole_old = whole_old - age
-    ends = []
-    for whole in (hat_whole, whole_old):
-        a, b = (delay_line.read_at(h.lines.theta_int, k - whole - j) for j in (0, 1))
-        ends.append((a + hat_frac * (b - a), (a - b) / dt))
-    (th_now, dth_now), (th_old, dth_old) = ends
-    return de.increments_sigma(z.theta, z_old[0], th_now, th_old), dth_now - dth_old
-
-
 def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype, table=None):
     """z_k = q(t_k − τ) + n(t_k), held between frames (7); returns (z, n(t_k), frame,
     new_frame, the frame's age in steps, the delay of this sample as (whole steps, fraction))."""
-    n = _noise(keys, k, p, dtype, static.noise_held, table, static.n_steps)
+    n = _noise(keys, k, p, dtype, static.noise_held, table, static.n_steps, static.noise)
     dt = p.dt
     if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
         frame = jnp.broadcast_to(jnp.where(p.frame_rate > 0, jnp.floor(t * p.frame_rate),
@@ -389,6 +352,25 @@ def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype, table=N
         zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
         z = Pose(*(zq[c] + n[c] for c in range(3)))
     return z, n, frame, new_frame, age, (tau_whole, tau_frac)
+
+
+def ahead(static: Static, p: Params, k, lines: Lines, z: Pose, n: Pose, tau_split,
+          held_z: bool, compensated: bool, age, seen: Seen, q: Pose, qh: Pose, v,
+          est: EstimatorState) -> tuple[Rates, Seen]:
+    """The right-hand side at t_{k+1} on a predicted state (q, q̂, v, ``est``), reading the
+    delay lines at t_{k+1} (:class:`History`): Heun's second stage. z(t_{k+1}) =
+    q(t_{k+1} − τ) + n(t_k) (the same noise sample), or the held frame, one step older."""
+    t1 = (k + 1) * p.dt
+    ref1 = paths.reference(static.trajectory, p, t1)
+    h1 = History(lines, k, True, jnp.stack(q), jnp.stack(qh), seen.w, seen.taps)
+    if held_z:
+        z1 = z
+    else:
+        zq1 = h1.pose(_per_channel(tau_split[0]), tau_split[1])
+        z1 = Pose(*(zq1[c] + n[c] for c in range(3)))
+    hold1 = (False, seen.w_m) if held_z else None  # a frame's w_m holds over the step
+    return rhs(static, p, t1, ref1, q, qh, v, est, z1, tau_split, hold1,
+               age + 1 if compensated else None, h1)
 
 
 def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, Observation]:
@@ -422,56 +404,22 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     lqh = delay_line.write(s.lines.qh, k, jnp.stack(s.qh))
     lw = delay_line.write(s.lines.w, k - 1, s.w_prev)
     est = s.est
-    form = static.w_source
-    lines = Lines(lq, lqh, lw)
-    if form == "increments":
-        frame_age = age if compensated else jnp.zeros_like(age)
-        lines = lines._replace(
-            z_win=delay_line.write(s.lines.z_win, k, jnp.stack([z.theta,
-                                                                frame_age.astype(dtype)])),
-            theta_int=delay_line.write(s.lines.theta_int, k, est.x[0]))
-    elif form == "washout":
-        lines = lines._replace(washed=delay_line.write(s.lines.washed, k, est.x[1]))
+    form = _form(static)
+    lines = form.write_lines(s.lines._replace(q=lq, qh=lqh, w=lw), k, z, est,
+                             age if compensated else jnp.zeros_like(age), dtype)
     hold = (new_frame, s.w_m_held) if held_z else None
     r1, seen = rhs(static, p, t, ref, s.q, s.qh, s.v, est, z, tau_split, hold,
                    age if compensated else None, History(lines, k))
     w = seen.w
-    x = tuple(a + dt * b for a, b in zip(est.x, r1.x))
     released = de.released(est.released, t, de.transient_error(
         ref, s.qh, s.v, seen.cos_h, seen.sin_h, p.k1), p)
-    tau_hat = update_tau_hat(est.tau_hat, r1.tau_hat, seen.dw_f, released, p)
-    qh = euler(s.qh, r1.qh, dt)
-    q = euler(s.q, r1.q, dt)
-    v = s.v + dt * r1.v
-    if static.saturated:  # the compensator state is what is applied
-        v = jnp.clip(v, -p.v_max, p.v_max)
+    # 4. the state at t_{k+1}: the integrator (the integrator registry: Euler, Heun)
+    def next_stage(q1, qh1, v1, est1):
+        return ahead(static, p, k, lines, z, n, tau_split, held_z, compensated, age, seen,
+                     q1, qh1, v1, est1)
 
-    if static.integrator == "heun":
-        # second stage at t_{k+1} on the Euler prediction; z(t_{k+1}) = q(t_{k+1} − τ) + n(t_k)
-        # (the same noise sample), or the held frame, one step older
-        t1 = (k + 1) * dt
-        ref1 = paths.reference(static.trajectory, p, t1)
-        h1 = History(lines, k, True, jnp.stack(q), jnp.stack(qh), w, seen.taps)
-        if held_z:
-            z1 = z
-        else:
-            zq1 = h1.pose(_per_channel(tau_split[0]), tau_split[1])
-            z1 = Pose(*(zq1[c] + n[c] for c in range(3)))
-        est1 = EstimatorState(tau_hat, seen.dw_f, released, x)
-        hold1 = (False, seen.w_m) if held_z else None  # a frame's w_m holds over the step
-        r2, seen2 = rhs(static, p, t1, ref1, q, qh, v, est1, z1, tau_split, hold1,
-                        age + 1 if compensated else None, h1)
-        half = 0.5 * dt
-        qh = Pose(*(a + half * (b + c) for a, b, c in zip(s.qh, r1.qh, r2.qh)))
-        q = Pose(*(a + half * (b + c) for a, b, c in zip(s.q, r1.q, r2.q)))
-        v = s.v + half * (r1.v + r2.v)
-        if static.saturated:
-            v = jnp.clip(v, -p.v_max, p.v_max)
-        x = tuple(a + half * (b + c) for a, b, c in zip(est.x, r1.x, r2.x))
-        if r2.tau_hat is None:  # a window form: σ once a step (see `rhs`)
-            r2, seen2 = r2._replace(tau_hat=r1.tau_hat), seen2._replace(dw_f=seen.dw_f)
-        tau_hat = update_tau_hat_heun(est.tau_hat, r1.tau_hat, seen.dw_f,
-                                      r2.tau_hat, seen2.dw_f, released, p)
+    q, qh, v, x, tau_hat = registry.components("integrator")[static.integrator](Stage(
+        static, p, s, r1, seen, released, next_stage))
 
     # Metrics and divergence look at sample k only, i.e. at the carried state: nothing here
     # may depend on the *new* state, or XLA's CPU fusion recomputes the whole step inside
@@ -499,7 +447,7 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(
         k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z, age=age,
-        w_m_held=seen.w_m if form == "oracle" else s.w_m_held,
+        w_m_held=seen.w_m if form.holds_w_m else s.w_m_held,
         est=EstimatorState(tau_hat, seen.dw_f, released, x),
         lines=lines, alive=s.alive & ~dies, acc=acc,
     )

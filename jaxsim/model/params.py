@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
 from ..errors import JaxsimError
+from . import registry
 
 
 @dataclass(frozen=True)
@@ -61,8 +62,9 @@ DEFAULT_G = 2e-2
 # its slope ∂σ/∂τ̂ is a difference of w, not w') and, its σ being a heading difference with
 # the noise of two samples, a weaker pull per unit G near τ: at 0.02 they settle in 1–9 s
 # depending on τ, at 0.1 in about 1 s everywhere (docs/estimator.md).
-FORM_GAIN = {"oracle": DEFAULT_G, "differentiator": DEFAULT_G, "increments": 0.1,
-             "washout": 0.1}
+# The table is the estimator registry's (each form's `gain`, :mod:`.registry`).
+FORM_GAIN = {c: registry.components("estimator").entry(c).meta["gain"]
+             for c in registry.components("estimator")}
 
 # The default noise rate: one noise sample per millisecond, held. The paper gives σ² and a bound,
 # not a bandwidth; 1 kHz is what jaxsim's noise was at its default dt = 1 ms (so the default
@@ -74,7 +76,7 @@ SPECS: dict[str, Spec] = {
     "dt": Spec(1e-3, "s", "integration step", lo=0.0, hi=0.1, lo_open=True),
     "integrator": Spec("euler", "-", "time-stepping scheme of the whole loop: forward Euler "
                        "(first order) or Heun's explicit trapezoidal rule (second order, two "
-                       "evaluations a step)", choices=("euler", "heun")),
+                       "evaluations a step)", choices=registry.components("integrator").names()),
     "duration": Spec(20.0, "s", "simulated time", lo=0.0, hi=3600.0, lo_open=True),
     # --- delay and its estimator (7), (8), (10)
     "tau": Spec(0.1, "s", "true measurement delay τ", lo=0.0, hi=10.0),
@@ -113,7 +115,7 @@ SPECS: dict[str, Spec] = {
                      "change over increment_window against the commanded one read at τ̂; "
                      "`washout`, z_θ and Θ = ∫w through the same high-pass (washout_time). "
                      "The last two need no differentiation and run on a robot",
-                     choices=("oracle", "differentiator", "increments", "washout")),
+                     choices=registry.components("estimator").names()),
     "increment_window": Spec(1.0, "s", "`increments`: the window W of σ_W = [z_θ(t) − "
                              "z_θ(t − W)] − [Θ(t − τ̂) − Θ(t − W − τ̂)], rounded to whole steps",
                              lo=0.0, lo_open=True, hi=100.0),
@@ -126,10 +128,17 @@ SPECS: dict[str, Spec] = {
     "L2": Spec(10.0, "1/s", "observer gain on y", lo=0.0, hi=1e4),
     "L3": Spec(10.0, "1/s", "observer gain on θ", lo=0.0, hi=1e4),
     # --- controller (18), (19)
+    "controller": Spec("flatness", "-", "the controller: `flatness`, the paper's flatness-based "
+                       "dynamic feedback linearisation (18), (19) with gains k1, k2; a study's "
+                       "`components` may register more (docs/api.md)",
+                       choices=registry.components("controller").names()),
     "k1": Spec(150.0, "1/s²", "controller position gain", lo=0.0, hi=1e6),
     "k2": Spec(25.0, "1/s", "controller velocity gain", lo=0.0, hi=1e6),
     "v_min": Spec(0.01, "m/s", "guard of the division by v in w (sign kept)", lo=0.0, lo_open=True),
     # --- measurement noise (7)
+    "noise_model": Spec("clipped_normal", "-", "the measurement noise model: `clipped_normal`, "
+                  "N(0, noise_std²) clipped to [−noise_bound, noise_bound] (7)",
+                  choices=registry.components("noise").names()),
     "noise_std": Spec(PAPER_NOISE_STD, "m, rad", "standard deviation σ of the measurement noise",
                       lo=0.0, hi=10.0),
     "noise_bound": Spec(0.02, "m, rad", "noise is clipped to [−noise_bound, noise_bound]; inf = "
@@ -149,7 +158,8 @@ SPECS: dict[str, Spec] = {
     "eh0_theta_deg": Spec(0.0, "deg", "initial estimation error θ̂(0) − z_θ(0)",
                           lo=-360.0, hi=360.0),
     # --- reference path (3), (4)
-    "trajectory": Spec("bezier", "-", "reference path", choices=("bezier", "eight", "circle")),
+    "trajectory": Spec("bezier", "-", "reference path",
+                       choices=registry.components("trajectory").names()),
     "eight_A": Spec(2.0, "m", "`eight`: x_r = A sin(ωt), y_r = (A/2) sin(2ωt)", lo=0.0, lo_open=True),
     "eight_omega": Spec(0.25, "rad/s", "`eight`: ω", lo=0.0, lo_open=True),
     "circle_R": Spec(1.0, "m", "`circle`: x_r = R sin(ωt), y_r = R(1 − cos(ωt))",
@@ -186,7 +196,15 @@ ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
 DERIVED = {"hold_until": "tau_max", "G": "w_source"}
 DERIVED_BY = {"G": FORM_GAIN}
 STATIC_KEYS = ("trajectory", "w_source", "dtype", "sign_step", "dw_scheme", "frame_age",
-               "integrator")
+               "integrator", "controller", "noise_model")
+# Parameters added after result files existed: at these values they are left out of a study's
+# fingerprint, so that a study keeps the fingerprint it had before the choice existed (a
+# component's own parameters, :data:`EXTRA_KEYS`, at their defaults too)
+QUIET_DEFAULTS = {"integrator": "euler", "controller": "flatness",
+                  "noise_model": "clipped_normal"}
+# the parameters that components from outside declared (name → "kind:name"), in the order
+# registered: traced leaves of Params.extra
+EXTRA_KEYS: dict[str, str] = {}
 NON_TRACED = STATIC_KEYS + ("seed",)
 
 
@@ -239,10 +257,67 @@ class Params(NamedTuple):
     band_tau: Any
     diverge_pos: Any
     rms_window: Any
+    extra: Any = {}  # name → value of the parameters components declared (EXTRA_KEYS)
 
 
-TRACED_KEYS = Params._fields
+TRACED_KEYS = Params._fields[:-1]  # the built-in traced parameters (every field but extra)
 assert set(TRACED_KEYS) | set(NON_TRACED) == set(SPECS), "Params and SPECS disagree"
+
+
+def quiet_default(key: str, value: Any) -> bool:
+    """Whether ``key`` at ``value`` is left out of a study's fingerprint (and a file made
+    before the parameter existed reads as having it at this value): :data:`QUIET_DEFAULTS`
+    and the components' own parameters at their defaults."""
+    if key in QUIET_DEFAULTS:
+        return value == QUIET_DEFAULTS[key]
+    return key in EXTRA_KEYS and value == SPECS[key].default
+
+
+def params_of(values: Mapping[str, Any], convert=lambda v: v) -> Params:
+    """The Params of resolved ``values`` (one per name of SPECS), each leaf through
+    ``convert`` (e.g. to an array of the dtype), the components' own in ``extra``."""
+    return Params(*(convert(values[k]) for k in TRACED_KEYS),
+                  extra={k: convert(values[k]) for k in EXTRA_KEYS})
+
+
+def leaves(p: Params) -> list:
+    """The leaves of a Params in a fixed order: the fields, then ``extra`` by name."""
+    return [*p[:-1], *(p.extra[k] for k in sorted(p.extra))]
+
+
+def from_leaves(xs, extra_names) -> Params:
+    """The inverse of :func:`leaves` for Params whose ``extra`` holds ``extra_names``."""
+    xs = list(xs)
+    n = len(TRACED_KEYS)
+    return Params(*xs[:n], extra=dict(zip(sorted(extra_names), xs[n:])))
+
+
+def _component_registered(c: "registry.Component") -> None:
+    """A new component: its name joins the choices of the parameter that picks its kind,
+    and its own parameters join SPECS (traced, in Params.extra)."""
+    if c.kind in registry.PARAMETER:
+        key = registry.PARAMETER[c.kind]
+        if key in SPECS:
+            SPECS[key] = replace(SPECS[key], choices=registry.components(c.kind).names())
+    if c.kind == "estimator":
+        FORM_GAIN[c.name] = float(c.meta.get("gain", DEFAULT_G))
+    for name, spec in c.params.items():
+        owner = f"{c.kind}:{c.name}"
+        if not isinstance(spec, Spec):
+            spec = Spec(**spec) if isinstance(spec, Mapping) else None
+        if spec is None or spec.is_choice or not isinstance(spec.default, (int, float)):
+            raise JaxsimError(f"register: {owner} parameter {name!r} must be a Spec (or its "
+                              f"keyword arguments) with a numeric default")
+        if name in ALIASES or (name in SPECS and EXTRA_KEYS.get(name) != owner):
+            raise JaxsimError(f"register: {owner} parameter {name!r} is already a parameter; "
+                              f"choose another name (e.g. {c.name}_{name})")
+        SPECS[name] = spec
+        EXTRA_KEYS[name] = owner
+        try:
+            check_value(name, spec.default, f"register: {owner} default")
+        except JaxsimError:
+            del SPECS[name], EXTRA_KEYS[name]
+            raise
 
 
 class Static(NamedTuple):
@@ -262,6 +337,9 @@ class Static(NamedTuple):
     dw_scheme: str = "central"
     frame_age: str = "compensated"
     integrator: str = "euler"  # "euler" or "heun"
+    controller: str = "flatness"  # the controller component (registry)
+    noise: str = "clipped_normal"  # the noise component (registry)
+    components: tuple[str, ...] = ()  # modules to import before tracing (a study's components)
 
 
 def known_keys() -> list[str]:
@@ -414,9 +492,10 @@ def delay_slots(max_delay: float, min_dt: float) -> int:
     return 1 << (need - 1).bit_length()
 
 
-def static_for(p: Mapping[str, Any]) -> Static:
+def static_for(p: Mapping[str, Any], components: tuple[str, ...] = ()) -> Static:
     """The static configuration of a run or block from resolved parameters; array values
-    are a sweep's axes (a full product grid), so the extremes of each decide."""
+    are a sweep's axes (a full product grid), so the extremes of each decide. ``components``:
+    the modules (a study's ``components``) that whoever traces the block imports first."""
     dt = float(np.min(np.asarray(p["dt"], float)))
     duration = float(np.max(np.asarray(p["duration"], float)))
     jitter = float(np.max(np.asarray(p.get("tau_jitter", 0.0), float)))
@@ -428,7 +507,8 @@ def static_for(p: Mapping[str, Any]) -> Static:
     longest = max(float(np.max(np.asarray(p["tau"], float))) + jitter,
                   float(np.max(np.asarray(p["tau_max"], float)))) + age
     window = (delay_slots(longest + float(np.max(np.asarray(p["increment_window"], float))), dt)
-              if p["w_source"] == "increments" else 0)
+              if registry.components("estimator").entry(p["w_source"]).meta.get("window_lines")
+              else 0)
     return Static(
         trajectory=p["trajectory"], w_source=p["w_source"], dtype=p["dtype"],
         n_steps=int(n_steps(duration, dt, p["dtype"])),
@@ -442,6 +522,9 @@ def static_for(p: Mapping[str, Any]) -> Static:
         dw_scheme=p.get("dw_scheme", "central"),
         frame_age=frame_age,
         integrator=p.get("integrator", "euler"),
+        controller=p.get("controller", "flatness"),
+        noise=p.get("noise_model", "clipped_normal"),
+        components=tuple(components),
     )
 
 
@@ -471,6 +554,9 @@ stale. Regenerate it with
 
     python -c "from jaxsim.model.params import parameters_page; print(parameters_page(), end='')" > docs/parameters.md
 """
+
+
+registry.listen(_component_registered)
 
 
 def parameters_page() -> str:

@@ -12,9 +12,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .params import SPECS
+from . import registry
 
-TRAJECTORIES = SPECS["trajectory"].choices  # the values of the `trajectory` parameter
+# the built-in values of the `trajectory` parameter (the registry may hold more)
+TRAJECTORIES = registry.components("trajectory").names()
 
 # The default path: a closed, periodic uniform cubic B-spline (a C² chain of cubic Bézier
 # segments) through ten control points on a wobbly loop. Period 20 s, speed 0.48–0.88 m/s,
@@ -42,15 +43,24 @@ class Flat(NamedTuple):
 
 
 def reference(trajectory: str, p, t) -> Flat:
-    """The flat output of the reference path ``trajectory`` at time ``t``
-    (p: :class:`~jaxsim.model.params.Params`)."""
-    if trajectory == "eight":
-        return _eight(p.eight_A, p.eight_omega, t)
-    if trajectory == "circle":
-        return _circle(p.circle_R, p.circle_omega, t)
-    if trajectory == "bezier":
-        return _bspline(t)
-    raise ValueError(f"unknown trajectory {trajectory!r}")
+    """The flat output of the reference path ``trajectory`` (a name of the trajectory
+    registry) at time ``t`` (p: :class:`~jaxsim.model.params.Params`)."""
+    return registry.components("trajectory")[trajectory](p, t)
+
+
+def eight(p, t) -> Flat:
+    """The registered trajectory ``eight``."""
+    return _eight(p.eight_A, p.eight_omega, t)
+
+
+def circle(p, t) -> Flat:
+    """The registered trajectory ``circle``."""
+    return _circle(p.circle_R, p.circle_omega, t)
+
+
+def bezier(p, t) -> Flat:
+    """The registered trajectory ``bezier`` (the default)."""
+    return _bspline(t)
 
 
 def _eight(A, w, t) -> Flat:
