@@ -94,7 +94,8 @@ def info_data(path: Path) -> dict[str, Any]:
         a = f.attrs
         kind = a["jaxsim_kind"]
         d = {"file": str(path), "kind": kind, "jaxsim_version": a.get("jaxsim_version"),
-             "jax_version": a.get("jax_version"), "created": a.get("created")}
+             "jax_version": a.get("jax_version"), "created": a.get("created"),
+             "components": store.components_of(f)}
         if kind == "run":
             t = f["t"][()]
             d.update(samples=len(t), t_end=float(t[-1]), every=int(a["every"]),
@@ -121,6 +122,10 @@ def info_text(d: Mapping[str, Any]) -> str:
     lines = [f"{d['file']}: jaxsim {d['kind']} file, jaxsim {d['jaxsim_version']}, "
              f"jax {d['jax_version']}"
              + (f", created {d['created']}" if d.get("created") is not None else "")]
+    if d.get("components"):
+        lines.append("  made by the components: " + ", ".join(
+            f"{c.get('kind')} {c.get('name')} ({c.get('module')} {c.get('version')})"
+            for c in d["components"]))
     if d["kind"] == "run":
         lines.append(f"  {d['samples']} samples over [0, {d['t_end']:g}] s, every "
                      f"{d['every']} steps; trajectory {d['trajectory']}")

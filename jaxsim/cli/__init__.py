@@ -221,6 +221,10 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
     m.add_argument("--markdown", action="store_true",
                    help="the table of docs/parameters.md instead of plain text")
+    m.add_argument("--components", action="append", default=[], metavar="MODULE",
+                   help="import this installed module (a dotted name, as a study's "
+                   "`components`) first, so that the parameters of what it registers are "
+                   "listed too; repeatable. Importing a module runs its code")
     ap.commands = dict(sub.choices)  # for an unknown option's message (parse_args)
     return ap
 

@@ -25,10 +25,21 @@ def key_value(text: str) -> tuple[str, str]:
 
 
 def parse_sets(pairs: Sequence[tuple[str, str]]) -> dict[str, Any]:
-    """``--set`` pairs as typed parameter values (range checks come with the study)."""
+    """``--set`` pairs as typed parameter values (range checks come with the study). A key
+    that no parameter has yet is kept as a number (or text), checked once the study's
+    ``components`` are imported (they may declare it)."""
     from ..model import params
 
-    return {key: params.parse_value(key, text, where="--set") for key, text in pairs}
+    out = {}
+    for key, text in pairs:
+        if key in params.SPECS or key in params.ALIASES:
+            out[key] = params.parse_value(key, text, where="--set")
+        else:
+            try:
+                out[key] = float(text)
+            except ValueError:
+                out[key] = text.strip()
+    return out
 
 
 def int_at_least(lo: int):

@@ -75,6 +75,9 @@ def cmd_plot(args) -> int:
 
 
 def cmd_params(args) -> int:
+    from ..model import registry
+
+    registry.import_modules(getattr(args, "components", []), "--components")
     if args.markdown:
         print(params.markdown_table())
         return 0

@@ -26,7 +26,16 @@ Entry = tuple[str, str, str, str]
 
 _FILE = [("jaxsim_version", "string", "", "the jaxsim that wrote the file"),
          ("jax_version", "string", "", "the JAX it ran on"),
-         ("created", "string|null", "", "when the file was created (ISO 8601), if recorded")]
+         ("created", "string|null", "", "when the file was created (ISO 8601), if recorded"),
+         ("components", "array|null", "", "the components that made the file (null: a file "
+          "from before they were recorded)"),
+         ("components[]", "object", "", "one component"),
+         ("components[].kind", "string", "", "its kind: controller, estimator, trajectory, "
+          "noise, integrator"),
+         ("components[].name", "string", "", "its name (the parameter's value)"),
+         ("components[].module", "string", "", "the module that registered it"),
+         ("components[].version", "string", "", "that module's version (`unknown` where it "
+          "has none)")]
 
 
 def _outcome(prefix: str) -> list[Entry]:

@@ -8,6 +8,7 @@ same bytes.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import stat
@@ -19,20 +20,39 @@ import h5py
 import numpy as np
 
 from ..errors import JaxsimError
-from ..model import params as P
+from ..model import params as P, registry
 from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, MAP_META
 from ..model.outcomes import OUTCOME_FIELDS, OUTCOME_META
 from ..version import __version__
 from . import outputs
 
 
-def provenance(kind: str) -> dict[str, Any]:
+def provenance(kind: str, values: Mapping[str, Any] | None = None,
+               axes: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """What every file says of where it came from. JAX's version from its package metadata (a
-    sweep's parent writes the file without importing JAX)."""
+    sweep's parent writes the file without importing JAX). With the run's parameters
+    (``values`` fixed, ``axes`` swept), also ``components``: the components that made it, each
+    with its module and version (JSON text, :func:`jaxsim.model.registry.used`)."""
     from importlib.metadata import version
 
-    return {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": version("jax"),
-            "created": created()}
+    out = {"jaxsim_kind": kind, "jaxsim_version": __version__, "jax_version": version("jax"),
+           "created": created()}
+    if values is not None:
+        out["components"] = json.dumps(registry.used(values, axes or {}))
+    return out
+
+
+def components_of(f: h5py.File) -> list[dict[str, str]] | None:
+    """The components a file records (attribute ``components``), None for a file made
+    before they were recorded (or one whose attribute is not jaxsim's JSON)."""
+    text = f.attrs.get("components")
+    if isinstance(text, bytes):
+        text = text.decode()
+    try:
+        out = json.loads(text) if isinstance(text, str) else None
+    except ValueError:
+        return None
+    return out if isinstance(out, list) else None
 
 
 def created() -> str:
@@ -121,7 +141,7 @@ def write_run(path: Path, series: Mapping[str, np.ndarray], resolved: Mapping[st
             if name != "t":
                 f[name].dims[0].attach_scale(f["t"])
         describe(f)
-        write_attrs(f, provenance("run"))
+        write_attrs(f, provenance("run", resolved))
         write_attrs(f, resolved)
         f.attrs["every"] = every
         write_attrs(f, {f"metric_{k}": v for k, v in outcome.items()})
@@ -501,7 +521,7 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
                 make(name, shape, dtype, np.nan, dims[:-1])
         make("done", shape, np.bool_, False, dims[:-1])
         describe(f)
-        write_attrs(f, provenance("sweep"))
+        write_attrs(f, provenance("sweep", attrs, axes))
         write_attrs(f, attrs)
         f.attrs["complete"] = False
 
@@ -601,7 +621,7 @@ def create_edge(path: Path, axes: Mapping[str, np.ndarray], rounds: int, probes:
             unit = along[0] if name in ("edge", "edge_lo", "edge_hi", "probe_value") and along \
                 else "1"
             f[name].attrs["units"], f[name].attrs["long_name"] = unit, text
-        write_attrs(f, provenance("edge"))
+        write_attrs(f, provenance("edge", attrs, axes))
         write_attrs(f, attrs)
         f.attrs["complete"] = False
 
@@ -693,7 +713,7 @@ def create_falsify(path: Path, pb, attrs: Mapping[str, Any]) -> None:  # pb: fal
             if name in f:
                 f[name].attrs["units"] = unit if u == "objective" else u
                 f[name].attrs["long_name"] = text.replace("METRIC", s.maximize)
-        write_attrs(f, provenance("falsify"))
+        write_attrs(f, provenance("falsify", {**pb.resolved, **attrs}))
         write_attrs(f, attrs)
         f.attrs["complete"] = False
         f.attrs["falsified_any"] = False

@@ -10,11 +10,14 @@ from typing import Mapping
 
 import numpy as np
 
+from . import registry
 from .confidence import clopper_pearson, median_interval
 
-# Map datasets of a sweep file, over the grid's axes.
-MAP_FIELDS = ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90",
-              "t_tau_median")
+# Map datasets of a sweep file, over the grid's axes: the metric registry's built-in entries
+# (:mod:`.registry`; each a function below). A metric registered from outside the package is
+# not yet written to files (their layout is fixed by these names).
+_METRICS = registry.components("metric")
+MAP_FIELDS = tuple(k for k in _METRICS if not _METRICS.entry(k).module)
 # How sure each map is: the ends of its interval at the study's confidence (exact
 # Clopper–Pearson for the fractions, order statistics for the medians), over the grid's axes.
 INTERVAL_FIELDS = ("stable_fraction_lo", "stable_fraction_hi", "diverged_fraction_lo",
@@ -24,11 +27,7 @@ DEFAULT_CONFIDENCE = 0.95
 
 # (units, long name) of each map, as the files label them
 MAP_META = {
-    "stable_fraction": ("1", "stable fraction of the cell's trials"),
-    "diverged_fraction": ("1", "diverged fraction of the cell's trials"),
-    "t_conv_median": ("s", "median convergence time t_conv"),
-    "t_conv_p90": ("s", "90th percentile of t_conv"),
-    "t_tau_median": ("s", "median settling time of the delay estimate t_tau"),
+    **{k: (_METRICS.entry(k).meta["units"], _METRICS.entry(k).doc) for k in MAP_FIELDS},
     "done": ("1", "cell finished"),
     "n_trials": ("1", "trials run in the cell (adaptive study; later trials not run)"),
     "decision": ("1", "sequential test: +1 P(stable) above, -1 below, 0 undecided"),
@@ -63,17 +62,31 @@ def quantile(x: np.ndarray, q: float, axis: int = -1) -> np.ndarray:
     return out.reshape(shape)[()]
 
 
+def stable_fraction(outcome):
+    return np.mean(outcome["stable"], axis=-1)
+
+
+def diverged_fraction(outcome):
+    return np.mean(outcome["diverged"], axis=-1)
+
+
+def t_conv_median(outcome):
+    return quantile(outcome["t_conv"], 0.5)
+
+
+def t_conv_p90(outcome):
+    return quantile(outcome["t_conv"], 0.9)
+
+
+def t_tau_median(outcome):
+    return quantile(outcome["t_tau"], 0.5)
+
+
 def cell_maps(outcome: Mapping[str, np.ndarray],
               confidence: float = DEFAULT_CONFIDENCE) -> dict[str, np.ndarray]:
     """The per-cell maps and their intervals from per-trial outcomes with trials on the last
     axis (every trial run: cells of an adaptive sweep are passed their first n_trials)."""
-    maps = {
-        "stable_fraction": np.mean(outcome["stable"], axis=-1),
-        "diverged_fraction": np.mean(outcome["diverged"], axis=-1),
-        "t_conv_median": quantile(outcome["t_conv"], 0.5),
-        "t_conv_p90": quantile(outcome["t_conv"], 0.9),
-        "t_tau_median": quantile(outcome["t_tau"], 0.5),
-    }
+    maps = {name: _METRICS[name](outcome) for name in MAP_FIELDS}
     for name in ("stable", "diverged"):
         x = np.asarray(outcome[name])
         lo, hi = clopper_pearson(np.sum(x, axis=-1), x.shape[-1], confidence)

@@ -76,6 +76,9 @@ class Registry(Mapping):
     def __getitem__(self, name: str) -> Any:
         return self.entry(name).load()
 
+    def __contains__(self, name) -> bool:  # without loading it
+        return name in self._entries
+
     def __iter__(self) -> Iterator[str]:
         return iter(self._entries)
 
@@ -261,13 +264,18 @@ def _builtins() -> None:
     add("integrator", "euler", m + "integrators:euler", doc="forward Euler (first order)")
     add("integrator", "heun", m + "integrators:heun",
         doc="Heun's explicit trapezoidal rule (second order, two evaluations a step)")
+    # the maps of a sweep: f(outcome) over a cell's trials (trials on the last axis), in the
+    # order of the file's datasets; units of the map
     maps = m + "maps:"
-    for name, doc in (("stable_fraction", "stable fraction of the cell's trials"),
-                      ("diverged_fraction", "diverged fraction of the cell's trials"),
-                      ("t_conv_median", "median convergence time t_conv"),
-                      ("t_conv_p90", "90th percentile of t_conv"),
-                      ("t_tau_median", "median settling time of the delay estimate t_tau")):
-        add("metric", name, maps + name, doc=doc)
+    add("metric", "stable_fraction", maps + "stable_fraction", units="1",
+        doc="stable fraction of the cell's trials")
+    add("metric", "diverged_fraction", maps + "diverged_fraction", units="1",
+        doc="diverged fraction of the cell's trials")
+    add("metric", "t_conv_median", maps + "t_conv_median", units="s",
+        doc="median convergence time t_conv")
+    add("metric", "t_conv_p90", maps + "t_conv_p90", units="s", doc="90th percentile of t_conv")
+    add("metric", "t_tau_median", maps + "t_tau_median", units="s",
+        doc="median settling time of the delay estimate t_tau")
 
 
 _builtins()
