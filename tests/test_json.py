@@ -294,7 +294,7 @@ def test_edge_json_is_the_traced_edge_of_the_file(tmp_path, capsys):
     info = document(jaxsim(capsys, "info", out, "--json")[1])
     assert {k: v for k, v in doc.items() if k not in ("schema", "output")} == {
         k: v for k, v in info.items() if k not in ("schema", "file", "kind", "jaxsim_version",
-                                                   "jax_version", "created")}
+                                                   "jax_version", "created", "components")}
 
 
 def test_falsify_json_is_the_best_cases_of_the_file(tmp_path, capsys):
