@@ -126,6 +126,19 @@ def test_the_example_controller_declares_a_parameter_that_is_listed_checked_and_
     assert pl.statics[()].components == ("jaxsim_examples.saturated",)
 
 
+def test_a_components_parameter_is_a_leaf_like_the_others(examples_on_path):
+    import jaxsim_examples.saturated  # noqa: F401 (registers accel_max)
+
+    p = P.params_of(P.resolve({"controller": "saturated_flatness"}), float)
+    assert P.value_of(p, "accel_max") == 5.0 and P.value_of(p, "k1") == 150.0
+    q = P.with_values(p, {"accel_max": 2.0, "k1": 1.0})
+    assert (q.extra["accel_max"], q.k1) == (2.0, 1.0)
+    assert (p.extra["accel_max"], p.k1) == (5.0, 150.0)  # p itself unchanged
+    leaves = P.leaves(q)
+    assert len(leaves) == len(P.TRACED_KEYS) + len(q.extra)
+    assert P.from_leaves(leaves, tuple(q.extra)) == q
+
+
 @pytest.mark.slow  # about 35 s on 2 shared cores: three sweeps, two compiled controllers
 def test_the_example_controller_sweeps_over_its_own_parameter(examples_on_path):
     peak = jaxsim.sweep(SATURATED, workers=0)["peak_w"].values  # [accel_max, trial]

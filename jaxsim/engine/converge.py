@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..model.outcomes import FLAGS, MAP_INPUTS
 from . import blocks as B
 from . import devices
 from .plan import Plan, blocks, block_size, plan, work
@@ -30,7 +31,7 @@ FACTORS = (1, 2, 4)  # dt, dt/2, dt/4
 DEFAULT_CELLS = 8
 FLIP_MAX = 0.02  # at most 2 % of the trials may change `stable` or `diverged`
 T_MAX = 0.05  # s: at most this median change of t_conv and of t_tau
-OUTCOMES = ("stable", "diverged", "t_conv", "t_tau")
+OUTCOMES = MAP_INPUTS  # (:mod:`jaxsim.model.outcomes`)
 
 
 def pick_cells(study: Study, n: int) -> np.ndarray:
@@ -64,7 +65,7 @@ def run_cells(pl: Plan, cells: np.ndarray, n_devices: int) -> dict[str, np.ndarr
     done[cells] = False
     per_device = block_size(len(cells) * tpc, n_devices)
     size = per_device * n_devices
-    out = {k: np.empty((len(cells), tpc), bool if k in ("stable", "diverged") else float)
+    out = {k: np.empty((len(cells), tpc), bool if k in FLAGS else float)
            for k in OUTCOMES}
     row = {c: i for i, c in enumerate(cells)}
     for combo, todo in work(pl, done.reshape(pl.shape)):
@@ -79,7 +80,7 @@ def run_cells(pl: Plan, cells: np.ndarray, n_devices: int) -> dict[str, np.ndarr
 def compare(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, Any]:
     """How the outcomes of the same trials change from run ``a`` to run ``b``."""
     out: dict[str, Any] = {}
-    for k in ("stable", "diverged"):
+    for k in FLAGS:
         out[f"{k}_changed"] = float(np.mean(a[k] != b[k]))
     for k in ("t_conv", "t_tau"):
         both = np.isfinite(a[k]) & np.isfinite(b[k])

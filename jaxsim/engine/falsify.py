@@ -53,7 +53,7 @@ from ..errors import JaxsimError
 from ..model import bounded_noise, loop
 from ..model import params as P
 from ..model.keys import trial_key
-from ..model.outcomes import OUTCOME_FIELDS
+from ..model.outcomes import FLAGS, OUTCOME_FIELDS
 from . import devices, store
 from . import study as study_mod
 
@@ -64,7 +64,7 @@ OPTIMIZERS = ("auto", "cmaes", "gradient", "random")
 NOISE_MODES = ("random", "adversarial")
 CHANNEL_NAMES = ("x", "y", "theta")
 # metrics that can be maximised (floats; the booleans stable/diverged are not objectives)
-METRICS = tuple(m for m in OUTCOME_FIELDS if m not in ("stable", "diverged"))
+METRICS = tuple(m for m in OUTCOME_FIELDS if m not in FLAGS)
 # metrics whose gradient is zero almost everywhere (settling times are step counts)
 STEP_METRICS = ("t_conv", "t_tau", "t_div")
 # parameters that cannot be searched: they shape the compiled program or are not numbers
@@ -349,7 +349,7 @@ def _gradient(static: P.Static, metric: str, chunk: int, names: tuple[str, ...])
     import jax.numpy as jnp
 
     def objective(free, p, keys, table):
-        p = p._replace(**{k: free[k] for k in names})
+        p = P.with_values(p, {k: free[k] for k in names})
         out = loop.run_checkpointed(static, p, keys, free.get("table", table), chunk or None)
         return jnp.sum(getattr(out, metric))
 
@@ -383,7 +383,7 @@ def gradient(pb: Problem, X: np.ndarray) -> np.ndarray:
     values, table = decode(pb, X)
     params, keys, tab = _block(pb, values, table, len(X))
     names = pb.param_names
-    free = {k: getattr(params, k) for k in names}
+    free = {k: P.value_of(params, k) for k in names}
     if tab is not None:
         free["table"] = tab
     with devices.x64():

@@ -26,7 +26,7 @@ from ..errors import JaxsimError
 from ..model import confidence as C
 from ..model.lanes import LANES
 from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, cell_maps
-from ..model.outcomes import OUTCOME_FIELDS
+from ..model.outcomes import MAP_INPUTS, OUTCOME_FIELDS
 from . import blocks as B
 from . import outputs, store
 from .plan import Plan, blocks, chunks, round_trials, study_attrs, work
@@ -190,7 +190,7 @@ def write(f, pl: Plan, trials: np.ndarray, result) -> None:
     first = last - (tpc - 1)  # a cell whose first trial is in the block too lies in it whole
     whole = first >= 0
     whole[whole] = trials[first[whole]] == cells[whole] * tpc
-    names = ("stable", "diverged", "t_conv", "t_tau")
+    names = MAP_INPUTS
     maps: dict[str, np.ndarray] = {}
     for sel, data in (
             (whole, {k: outcome[k][first[whole, None] + np.arange(tpc)] for k in names}),
@@ -307,7 +307,7 @@ def settle(f, pl: Plan, cells: np.ndarray, n_run: np.ndarray) -> None:
     for m in np.unique(n_run[cells]):
         sel = cells[n_run[cells] == m]
         data = {k: f[k][(Ellipsis, slice(0, int(m)))].reshape(-1, int(m))[sel]
-                for k in ("stable", "diverged", "t_conv", "t_tau")}
+                for k in MAP_INPUTS}
         for k, v in cell_maps(data, confidence).items():
             maps[k][sel] = v
         k_stable = data["stable"].sum(axis=-1)

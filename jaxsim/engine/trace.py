@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import JaxsimError
 from ..model.maps import INTERVAL_FIELDS, cell_maps
+from ..model.outcomes import MAP_INPUTS
 from . import blocks as B
 from . import edge as E
 from . import store
@@ -209,7 +210,7 @@ def _write_intervals(f, ep: EdgePlan, r: int, where, results) -> None:
     if not len(groups) or not (n == n[0]).all():  # every probe of a round has tpc trials
         return
     data = {k: np.concatenate([np.asarray(getattr(res, k)) for res in results])[order]
-            .reshape(len(groups), n[0]) for k in ("stable", "diverged", "t_conv", "t_tau")}
+            .reshape(len(groups), n[0]) for k in MAP_INPUTS}
     maps = cell_maps(data, ep.plan.cell_confidence)
     for name in INTERVAL_FIELDS:
         full = f[name][(Ellipsis, r, slice(None))].reshape(-1)

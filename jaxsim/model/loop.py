@@ -261,20 +261,32 @@ class Seen(NamedTuple):
     taps: HatTaps  # what was read at τ̂
 
 
-def rhs(static: Static, p: Params, t, ref: paths.Flat, q: Pose, qh: Pose, v, est: EstimatorState,
-        z: Pose, tau_split, w_m_hold, age, h: History) -> tuple[Rates, Seen]:
-    """The right-hand side of the closed loop at time t (the integrators call it once per
-    step, or twice).
+class At(NamedTuple):
+    """Where the right-hand side is evaluated: the time, the state there, what is measured
+    and the delay lines as seen from there."""
 
-    Inputs: the reference at t, the state (q, q̂, v, the estimator's state ``est``), the
-    measurement z(t) (read by the caller: noise and frames are held over a step), the delay
-    of the measurement as (whole steps, fraction) (``tau_split``: the oracle reads w(t − τ)
-    with it), ``w_m_hold`` = (new_frame, held w_m) where the oracle's w_m is seen at frames
-    only (None: read at every evaluation), ``age`` = how many steps before t the held frame
-    z was captured, where the estimator and the observer compare it with their history at
-    that capture time (None: with the live history, ``frame_age = "ignored"`` or no frames),
-    and the delay lines ``h``.
-    """
+    t: Any
+    ref: paths.Flat  # the reference at t
+    q: Pose  # the state: pose, estimate, v, the estimator's state
+    qh: Pose
+    v: Any
+    est: EstimatorState
+    z: Pose  # z(t), read by the caller (noise and frames are held over a step)
+    tau_split: Any  # the measurement's delay (whole steps, fraction): the oracle reads w(t − τ)
+    # (new_frame, held w_m) where the oracle's w_m is seen at frames only (None: read at
+    # every evaluation)
+    w_m_hold: Any
+    # how many steps before t the held frame z was captured, where the estimator and the
+    # observer compare it with their history at that capture time (None: with the live
+    # history, ``frame_age = "ignored"`` or no frames)
+    age: Any
+    h: History  # the delay lines
+
+
+def rhs(static: Static, p: Params, at: At) -> tuple[Rates, Seen]:
+    """The right-hand side of the closed loop at ``at`` (the integrators call it once per
+    step, or twice)."""
+    t, ref, q, qh, v, est, z, tau_split, w_m_hold, age, h = at
     dt = p.dt
     # controller on the estimated pose (19)
     sin_h, cos_h = sincos(qh.theta)
@@ -369,8 +381,8 @@ def ahead(static: Static, p: Params, k, lines: Lines, z: Pose, n: Pose, tau_spli
         zq1 = h1.pose(_per_channel(tau_split[0]), tau_split[1])
         z1 = Pose(*(zq1[c] + n[c] for c in range(3)))
     hold1 = (False, seen.w_m) if held_z else None  # a frame's w_m holds over the step
-    return rhs(static, p, t1, ref1, q, qh, v, est, z1, tau_split, hold1,
-               age + 1 if compensated else None, h1)
+    return rhs(static, p, At(t1, ref1, q, qh, v, est, z1, tau_split, hold1,
+                             age + 1 if compensated else None, h1))
 
 
 def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, Observation]:
@@ -408,8 +420,8 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     lines = form.write_lines(s.lines._replace(q=lq, qh=lqh, w=lw), k, z, est,
                              age if compensated else jnp.zeros_like(age), dtype)
     hold = (new_frame, s.w_m_held) if held_z else None
-    r1, seen = rhs(static, p, t, ref, s.q, s.qh, s.v, est, z, tau_split, hold,
-                   age if compensated else None, History(lines, k))
+    r1, seen = rhs(static, p, At(t, ref, s.q, s.qh, s.v, est, z, tau_split, hold,
+                                 age if compensated else None, History(lines, k)))
     w = seen.w
     released = de.released(est.released, t, de.transient_error(
         ref, s.qh, s.v, seen.cos_h, seen.sin_h, p.k1), p)
@@ -438,11 +450,10 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     est_pos_sq = (s.qh.x - s.q.x) ** 2 + (s.qh.y - s.q.y) ** 2
     est_theta_sq = (s.qh.theta - s.q.theta) ** 2
     est_error_sq = est_pos_sq + est_theta_sq  # ‖q̂_k − q_k‖², for growth_rate
-    acc = metrics.update(s.acc, k, live, pos_error, heading_error,
-                         jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, p, est_error_sq, n_k,
-                         jnp.hypot(s.qh.x - s.q.x, s.qh.y - s.q.y),
-                         metrics.wrap_angle(s.qh.theta - s.q.theta),
-                         (est_pos_sq, est_theta_sq))
+    acc = metrics.update(s.acc, metrics.Sample(
+        k, live, pos_error, heading_error, jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, n_k,
+        est_error_sq, jnp.hypot(s.qh.x - s.q.x, s.qh.y - s.q.y),
+        metrics.wrap_angle(s.qh.theta - s.q.theta), (est_pos_sq, est_theta_sq)), p)
     acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(

@@ -12,6 +12,7 @@ import numpy as np
 
 from . import registry
 from .confidence import clopper_pearson, median_interval
+from .outcomes import FLAGS
 
 # Map datasets of a sweep file, over the grid's axes: the metric registry's built-in entries
 # (:mod:`.registry`; each a function below). A metric registered from outside the package is
@@ -87,7 +88,7 @@ def cell_maps(outcome: Mapping[str, np.ndarray],
     """The per-cell maps and their intervals from per-trial outcomes with trials on the last
     axis (every trial run: cells of an adaptive sweep are passed their first n_trials)."""
     maps = {name: _METRICS[name](outcome) for name in MAP_FIELDS}
-    for name in ("stable", "diverged"):
+    for name in FLAGS:
         x = np.asarray(outcome[name])
         lo, hi = clopper_pearson(np.sum(x, axis=-1), x.shape[-1], confidence)
         maps[f"{name}_fraction_lo"], maps[f"{name}_fraction_hi"] = lo, hi

@@ -88,13 +88,29 @@ def growth_windows(n):
     return m, m, n - m
 
 
-def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
-           rms_from, p, est_error_sq=None, n=None, est_error=None,
-           est_heading_error=None, est_channels_sq=None) -> Accumulator:
-    """Fold sample k into the accumulator where ``live`` (alive and inside its horizon);
-    ``est_error_sq`` = ‖q̂_k − q_k‖² and ``n`` (the horizon in steps) feed ``growth_rate``;
-    ``est_error``, ``est_heading_error``: the observer's ‖(x̂ − x, ŷ − y)‖ and θ̂ − θ;
-    ``est_channels_sq``: (‖(x̂ − x, ŷ − y)‖², (θ̂ − θ)²), which feed ``mode_rate``."""
+class Sample(NamedTuple):
+    """What the metrics fold in of sample k ([B] arrays, or scalars shared by the block)."""
+
+    k: jnp.ndarray  # the step
+    live: jnp.ndarray  # alive and inside its horizon
+    pos_error: jnp.ndarray  # ‖(x − x_r, y − y_r)‖
+    heading_error: jnp.ndarray  # θ − θ_r, wrapped
+    tau_error: jnp.ndarray  # |τ̂ − τ|
+    v: jnp.ndarray
+    w: jnp.ndarray
+    rms_from: jnp.ndarray  # first step of the rms window (:func:`horizon`)
+    n: jnp.ndarray  # the horizon in steps (:func:`horizon`)
+    est_error_sq: jnp.ndarray  # ‖q̂_k − q_k‖², for growth_rate
+    est_error: jnp.ndarray  # ‖(x̂ − x, ŷ − y)‖
+    est_heading_error: jnp.ndarray  # θ̂ − θ, wrapped
+    est_channels_sq: tuple  # (‖(x̂ − x, ŷ − y)‖², (θ̂ − θ)²), for mode_rate
+
+
+def update(acc: Accumulator, x: Sample, p) -> Accumulator:
+    """Fold sample ``x.k`` into the accumulator where ``x.live`` (alive and inside its
+    horizon)."""
+    (k, live, pos_error, heading_error, tau_error, v, w, rms_from, n, est_error_sq, est_error,
+     est_heading_error, est_channels_sq) = x
     out = (pos_error > p.band_pos) | (jnp.abs(heading_error) > p.band_theta)
     tau_out = tau_error > p.band_tau
     sq = jnp.where(k >= rms_from, pos_error * pos_error, 0)
@@ -102,30 +118,28 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
     error0_sq, last_max_sq = acc.error0_sq, acc.last_max_sq
     per_channel = (acc.log_pos, acc.log_theta, acc.pos0_sq, acc.theta0_sq,
                    acc.last_max_pos_sq, acc.last_max_theta_sq)
-    if est_error_sq is not None:
-        dtype = acc.log_growth.dtype
-        m, second, last = growth_windows(n)
-        in_last = k >= last
-        in_second = (k >= second) & (k < second + m)
-        u = ((jnp.where(in_last, k - last, k - second)).astype(dtype) + 0.5) / m.astype(dtype)
-        wt = jnp.square(u * (1 - u))
-        signed = jnp.where(in_last, wt, jnp.where(in_second, -wt, 0))
-        tiny = jnp.finfo(dtype).tiny  # ln e² − ln tiny ≥ 0: an all-zero error sums to 0
-        ln = jnp.log(jnp.maximum(est_error_sq, tiny)) - jnp.log(tiny)
-        log_growth = jnp.where(live, log_growth + signed * ln, log_growth)
-        growth_weight = jnp.where(live & in_last, growth_weight + wt, growth_weight)
-        error0_sq = jnp.where(k == 0, est_error_sq, error0_sq)
-        last_max_sq = jnp.where(live & in_last, jnp.maximum(last_max_sq, est_error_sq),
-                                last_max_sq)
-        if est_channels_sq is not None:
-            sums, firsts, maxes = [], [], []
-            for c, e_sq in enumerate(est_channels_sq):
-                ln_c = jnp.log(jnp.maximum(e_sq, tiny)) - jnp.log(tiny)
-                sums.append(jnp.where(live, per_channel[c] + signed * ln_c, per_channel[c]))
-                firsts.append(jnp.where(k == 0, e_sq, per_channel[2 + c]))
-                maxes.append(jnp.where(live & in_last, jnp.maximum(per_channel[4 + c], e_sq),
-                                       per_channel[4 + c]))
-            per_channel = (*sums, *firsts, *maxes)
+    dtype = acc.log_growth.dtype
+    m, second, last = growth_windows(n)
+    in_last = k >= last
+    in_second = (k >= second) & (k < second + m)
+    u = ((jnp.where(in_last, k - last, k - second)).astype(dtype) + 0.5) / m.astype(dtype)
+    wt = jnp.square(u * (1 - u))
+    signed = jnp.where(in_last, wt, jnp.where(in_second, -wt, 0))
+    tiny = jnp.finfo(dtype).tiny  # ln e² − ln tiny ≥ 0: an all-zero error sums to 0
+    ln = jnp.log(jnp.maximum(est_error_sq, tiny)) - jnp.log(tiny)
+    log_growth = jnp.where(live, log_growth + signed * ln, log_growth)
+    growth_weight = jnp.where(live & in_last, growth_weight + wt, growth_weight)
+    error0_sq = jnp.where(k == 0, est_error_sq, error0_sq)
+    last_max_sq = jnp.where(live & in_last, jnp.maximum(last_max_sq, est_error_sq),
+                            last_max_sq)
+    sums, firsts, maxes = [], [], []
+    for c, e_sq in enumerate(est_channels_sq):
+        ln_c = jnp.log(jnp.maximum(e_sq, tiny)) - jnp.log(tiny)
+        sums.append(jnp.where(live, per_channel[c] + signed * ln_c, per_channel[c]))
+        firsts.append(jnp.where(k == 0, e_sq, per_channel[2 + c]))
+        maxes.append(jnp.where(live & in_last, jnp.maximum(per_channel[4 + c], e_sq),
+                               per_channel[4 + c]))
+    per_channel = (*sums, *firsts, *maxes)
     return Accumulator(
         last_out=jnp.where(live & out, k, acc.last_out),
         last_tau_out=jnp.where(live & tau_out, k, acc.last_tau_out),
@@ -139,11 +153,10 @@ def update(acc: Accumulator, k, live, pos_error, heading_error, tau_error, v, w,
         growth_weight=growth_weight,
         error0_sq=error0_sq,
         last_max_sq=last_max_sq,
-        peak_est=acc.peak_est if est_error is None else jnp.where(
-            live, jnp.maximum(acc.peak_est, est_error), acc.peak_est),
-        peak_est_theta=acc.peak_est_theta if est_heading_error is None else jnp.where(
-            live, jnp.maximum(acc.peak_est_theta, jnp.abs(est_heading_error)),
-            acc.peak_est_theta),
+        peak_est=jnp.where(live, jnp.maximum(acc.peak_est, est_error), acc.peak_est),
+        peak_est_theta=jnp.where(live, jnp.maximum(acc.peak_est_theta,
+                                                   jnp.abs(est_heading_error)),
+                                 acc.peak_est_theta),
         log_pos=per_channel[0], log_theta=per_channel[1], pos0_sq=per_channel[2],
         theta0_sq=per_channel[3], last_max_pos_sq=per_channel[4],
         last_max_theta_sq=per_channel[5],

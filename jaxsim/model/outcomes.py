@@ -30,6 +30,10 @@ class Outcome(NamedTuple):
 
 # The per-trial outcome, in the order of the HDF5 variables.
 OUTCOME_FIELDS = Outcome._fields
+# the outcomes a cell's maps and their intervals are taken of (:mod:`.maps`), and those of
+# them that are flags (true or false per trial; the rest are times)
+MAP_INPUTS = ("stable", "diverged", "t_conv", "t_tau")
+FLAGS = ("stable", "diverged")
 
 # (units, long name) of each outcome, as the files label them (CF conventions; "1": a flag)
 OUTCOME_META = {

@@ -280,6 +280,18 @@ def params_of(values: Mapping[str, Any], convert=lambda v: v) -> Params:
                   extra={k: convert(values[k]) for k in EXTRA_KEYS})
 
 
+def value_of(p: Params, name: str) -> Any:
+    """A parameter's leaf of ``p``, a component's own (``extra``) or a field."""
+    return p.extra[name] if name in p.extra else getattr(p, name)
+
+
+def with_values(p: Params, values: Mapping[str, Any]) -> Params:
+    """``p`` with the leaves of ``values`` replaced (fields and a component's own alike)."""
+    extra = {k: v for k, v in values.items() if k in p.extra}
+    fields = {k: v for k, v in values.items() if k not in p.extra}
+    return p._replace(**fields, **({"extra": {**p.extra, **extra}} if extra else {}))
+
+
 def leaves(p: Params) -> list:
     """The leaves of a Params in a fixed order: the fields, then ``extra`` by name."""
     return [*p[:-1], *(p.extra[k] for k in sorted(p.extra))]
@@ -547,7 +559,10 @@ One flat namespace serves study files (`[params]`, `[grid]`), `--set KEY=VALUE` 
 attributes of every result file. SI units, radians inside, degrees only where the name says
 so. `L` is an alias that sets L1, L2 and L3 at once. A parameter whose default names another
 (`hold_until`: `tau_max`) follows that parameter unless it is given; `G`'s default is looked
-up by the estimator form `w_source`.
+up by the estimator form `w_source`. The choices of `controller`, `w_source`, `trajectory`,
+`noise_model` and `integrator` are the names in their component tables; a module that
+registers components of its own adds its names and its parameters (`jaxsim params
+--components MODULE` lists them; docs/api.md, "Components").
 
 This page is generated from `jaxsim/model/params.py`; `tests/test_docs.py` fails when it is
 stale. Regenerate it with
