@@ -22,6 +22,25 @@ from jaxsim.model import params as P, registry
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
+@pytest.fixture(autouse=True)
+def registries_restored():
+    """What a test registers (and the modules it imports) is gone after it: the tables, the
+    parameters and the docs page the other test files see are the built-ins'."""
+    tables = {k: dict(t._entries) for k, t in registry._TABLES.items()}
+    specs, extra, gain = dict(P.SPECS), dict(P.EXTRA_KEYS), dict(P.FORM_GAIN)
+    modules = set(sys.modules)
+    yield
+    for k, t in registry._TABLES.items():
+        t._entries.clear()
+        t._entries.update(tables[k])
+    for now, then in ((P.SPECS, specs), (P.EXTRA_KEYS, extra), (P.FORM_GAIN, gain)):
+        now.clear()
+        now.update(then)
+    for m in set(sys.modules) - modules:
+        if m.startswith("jaxsim_examples"):
+            del sys.modules[m]
+
+
 @pytest.fixture
 def examples_on_path(monkeypatch):
     """examples/ importable here and in every worker process a sweep starts."""
@@ -31,6 +50,8 @@ def examples_on_path(monkeypatch):
 
 
 def test_every_kind_has_its_table_and_the_parameters_come_from_it():
+    assert P.parameters_page() == (Path(__file__).resolve().parents[1] / "docs" /
+                                   "parameters.md").read_text(encoding="utf-8")
     assert set(registry.KINDS) >= {"controller", "estimator", "trajectory", "noise",
                                    "integrator", "metric"}
     forms = jaxsim.components("estimator")
@@ -139,7 +160,7 @@ def test_a_components_parameter_is_a_leaf_like_the_others(examples_on_path):
     assert P.from_leaves(leaves, tuple(q.extra)) == q
 
 
-@pytest.mark.slow  # about 35 s on 2 shared cores: three sweeps, two compiled controllers
+@pytest.mark.slow  # about 45 s on 2 shared cores: three sweeps, two compiled controllers
 def test_the_example_controller_sweeps_over_its_own_parameter(examples_on_path):
     peak = jaxsim.sweep(SATURATED, workers=0)["peak_w"].values  # [accel_max, trial]
     assert np.isfinite(peak).all()
