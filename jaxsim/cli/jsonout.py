@@ -16,6 +16,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from ..model import registry
 from ..model.outcomes import OUTCOME_META
 
 VERSION = 1
@@ -30,12 +31,17 @@ _FILE = [("jaxsim_version", "string", "", "the jaxsim that wrote the file"),
          ("components", "array|null", "", "the components that made the file (null: a file "
           "from before they were recorded)"),
          ("components[]", "object", "", "one component"),
-         ("components[].kind", "string", "", "its kind: controller, estimator, trajectory, "
-          "noise, integrator"),
+         ("components[].kind", "string", "", "its kind: " + ", ".join(registry.PARAMETER)),
          ("components[].name", "string", "", "its name (the parameter's value)"),
          ("components[].module", "string", "", "the module that registered it"),
          ("components[].version", "string", "", "that module's version (`unknown` where it "
           "has none)")]
+
+
+def _names(kind: str) -> str:
+    """The built-in names of a component table, as the schema lists them."""
+    table = registry.components(kind)
+    return ", ".join(f"`{n}`" for n in table if not table.entry(n).module)
 
 
 def _outcome(prefix: str) -> list[Entry]:
@@ -124,7 +130,7 @@ SCHEMAS: dict[str, tuple[str, str, list[Entry]]] = {
         ("samples", "integer", "", "recorded samples"),
         ("t_end", "number", "s", "time of the last sample"),
         ("every", "integer", "steps", "steps between samples"),
-        ("trajectory", "string", "", "the reference path"),
+        ("trajectory", "string", "", "the reference path: " + _names("trajectory")),
         ("changed", "object", "", "parameters other than their defaults: name → value"),
         ("changed.*", "number|string|null", "parameter unit", "(docs/parameters.md; "
          "null: not finite)"),
@@ -218,7 +224,7 @@ SCHEMAS: dict[str, tuple[str, str, list[Entry]]] = {
         ("dt", "number", "s", "time step"),
         ("dtype", "string", "", "`float32` or `float64`"),
         ("noise", "string", "", "`on` or `off`"),
-        ("trajectory", "string", "", "the reference path"),
+        ("trajectory", "string", "", "the reference path: " + _names("trajectory")),
         ("axis", "string", "", "what the trials differ in besides noise: `none`, `tau`, `G`"),
         ("cores", "integer", "", "usable cores"),
         ("repeats", "integer", "", "interleaved repeats per row"),
@@ -277,7 +283,8 @@ SCHEMAS["converge"] = ("converge", "`jaxsim converge --json`: the report (the sa
     ("cell_values[]", "object", "", "axis name → value"),
     ("cell_values[].*", "number|string", "axis unit", ""),
     ("n_trials", "integer", "trials", "trials compared at each dt"),
-    ("integrator", "string|array", "", "the study's integrator (a list where it is an axis)"),
+    ("integrator", "string|array", "", "the study's integrator, " + _names("integrator")
+     + " (a list where it is an axis)"),
     ("integrator[]", "string", "", ""),
     ("dt", "number|array", "s", "the dt of each level: dt, dt/2, dt/4 (a list of the dt "
      "axis's values where dt is an axis)"),
