@@ -23,7 +23,7 @@ import numpy as np
 
 from ..engine import store
 from ..errors import JaxsimError
-from ..model import params as P
+from ..model import params as P, registry
 from ..model.maps import INTERVAL_FIELDS
 from ..model.maps import MAP_FIELDS as MAPS
 from ..model.maps import quantile
@@ -32,15 +32,14 @@ from . import figstyle as S
 from . import overlays as O
 from . import paper
 
-SOURCE = {"t_conv_median": "t_conv", "t_conv_p90": "t_conv", "t_tau_median": "t_tau"}
-LOG_METRICS = {"t_conv_median", "t_conv_p90", "t_tau_median", "t_conv", "t_tau", "t_div"}
+# the maps' own from the metric table (jaxsim.model.registry): label, source outcome, log scale
+_MAPS = {k: registry.components("metric").entry(k).meta for k in MAPS}
+SOURCE = {k: m["source"] for k, m in _MAPS.items() if "source" in m}
+LOG_METRICS = {k for k, m in _MAPS.items() if m.get("log")} | {"t_conv", "t_tau", "t_div"}
 SIGNED_METRICS = {"growth_rate"}  # drawn on a diverging colour map centred on 0
 # what a cell whose value is ±inf means, per metric (default: a time that never came)
 INF_LABELS = {"growth_rate": ("diverged (+inf)", "decayed below rounding (−inf)")}
-LABELS = {"stable_fraction": "stable fraction", "diverged_fraction": "diverged fraction",
-          "t_conv_median": "median convergence time t_conv [s]",
-          "t_conv_p90": "90th percentile of t_conv [s]",
-          "t_tau_median": "median delay-estimate settling time t_tau [s]",
+LABELS = {**{k: m["label"] for k, m in _MAPS.items() if "label" in m},
           "n_trials": "trials run per cell",
           "growth_rate": "median growth rate of the estimation error [1/s]"}
 MAX_PANELS = 12

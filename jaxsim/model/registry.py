@@ -265,17 +265,21 @@ def _builtins() -> None:
     add("integrator", "heun", m + "integrators:heun",
         doc="Heun's explicit trapezoidal rule (second order, two evaluations a step)")
     # the maps of a sweep: f(outcome) over a cell's trials (trials on the last axis), in the
-    # order of the file's datasets; units of the map
+    # order of the file's datasets; units of the map, the axis label of its plot, the
+    # per-trial outcome it is a statistic of (a time: plotted on a log scale, log=True)
     maps = m + "maps:"
     add("metric", "stable_fraction", maps + "stable_fraction", units="1",
-        doc="stable fraction of the cell's trials")
+        doc="stable fraction of the cell's trials", label="stable fraction")
     add("metric", "diverged_fraction", maps + "diverged_fraction", units="1",
-        doc="diverged fraction of the cell's trials")
+        doc="diverged fraction of the cell's trials", label="diverged fraction")
     add("metric", "t_conv_median", maps + "t_conv_median", units="s",
-        doc="median convergence time t_conv")
-    add("metric", "t_conv_p90", maps + "t_conv_p90", units="s", doc="90th percentile of t_conv")
+        doc="median convergence time t_conv", label="median convergence time t_conv [s]",
+        source="t_conv", log=True)
+    add("metric", "t_conv_p90", maps + "t_conv_p90", units="s", doc="90th percentile of t_conv",
+        label="90th percentile of t_conv [s]", source="t_conv", log=True)
     add("metric", "t_tau_median", maps + "t_tau_median", units="s",
-        doc="median settling time of the delay estimate t_tau")
+        doc="median settling time of the delay estimate t_tau",
+        label="median delay-estimate settling time t_tau [s]", source="t_tau", log=True)
 
 
 _builtins()
