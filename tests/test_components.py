@@ -245,3 +245,12 @@ def test_the_default_fingerprint_is_the_one_it_was_before_the_registries():
     assert plan(s).fingerprint() == plan(with_default).fingerprint()
     heun = S.from_dict({"name": "f", "params": {"duration": 1.0, "integrator": "heun"}})
     assert plan(s).fingerprint() != plan(heun).fingerprint()
+
+
+def test_the_docs_say_where_the_key_is_documented_that_a_study_naming_modules_runs_code():
+    root = Path(__file__).resolve().parents[1]
+    api = (root / "docs" / "api.md").read_text(encoding="utf-8")
+    assert "**A study file that names modules runs code.**" in api
+    assert "imports only\n*installed* modules, by their dotted names" in api
+    files = (root / "docs" / "files.md").read_text(encoding="utf-8")
+    assert "a study that names modules runs their code" in " ".join(files.split())
