@@ -55,7 +55,7 @@ from ..errors import JaxsimError
 from ..model import bounded_noise, loop
 from ..model import params as P
 from ..model.keys import trial_key
-from ..model.outcomes import OUTCOME_FIELDS
+from ..model.outcomes import FLAGS, OUTCOME_FIELDS
 from . import devices, store
 from . import study as study_mod
 
@@ -66,7 +66,7 @@ OPTIMIZERS = ("auto", "cmaes", "gradient", "random")
 NOISE_MODES = ("random", "adversarial")
 CHANNEL_NAMES = ("x", "y", "theta")
 # metrics that can be maximised (floats; the booleans stable/diverged are not objectives)
-METRICS = tuple(m for m in OUTCOME_FIELDS if m not in ("stable", "diverged"))
+METRICS = tuple(m for m in OUTCOME_FIELDS if m not in FLAGS)
 # metrics whose gradient is zero almost everywhere (settling times are step counts)
 STEP_METRICS = ("t_conv", "t_tau", "t_div")
 # parameters that cannot be searched: they shape the compiled program or are not numbers
@@ -194,7 +194,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     for key, (lo, hi) in bounds.items():
         probe[key] = np.array([lo, hi])
     P.check_relations(probe, f"{where} bounds")
-    static = P.static_for(probe)
+    static = P.static_for(probe, st.components)
     if search.adversarial:
         if not math.isfinite(resolved["noise_bound"]) or resolved["noise_bound"] <= 0:
             raise JaxsimError(f"{where}: noise = \"adversarial\" needs a finite noise_bound "
@@ -285,7 +285,7 @@ def _bound(key, member, value, where, fixed) -> tuple[float, float]:
     spec = P.spec_of(key, where)  # unknown → error with a suggestion
     if member in NOT_SEARCHABLE:
         raise JaxsimError(f"{where}: {key} cannot be searched: {NOT_SEARCHABLE[member]}")
-    if spec.is_choice or member not in P.TRACED_KEYS:
+    if spec.is_choice or member not in (*P.TRACED_KEYS, *P.EXTRA_KEYS):
         raise JaxsimError(f"{where}: {key} is not a numeric parameter; bounds take numbers")
     if key in fixed or member in fixed:
         raise JaxsimError(f"{where}: {key!r} is both in [params] (or --set) and "
@@ -331,7 +331,7 @@ def _block(pb: Problem, values: Mapping[str, np.ndarray], table, n: int):
     P.derive(v, set(pb.study.params) | set(values)
              | {m for a in pb.study.params for m in P.ALIASES.get(a, ())})
     dtype = np.dtype(pb.static.dtype)
-    params = P.Params(*(np.asarray(v[k], dtype) for k in P.TRACED_KEYS))
+    params = P.params_of(v, lambda x: np.asarray(x, dtype))
     with devices.x64():
         key0 = np.asarray(trial_key(pb.study.seed, np.zeros(size, np.uint32)))
     tab = None if table is None else pad(np.asarray(table, dtype))
@@ -351,7 +351,7 @@ def _gradient(static: P.Static, metric: str, chunk: int, names: tuple[str, ...])
     import jax.numpy as jnp
 
     def objective(free, p, keys, table):
-        p = p._replace(**{k: free[k] for k in names})
+        p = P.with_values(p, {k: free[k] for k in names})
         out = loop.run_checkpointed(static, p, keys, free.get("table", table), chunk or None)
         return jnp.sum(getattr(out, metric))
 
@@ -385,7 +385,7 @@ def gradient(pb: Problem, X: np.ndarray) -> np.ndarray:
     values, table = decode(pb, X)
     params, keys, tab = _block(pb, values, table, len(X))
     names = pb.param_names
-    free = {k: getattr(params, k) for k in names}
+    free = {k: P.value_of(params, k) for k in names}
     if tab is not None:
         free["table"] = tab
     with devices.x64():
