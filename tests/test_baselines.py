@@ -236,7 +236,7 @@ def test_numba_loop_structures_agree_bit_for_bit_with_noise():
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     baselines.numba_run(r, 16, 5, "steps", "hash")  # shared G, another trial count
-    for structure in baselines.STRUCTURES:  # the timed call never recompiles (bench)
+    for structure in ("trials", "steps"):  # the timed call never recompiles (bench)
         assert len(baselines._kernel("float32", structure, "hash").signatures) == 1
 
 
@@ -252,3 +252,35 @@ def test_numba_with_numpys_generator_has_the_engines_statistics():
     assert abs(np.median(got["t_conv"]) - np.median(ref["t_conv"])) <= 20 * DT
     assert abs(np.median(got["final_tau_hat"]) - np.median(ref["final_tau_hat"])) <= 1e-3
     assert np.std(got["final_tau_hat"]) > 0
+
+
+def test_tuned_kernel_matches_jax_noise_off():
+    """The tuned Numba kernel (tables per step, polynomial sin/cos, FMAs): every case, both
+    dtypes, with the tolerances of the plain kernels; a generator or option it lacks is
+    refused."""
+    pytest.importorskip("numba")
+    for name in CASES:
+        r = resolved(name)
+        got = baselines.numba_run(r, N, 0, "tuned", "hash")
+        assert set(got) == set(baselines.FIELDS)
+        assert got["t_conv"].dtype == np.dtype(r["dtype"])
+        check_noise_off(name, got, jax_run(r, N), DT)
+    with pytest.raises(ValueError):
+        baselines.numba_run(resolved("bezier_f32"), N, 0, "tuned", "numpy")
+    with pytest.raises(ValueError):
+        baselines.numba_run(resolved("bezier_f32"), N, 0, "trials", "hash", options=("libm",))
+
+
+def test_tuned_kernel_follows_the_engine_trial_by_trial_with_noise():
+    """With the paper's noise (the same counter-hash stream) and the engine's polynomial
+    sin/cos, the tuned kernel follows the engine trial by trial, not only in distribution
+    (measured at seed 3, 64 trials: the same t_conv and final τ̂ for every trial). Asked here:
+    the same stable set, and t_conv within 5 steps and final τ̂ within 1e-4 s for 90 % of the
+    trials (the estimator is chaotic with noise: a last-bit difference may move one)."""
+    pytest.importorskip("numba")
+    n = 64
+    r = params.resolve(dict(duration=DURATION, dt=DT, **NO_RELEASE))
+    ref, got = jax_run(r, n, seed=3), baselines.numba_run(r, n, 3, "tuned", "hash")
+    np.testing.assert_array_equal(got["stable"], ref["stable"])
+    assert np.mean(np.abs(got["t_conv"] - ref["t_conv"]) <= 5 * DT) >= 0.9
+    assert np.mean(np.abs(got["final_tau_hat"] - ref["final_tau_hat"]) <= 1e-4) >= 0.9

@@ -43,9 +43,10 @@ def test_rows_follow_the_machine(monkeypatch):
     rows = T.implementations(gpu=False)
     assert "jaxsim-gpu" not in rows
     assert "jaxsim-gpu" in T.implementations(gpu=True)
-    if T.baselines.HAVE_NUMBA:  # both loop structures, each with both generators
+    if T.baselines.HAVE_NUMBA:  # both loop structures with both generators, the tuned kernel
         assert {r for r in rows if r.startswith("numba")} == {
-            f"numba-{s}-{g}" for s in T.baselines.STRUCTURES for g in T.baselines.RNGS}
+            f"numba-{s}-{g}" for s, g in T.baselines.KERNELS}
+        assert "numba-tuned-hash" in rows
     monkeypatch.setattr(devices, "usable_cores", lambda: 1)
     assert "jaxsim-workers" not in T.implementations(gpu=False)
 

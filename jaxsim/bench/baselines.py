@@ -561,7 +561,8 @@ def _numba():
     return numba
 
 
-def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash"):
+def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash",
+                  options: tuple = ()):
     """The Numba kernel for one dtype, loop structure and noise generator: every constant
     is a closure value of that dtype, so the arithmetic stays in float32 (resp. float64)
     throughout."""
@@ -584,7 +585,7 @@ def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash")
     GOLD = np.uint64(_GOLDEN)
     H1, H2 = np.uint64(0x7FEB352D), np.uint64(0x846CA68B)
     S9, S15, S16, CH = np.uint64(9), np.uint64(15), np.uint64(16), np.uint64(CHANNELS)
-    STRUCTURE, RNG = structure, rng
+    STRUCTURE, RNG, OPTIONS = structure, rng, frozenset(options)
     njit = numba.njit
 
     @njit
@@ -947,19 +948,357 @@ def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash")
             store(i, get(st[i], i, o_last_out, o_last_tau), o_div[i], o_last_out, o_last_tau,
                   o_div, o_peak_e, o_sum_sq, o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w)
 
+    if STRUCTURE == "tuned":
+        return _tuned(numba, f, OPTIONS, erf_inv, reference)
     return trials_outer if STRUCTURE == "trials" else steps_outer
 
 
-STRUCTURES = ("trials", "steps")  # prange over trials with time inside / time outer
+TUNED_OPTIONS = ("libm", "ref-per-step", "python-errors", "channel-rows", "no-fma")
+
+
+def _tuned(numba, f, options, erf_inv, reference):
+    """The "tuned" Numba kernel: what a careful user writes with the engine's own algorithmic
+    choices. ``prange`` over trials with each trial's whole time loop inside, the state in
+    local scalars (no tuple packed and unpacked per step), float32 throughout (every constant
+    a closure value of the dtype: a Python float or a NumPy float64 scalar in an expression
+    promotes float32 to float64), ``error_model="numpy"`` (no zero-division checks), one ring
+    buffer per trial with the 7 channels of a sample side by side ([slots, 8]: one cache line
+    per tap), the engine's polynomial sin/cos (:mod:`jaxsim.model.trig`, one shared range
+    reduction), the counter hash's per-step counters and the reference path computed once per
+    step for all trials (tables made before the ``prange``), as the engine computes them once
+    per step for a block.
+
+    ``options`` (for the ablation of ``benchmarks/ablation.py --numba``) put back one choice
+    of the plain kernels at a time: ``libm`` (math.sin/cos), ``ref-per-step`` (the reference,
+    its heading and the noise counters computed per trial and step), ``python-errors``
+    (Numba's default error model: a zero test before every division), ``channel-rows`` (a
+    row per channel: [8, slots]) and ``no-fma`` (no contraction of multiply-adds)."""
+    from ..model import trig
+
+    IS32 = np.dtype(f) == np.float32
+    ZERO, ONE, TWO, HALF = f(0), f(1), f(2), f(0.5)
+    TINY = f(np.finfo(f).tiny)
+    LOG_TINY = f(np.log(TINY))
+    U_SCALE, SQRT2 = f(2.0**-23), f(np.sqrt(2.0))
+    TWO_OVER_PI = f(2 / np.pi)
+    P1, P2, P3 = (f(c) for c in (trig._PIO2_F32 if IS32 else trig._PIO2_F64))
+    SC = np.asarray(trig._SIN_F32 if IS32 else trig._SIN_F64, f)
+    CC = np.asarray(trig._COS_F32 if IS32 else trig._COS_F64, f)
+    NC = len(SC)
+    U32 = np.uint64(0xFFFFFFFF)
+    GOLD = np.uint64(_GOLDEN)
+    S9, CH = np.uint64(9), np.uint64(CHANNELS)
+    LIBM = "libm" in options
+    PER_STEP = "ref-per-step" in options
+    ROWS = "channel-rows" in options
+    njit = numba.njit
+    error_model = "python" if "python-errors" in options else "numpy"
+    # multiply-adds contracted to FMAs, as XLA's CPU backend does (no other fast-math flag:
+    # the divergence test needs inf and nan)
+    fastmath = False if "no-fma" in options else {"contract"}
+
+    PI, TWO_PI = f(np.pi), f(2 * np.pi)
+
+    # every helper inlined into the kernel (Numba IR): a call to another @njit function, or to
+    # the builtins min, max and int, is a real call with Numba's calling convention (and its
+    # status checks) in the step, not something LLVM inlines
+    @njit(error_model=error_model, fastmath=fastmath, inline="always")
+    def clip(x, lo, hi):  # jnp.clip (nan stays nan)
+        return lo if x < lo else (hi if x > hi else x)
+
+    @njit(error_model=error_model, fastmath=fastmath, inline="always")
+    def sign_(x):  # jnp.sign (0 and nan stay)
+        return ONE if x > ZERO else (-ONE if x < ZERO else x)
+
+    @njit(error_model=error_model, fastmath=fastmath, inline="always")
+    def wrap_(a):  # metrics.wrap_angle: π − remainder(π − a, 2π)
+        r = np.fmod(PI - a, TWO_PI)
+        if r < ZERO:
+            r = r + TWO_PI
+        return PI - r
+
+    @njit(error_model=error_model, fastmath=fastmath, inline="always")
+    def sincos(x):  # trig.sincos: Cody–Waite reduction to [−π/4, π/4], Cephes' polynomials
+        if LIBM:
+            return math.sin(x), math.cos(x)
+        kq = np.rint(x * TWO_OVER_PI)
+        r = ((x - kq * P1) - kq * P2) - kq * P3
+        z = r * r
+        hs, hc = SC[0], CC[0]
+        for i in range(1, NC):
+            hs = hs * z + SC[i]
+            hc = hc * z + CC[i]
+        s = r + (r * z) * hs
+        c = (ONE - HALF * z) + (z * z) * hc
+        q = np.int64(kq) & 3
+        if q == 0:
+            return s, c
+        if q == 1:
+            return c, -s
+        if q == 2:
+            return -s, -c
+        return -c, s
+
+    @njit(error_model=error_model, fastmath=fastmath)
+    def counters(step, channel):
+        counter = (np.uint64(step) * CH + np.uint64(channel)) & U32
+        return hash32(counter), hash32(counter ^ GOLD)
+
+    H1, H2 = np.uint64(0x7FEB352D), np.uint64(0x846CA68B)
+    S15, S16 = np.uint64(15), np.uint64(16)
+    E = _ERFINV32_LT5 if IS32 else _ERFINV64_LT6_25  # the central branch, w < 5 (6.25)
+    W_CUT, W_MID = (f(5.0), f(2.5)) if IS32 else (f(6.25), f(3.125))
+    EA = np.asarray(E, f)
+    NE = len(E)
+
+    @njit(error_model=error_model, fastmath=fastmath, inline="always")
+    def hash32(x):  # lowbias32, inlined
+        x = x ^ (x >> S16)
+        x = (x * H1) & U32
+        x = x ^ (x >> S15)
+        x = (x * H2) & U32
+        return x ^ (x >> S16)
+
+    @njit(error_model=error_model, fastmath=fastmath, inline="always")
+    def normal(key, c1, c2, std, bound):  # noise.clipped_normal from the step's counters
+        h = hash32(hash32(key ^ c1) ^ c2)
+        u = (f(np.int64(h >> S9)) + HALF) * U_SCALE  # h >> 9 < 2^23: a signed conversion
+        x = TWO * u - ONE
+        if LIBM:  # libm's log1p (glibc's log1pf: 3–4 times a logf)
+            w = -math.log1p((-x) * x)
+        else:  # log1p(y) = y · log(1 + y) / ((1 + y) − 1) (Goldberg), one log and a division
+            y = (-x) * x
+            s = ONE + y
+            w = -y if s == ONE else -(math.log(s) * (y / (s - ONE)))
+        if w < W_CUT:  # erf_inv's central branch: all but |x| > 0.9966 (float32)
+            w = w - W_MID
+            p = EA[0]
+            for i in range(1, NE):
+                p = EA[i] + p * w
+            z = p * x
+        else:
+            z = erf_inv(x)
+        return clip(std * (SQRT2 * z), -bound, bound)
+
+    @njit(error_model=error_model, fastmath=fastmath)
+    def sample_index(k, per_period):  # noise.sample_index
+        if per_period > 0:
+            return int(math.floor((k + 0.5) * per_period))
+        return k
+
+    @njit(parallel=True, error_model=error_model, fastmath=fastmath)
+    def tuned(fp, ip, P, keys, tau_t, G_t, tmpl, o_last_out, o_last_tau, o_div, o_peak_e,
+              o_sum_sq, o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w):
+        n = keys.shape[0]
+        n_end = min(ip[_P_N_SCAN], ip[_P_N_K])
+        slots = tmpl.shape[1]
+        mask = slots - 1
+        traj, noise_on = ip[_P_TRAJ], ip[_P_NOISE_ON] != 0
+        n_k, rms_from = ip[_P_N_K], ip[_P_RMS_FROM]
+        implicit, central = ip[_P_IMPLICIT] != 0, ip[_P_CENTRAL] != 0
+        dt, alpha = fp[_F_DT], fp[_F_ALPHA]
+        L1, L2, L3 = fp[_F_L1], fp[_F_L2], fp[_F_L3]
+        k1, k2, v_min = fp[_F_K1], fp[_F_K2], fp[_F_V_MIN]
+        tau_known = fp[_F_TAU_KNOWN] != ZERO
+        hold_until, dw_hold, tau_max = fp[_F_HOLD_UNTIL], fp[_F_DW_HOLD], fp[_F_TAU_MAX]
+        band_pos, band_theta, band_tau = fp[_F_BAND_POS], fp[_F_BAND_THETA], fp[_F_BAND_TAU]
+        diverge_pos = fp[_F_DIVERGE_POS]
+        std, bound = fp[_F_NOISE_STD], fp[_F_NOISE_BOUND]
+        per_period = np.float64(fp[_F_DT] * fp[_F_NOISE_RATE])
+        g_m = n_k // 4
+        g_second, g_last = g_m, n_k - g_m
+        # once per step, shared by every trial: the reference, its heading, the counters
+        ref = np.empty((max(n_end, 1), 8), f)
+        ctr = np.empty((max(n_end, 1) + 1, 6), np.uint64)
+        for k in range(n_end + 1):
+            ni = sample_index(k, per_period)
+            for c in range(3):
+                ctr[k, 2 * c], ctr[k, 2 * c + 1] = counters(ni, c)
+        for k in range(n_end):
+            r = reference(traj, f(k) * dt, fp, P)
+            for c in range(6):
+                ref[k, c] = r[c]
+            ref[k, 6] = math.atan2(r[4], r[1])
+        r0 = reference(traj, ZERO, fp, P)
+        for i in numba.prange(n):
+            key = np.uint64(keys[i])
+            tau, G = tau_t[i], G_t[i]
+            d = tau / dt
+            dfl = np.floor(d)
+            tw, tf = np.int64(dfl), d - dfl
+            # start (loop.init): the robot at rest, q̂(0) = z(0) + ê
+            qx = r0[0] + fp[_F_E0_X]
+            qy = r0[3] + fp[_F_E0_Y]
+            qt = math.atan2(r0[4], r0[1]) + fp[_F_E0_THETA_DEG] * f(np.pi / 180)
+            n0x, n0y, n0t = ZERO, ZERO, ZERO
+            if noise_on:
+                n0x = normal(key, ctr[0, 0], ctr[0, 1], std, bound)
+                n0y = normal(key, ctr[0, 2], ctr[0, 3], std, bound)
+                n0t = normal(key, ctr[0, 4], ctr[0, 5], std, bound)
+            qhx = (qx + n0x) + fp[_F_EH0_X]
+            qhy = (qy + n0y) + fp[_F_EH0_Y]
+            qht = (qt + n0t) + fp[_F_EH0_THETA_DEG] * f(np.pi / 180)
+            if ROWS:
+                buf = np.empty((8, slots), f)
+                for s in range(slots):
+                    buf[0, s], buf[1, s], buf[2, s] = qx, qy, qt
+                    buf[3, s], buf[4, s], buf[5, s] = qhx, qhy, qht
+                    buf[6, s] = ZERO
+            else:
+                buf = np.empty((slots, 8), f)
+                for s in range(slots):
+                    buf[s, 0], buf[s, 1], buf[s, 2] = qx, qy, qt
+                    buf[s, 3], buf[s, 4], buf[s, 5] = qhx, qhy, qht
+                    buf[s, 6] = ZERO
+            tau_hat = tau if tau_known else fp[_F_TAU_HAT0]
+            v = math.sqrt(r0[1] * r0[1] + r0[4] * r0[4])
+            dw_f = ZERO
+            last_out, last_tau, div = -1, -1, -1
+            peak_e, sum_sq, peak_v, peak_w, log_g, g_w = ZERO, ZERO, ZERO, ZERO, ZERO, ZERO
+            for k in range(n_end):
+                t = f(k) * dt
+                if PER_STEP:
+                    r = reference(traj, t, fp, P)
+                    rx, rdx, rddx, ry, rdy, rddy = r
+                    th_r = math.atan2(rdy, rdx)
+                    ni = sample_index(k, per_period)
+                    cx1, cx2 = counters(ni, 0)
+                    cy1, cy2 = counters(ni, 1)
+                    ct1, ct2 = counters(ni, 2)
+                else:
+                    rx, rdx, rddx = ref[k, 0], ref[k, 1], ref[k, 2]
+                    ry, rdy, rddy, th_r = ref[k, 3], ref[k, 4], ref[k, 5], ref[k, 6]
+                    cx1, cx2, cy1, cy2 = ctr[k, 0], ctr[k, 1], ctr[k, 2], ctr[k, 3]
+                    ct1, ct2 = ctr[k, 4], ctr[k, 5]
+                j = k & mask
+                ia, ib = (k - tw) & mask, (k - tw - 1) & mask
+                # 1. measurement z_k = q(t_k − τ) + n_k
+                if ROWS:
+                    buf[0, j], buf[1, j], buf[2, j] = qx, qy, qt
+                    zx = buf[0, ia] + tf * (buf[0, ib] - buf[0, ia])
+                    zy = buf[1, ia] + tf * (buf[1, ib] - buf[1, ia])
+                    zt = buf[2, ia] + tf * (buf[2, ib] - buf[2, ia])
+                else:
+                    buf[j, 0], buf[j, 1], buf[j, 2] = qx, qy, qt
+                    zx = buf[ia, 0] + tf * (buf[ib, 0] - buf[ia, 0])
+                    zy = buf[ia, 1] + tf * (buf[ib, 1] - buf[ia, 1])
+                    zt = buf[ia, 2] + tf * (buf[ib, 2] - buf[ia, 2])
+                if noise_on:
+                    zx = zx + normal(key, cx1, cx2, std, bound)
+                    zy = zy + normal(key, cy1, cy2, std, bound)
+                    zt = zt + normal(key, ct1, ct2, std, bound)
+                # 2. controller on q̂_k
+                sh, ch = sincos(qht)
+                u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
+                u2 = (rddy + k1 * (ry - qhy)) + k2 * (rdy - v * sh)
+                dv = u1 * ch + u2 * sh
+                vg = v
+                if abs(v) < v_min:
+                    vg = -v_min if v < ZERO else v_min
+                w = (u2 * ch - u1 * sh) / vg
+                # 3. delay estimator: w(t − τ̂), w'(t − τ̂), the oracle's w(t − τ)
+                hat = tau_hat / dt
+                hfl = np.floor(hat)
+                hw = np.int64(hfl)
+                hf = hat - hfl
+                ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
+                if ROWS:
+                    buf[3, j], buf[4, j], buf[5, j] = qhx, qhy, qht
+                    buf[6, j] = w
+                    w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
+                    w_ma, w_mb = buf[6, ia], buf[6, ib]
+                    w_up = buf[6, (k - hw + 1) & mask]
+                    qax, qay, qat = buf[3, ja], buf[4, ja], buf[5, ja]
+                    qbx, qby, qbt = buf[3, jb], buf[4, jb], buf[5, jb]
+                else:
+                    buf[j, 3], buf[j, 4], buf[j, 5] = qhx, qhy, qht
+                    buf[j, 6] = w
+                    w_a, w_b, w_c = buf[ja, 6], buf[jb, 6], buf[jc, 6]
+                    w_ma, w_mb = buf[ia, 6], buf[ib, 6]
+                    w_up = buf[(k - hw + 1) & mask, 6]
+                    qax, qay, qat = buf[ja, 3], buf[ja, 4], buf[ja, 5]
+                    qbx, qby, qbt = buf[jb, 3], buf[jb, 4], buf[jb, 5]
+                w_hat = w_a + hf * (w_b - w_a)
+                w_before = w_b + hf * (w_c - w_b)
+                if central and hw > 0:
+                    dw = ((w_up + hf * (w_a - w_up)) - w_before) / (TWO * dt)
+                else:
+                    dw = (w_hat - w_before) / dt
+                dw_f_new = dw_f + alpha * (dw - dw_f)
+                w_m = w_ma + tf * (w_mb - w_ma)
+                if implicit:
+                    reach = ((dt * G) * dw_f_new) * dw_f_new
+                    rate = ZERO
+                    if reach > ZERO:
+                        rate = ((-G) * dw_f_new) * clip((w_m - w_hat) / reach, -ONE, ONE)
+                else:
+                    rate = ((-G) * dw_f_new) * sign_(w_m - w_hat)
+                tau_hat_new = tau_hat
+                if not (t < hold_until or abs(dw_f_new) < dw_hold or tau_known):
+                    tau_hat_new = clip(tau_hat + dt * rate, ZERO, tau_max)
+                # 4. observer (16) with q̂(t − τ̂), plant (2), compensator
+                qhx_n = qhx + dt * (v * ch + L1 * (zx - (qax + hf * (qbx - qax))))
+                qhy_n = qhy + dt * (v * sh + L2 * (zy - (qay + hf * (qby - qay))))
+                qht_n = qht + dt * (w + L3 * (zt - (qat + hf * (qbt - qat))))
+                sq, cq = sincos(qt)
+                qx_n = qx + dt * (v * cq)
+                qy_n = qy + dt * (v * sq)
+                qt_n = qt + dt * w
+                v_n = v + dt * dv
+                # 5. metrics on sample k (the carried state)
+                ex, ey = qx - rx, qy - ry
+                pos = math.sqrt(ex * ex + ey * ey)  # jnp.hypot's formula costs a division
+                head = wrap_(qt - th_r)
+                if pos > band_pos or abs(head) > band_theta:
+                    last_out = k
+                if abs(tau_hat - tau) > band_tau:
+                    last_tau = k
+                if not pos <= peak_e:  # jnp.maximum (nan propagates)
+                    peak_e = pos
+                if k >= rms_from:
+                    sum_sq = sum_sq + pos * pos
+                if not abs(v) <= peak_v:
+                    peak_v = abs(v)
+                if not abs(w) <= peak_w:
+                    peak_w = abs(w)
+                if k >= g_last or (k >= g_second and k < g_second + g_m):
+                    u = (f(k - (g_last if k >= g_last else g_second)) + HALF) / f(g_m)
+                    uu = u * (ONE - u)
+                    wt = uu * uu
+                    ex, ey, et = qhx - qx, qhy - qy, qht - qt
+                    e2 = (ex * ex + ey * ey) + et * et
+                    ln = (math.log(max(e2, TINY)) - LOG_TINY) * wt
+                    if k >= g_last:
+                        log_g, g_w = log_g + ln, g_w + wt
+                    else:
+                        log_g = log_g - ln
+                total = (((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
+                         + tau_hat_new)
+                if pos > diverge_pos or not math.isfinite(total):
+                    div = k if pos > diverge_pos else k + 1  # frozen from here on
+                    break
+                qx, qy, qt, qhx, qhy, qht = qx_n, qy_n, qt_n, qhx_n, qhy_n, qht_n
+                v, tau_hat, dw_f = v_n, tau_hat_new, dw_f_new
+            o_last_out[i], o_last_tau[i], o_div[i] = last_out, last_tau, div
+            o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
+            o_tau_hat[i], o_log_g[i], o_g_w[i] = tau_hat, log_g, g_w
+
+    return tuned
+
+
+STRUCTURES = ("trials", "steps", "tuned")  # time inside / time outer / the tuned kernel
 RNGS = ("hash", "numpy")  # jaxsim's counter hash / NumPy's generator
+KERNELS = tuple((s, g) for s in STRUCTURES for g in RNGS if (s, g) != ("tuned", "numpy"))
 
 
-def _kernel(dtype, structure: str = "trials", rng: str = "hash") -> Any:
-    if structure not in STRUCTURES or rng not in RNGS:
-        raise ValueError(f"structure must be one of {STRUCTURES} and rng one of {RNGS}")
-    key = (np.dtype(dtype).name, structure, rng)
+def _kernel(dtype, structure: str = "trials", rng: str = "hash", options: tuple = ()) -> Any:
+    if (structure, rng) not in KERNELS:
+        raise ValueError(f"(structure, rng) must be one of {KERNELS}")
+    if options and (structure != "tuned" or not set(options) <= set(TUNED_OPTIONS)):
+        raise ValueError(f"options are the tuned kernel's, a subset of {TUNED_OPTIONS}")
+    key = (np.dtype(dtype).name, structure, rng, tuple(sorted(options)))
     if key not in _NUMBA_KERNELS:
-        _NUMBA_KERNELS[key] = _build_kernel(np.dtype(dtype), structure, rng)
+        _NUMBA_KERNELS[key] = _build_kernel(np.dtype(dtype), structure, rng, key[3])
     return _NUMBA_KERNELS[key]
 
 
@@ -1009,14 +1348,15 @@ def _numba_seed(seed: int) -> None:
 _SEED_FN = None
 
 
-def numba_compile(dtype="float32", structure: str = "trials", rng: str = "hash") -> float:
+def numba_compile(dtype="float32", structure: str = "trials", rng: str = "hash",
+                  options: tuple = ()) -> float:
     """Build and compile one Numba kernel (once per process); returns the seconds this call
     spent (0.0 when it was already compiled)."""
-    key = (np.dtype(dtype).name, structure, rng)
+    key = (np.dtype(dtype).name, structure, rng, tuple(sorted(options)))
     if key in _NUMBA_COMPILE_S and key in _NUMBA_KERNELS:
         return 0.0
     t0 = time.perf_counter()
-    kernel = _kernel(dtype, structure, rng)
+    kernel = _kernel(dtype, structure, rng, options)
     cfg = _prepare(resolve({"duration": 0.002, "dtype": key[0], "release_band": math.inf}))
     _numba_call(kernel, cfg, 1, 0, rng=rng)
     _NUMBA_COMPILE_S[key] = time.perf_counter() - t0
@@ -1025,23 +1365,27 @@ def numba_compile(dtype="float32", structure: str = "trials", rng: str = "hash")
 
 def numba_run(resolved: Mapping[str, Any], n_trials: int, seed: int = 0,
               structure: str = "trials", rng: str = "hash",
-              per_trial: Mapping[str, Any] | None = None) -> dict[str, np.ndarray]:
+              per_trial: Mapping[str, Any] | None = None,
+              options: tuple = ()) -> dict[str, np.ndarray]:
     """The closed loop of jaxsim.model.loop.run for ``n_trials`` trials in a Numba kernel;
     returns arrays keyed by :data:`FIELDS`.
 
     ``structure``: ``"trials"`` (``prange`` over trials, each trial's time loop inside it, the
     reference evaluated per trial and step) or ``"steps"`` (the time loop outside, a
-    ``prange`` over trials inside each step, the reference evaluated once per step).
+    ``prange`` over trials inside each step, the reference evaluated once per step) or
+    ``"tuned"`` (what a careful user writes with the engine's algorithmic choices: see
+    :func:`_tuned`; counter hash only).
     ``rng``: ``"hash"`` (jaxsim's counter hash, the engine's noise stream) or ``"numpy"``
     (Numba's NumPy-compatible ``np.random``, one generator per thread: the same
     distribution, another stream, not reproducible across thread counts).
     ``per_trial``: optional [n] arrays ``tau`` and/or ``G``, one value per trial.
-    The first call per (dtype, structure, rng) compiles (see :func:`numba_compile`)."""
+    ``options``: the tuned kernel's ablation switches (:data:`TUNED_OPTIONS`).
+    The first call per (dtype, structure, rng, options) compiles (:func:`numba_compile`)."""
     cfg = _prepare(resolved)
-    numba_compile(cfg["dtype"], structure, rng)
+    numba_compile(cfg["dtype"], structure, rng, options)
     (last_out, last_tau, div_step), (peak_e, sum_sq, peak_v, peak_w, tau_hat, log_g, g_w) = \
-        _numba_call(_kernel(cfg["dtype"], structure, rng), cfg, int(n_trials), seed, per_trial,
-                    rng)
+        _numba_call(_kernel(cfg["dtype"], structure, rng, options), cfg, int(n_trials), seed,
+                    per_trial, rng)
     return _finalize_np(cfg["f"], last_out, last_tau, div_step, peak_e, sum_sq, peak_v, peak_w,
                         tau_hat, cfg["p"]["dt"], cfg["ints"]["n_k"], cfg["ints"]["rms_from"],
                         log_g, g_w)

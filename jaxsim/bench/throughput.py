@@ -40,6 +40,7 @@ IMPLS = {
     "numba-trials-numpy": "Numba prange over trials, time inside; np.random",
     "numba-steps-hash": "Numba time outer, prange over trials; counter hash",
     "numba-steps-numpy": "Numba time outer, prange over trials; np.random",
+    "numba-tuned-hash": "Numba tuned: prange over trials, time inside; counter hash",
 }
 AXES = ("none", "tau", "G")
 AXIS_CELLS = 16  # values of the swept parameter (--axis tau|G)
