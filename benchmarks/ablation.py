@@ -23,6 +23,19 @@ times the delay-line primitives alone (a [512, 3, B] line in a loop of 5000 step
 written and two taps read per step) three ways: the taps at a shared delay (row reads), at a
 per-trial delay (gathers, what the engine does), and the line written at a per-trial
 position k + d (a scatter) so that both taps are row reads.
+
+    python benchmarks/ablation.py --numba [--trials 1024] [--duration 2]
+
+the same question for the Numba baselines (``jaxsim/bench/baselines.py``), one thread: the
+tuned kernel, then the tuned kernel with one of the plain kernels' choices put back at a time
+(its ``TUNED_OPTIONS``), then the plain kernel; CPU ns per trial-step, interleaved, median and
+minimum of the repeats.
+
+    python benchmarks/ablation.py --blocks [--duration 2]
+
+the engine's step on one pinned core at blocks of 256 … 4096 trials: the CPU time of a step
+fitted as a + b·B says what a step costs whatever the block (a: the per-step dispatch of the
+loop body's fused kernels) and what each trial adds (b).
 """
 
 from __future__ import annotations
@@ -147,13 +160,86 @@ def lines(trials: int, steps: int = 5000, slots: int = 512) -> dict[str, float]:
     return out
 
 
+def numba_worker(option: str, trials: int, duration: float, repeats: int) -> list[float]:
+    """CPU ns per trial-step of one Numba kernel on one thread (``option``: ``plain`` for the
+    plain kernel, ``tuned`` or ``tuned+OPTION``)."""
+    import math
+
+    import numba
+
+    from jaxsim.bench import baselines
+    from jaxsim.model import params
+
+    numba.set_num_threads(1)
+    r = params.resolve({"duration": duration, "release_band": math.inf})
+    steps = int(params.n_steps(duration, r["dt"], "float32"))
+    if option == "plain":
+        kw = dict(structure="trials")
+    else:
+        kw = dict(structure="tuned", options=tuple(option.split("+")[1:]))
+    baselines.numba_run(r, 16, **kw)  # compile
+    ts = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        baselines.numba_run(r, trials, **kw)
+        ts.append((time.process_time() - t0) / (trials * steps) * 1e9)
+    return ts
+
+
+def main_numba(a) -> None:
+    from jaxsim.bench.baselines import TUNED_OPTIONS
+
+    names = ["tuned", *(f"tuned+{o}" for o in TUNED_OPTIONS), "plain"]
+    res: dict[str, list[float]] = {k: [] for k in names}
+    for _ in range(a.repeats):  # one process per kernel and repeat, interleaved
+        for name in names:
+            out = subprocess.run([sys.executable, __file__, "--numba-worker", name,
+                                  str(a.trials), str(a.duration)], capture_output=True,
+                                 text=True, check=True)
+            res[name].extend(float(x) for x in out.stdout.split())
+    import numpy as np
+
+    print(f"{'Numba kernel (one thread, float32, noise on, ' + str(a.trials) + ' trials)':<58}"
+          f"{'median ns':>10}{'min ns':>8}")
+    for name, xs in res.items():
+        print(f"{name:<58}{np.median(xs):>10.1f}{np.min(xs):>8.1f}")
+
+
+def main_blocks(a) -> None:
+    sizes = (256, 512, 1024, 2048, 4096)
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
+    res: dict[int, list[float]] = {b: [] for b in sizes}
+    for _ in range(a.repeats):
+        for b in sizes:
+            out = subprocess.run(["taskset", "-c", "0", sys.executable, __file__, "--worker",
+                                  "-", str(b), str(a.duration)], capture_output=True,
+                                 text=True, env=env, check=True)
+            res[b].append(float(out.stdout.strip().splitlines()[-1]))
+    import numpy as np
+
+    ns = np.array([np.median(res[b]) for b in sizes])
+    per_step = ns * np.array(sizes) / 1e3  # µs of CPU per step
+    slope, icpt = np.polyfit(np.array(sizes, float), per_step, 1)
+    print(f"{'trials per block (one core, full step)':<40}{'ns/trial-step':>14}"
+          f"{'µs/step':>9}")
+    for b, x, s in zip(sizes, ns, per_step):
+        print(f"{b:<40}{x:>14.1f}{s:>9.1f}")
+    print(f"fit µs/step = {icpt:.1f} + {slope * 1e3:.2f} ns × trials")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=256)
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--lines", action="store_true", help="time the delay-line primitives")
+    ap.add_argument("--numba", action="store_true", help="the Numba kernels' ablation")
+    ap.add_argument("--blocks", action="store_true", help="the engine's step by block size")
     a = ap.parse_args()
+    if a.numba:
+        return main_numba(a)
+    if a.blocks:
+        return main_blocks(a)
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}
     if a.lines:
         out = subprocess.run(["taskset", "-c", "0", sys.executable, __file__, "--lines-worker",
@@ -185,6 +271,9 @@ if __name__ == "__main__":
               f"(one core): shared delay (row reads) {r['row']:.2f}, per-trial delay "
               f"(gathers) {r['gather']:.2f}, written at k + d (scatter, row reads) "
               f"{r['scatter']:.2f}")
+    elif len(sys.argv) > 1 and sys.argv[1] == "--numba-worker":
+        print(" ".join(f"{x:.2f}" for x in numba_worker(sys.argv[2], int(sys.argv[3]),
+                                                          float(sys.argv[4]), 3)))
     elif len(sys.argv) > 1 and sys.argv[1] == "--worker":
         v = sys.argv[2]
         print(worker("" if v == "-" else v, int(sys.argv[3]), float(sys.argv[4])))

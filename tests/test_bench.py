@@ -111,3 +111,15 @@ def test_the_benchmark_scripts_still_drive_the_engine():
     out = dv.main(per_cell=32, duration=2.0, repeats=1)
     assert out["none diverge"][1] == 0.0 and out["half diverge"][1] == 0.5  # L·τ = 4 diverges
     assert all(math.isfinite(rate) and rate > 0 for rate, _ in out.values())
+
+
+def test_rows_picks_rows_by_name_in_table_order():
+    rows = ["jaxsim-workers", "jaxsim-core", "numpy", "numba-tuned-hash"]
+    assert T.select(rows, None) == rows
+    assert T.select(rows, "numba-tuned-hash, jaxsim-workers") == ["jaxsim-workers",
+                                                                   "numba-tuned-hash"]
+    with pytest.raises(JaxsimError, match="--rows bogus: not a row"):
+        T.select(rows, "bogus")
+    with pytest.raises(JaxsimError, match="--rows jaxsim-gpu: this machine cannot run it"):
+        T.select(rows, "jaxsim-gpu")
+    assert cli.build_parser().parse_args(["bench", "--rows", "numpy"]).rows == "numpy"

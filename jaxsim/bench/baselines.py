@@ -992,6 +992,7 @@ def _tuned(numba, f, options, erf_inv, reference):
     PER_STEP = "ref-per-step" in options
     ROWS = "channel-rows" in options
     njit = numba.njit
+    CHUNK = 32  # trials per chunk of the prange
     error_model = "python" if "python-errors" in options else "numpy"
     # multiply-adds contracted to FMAs, as XLA's CPU backend does (no other fast-math flag:
     # the divergence test needs inf and nan)
@@ -1120,168 +1121,172 @@ def _tuned(numba, f, options, erf_inv, reference):
                 ref[k, c] = r[c]
             ref[k, 6] = math.atan2(r[4], r[1])
         r0 = reference(traj, ZERO, fp, P)
-        for i in numba.prange(n):
-            key = np.uint64(keys[i])
-            tau, G = tau_t[i], G_t[i]
-            d = tau / dt
-            dfl = np.floor(d)
-            tw, tf = np.int64(dfl), d - dfl
-            # start (loop.init): the robot at rest, q̂(0) = z(0) + ê
-            qx = r0[0] + fp[_F_E0_X]
-            qy = r0[3] + fp[_F_E0_Y]
-            qt = math.atan2(r0[4], r0[1]) + fp[_F_E0_THETA_DEG] * f(np.pi / 180)
-            n0x, n0y, n0t = ZERO, ZERO, ZERO
-            if noise_on:
-                n0x = normal(key, ctr[0, 0], ctr[0, 1], std, bound)
-                n0y = normal(key, ctr[0, 2], ctr[0, 3], std, bound)
-                n0t = normal(key, ctr[0, 4], ctr[0, 5], std, bound)
-            qhx = (qx + n0x) + fp[_F_EH0_X]
-            qhy = (qy + n0y) + fp[_F_EH0_Y]
-            qht = (qt + n0t) + fp[_F_EH0_THETA_DEG] * f(np.pi / 180)
-            if ROWS:
-                buf = np.empty((8, slots), f)
-                for s in range(slots):
-                    buf[0, s], buf[1, s], buf[2, s] = qx, qy, qt
-                    buf[3, s], buf[4, s], buf[5, s] = qhx, qhy, qht
-                    buf[6, s] = ZERO
-            else:
-                buf = np.empty((slots, 8), f)
-                for s in range(slots):
-                    buf[s, 0], buf[s, 1], buf[s, 2] = qx, qy, qt
-                    buf[s, 3], buf[s, 4], buf[s, 5] = qhx, qhy, qht
-                    buf[s, 6] = ZERO
-            tau_hat = tau if tau_known else fp[_F_TAU_HAT0]
-            v = math.sqrt(r0[1] * r0[1] + r0[4] * r0[4])
-            dw_f = ZERO
-            last_out, last_tau, div = -1, -1, -1
-            peak_e, sum_sq, peak_v, peak_w, log_g, g_w = ZERO, ZERO, ZERO, ZERO, ZERO, ZERO
-            for k in range(n_end):
-                t = f(k) * dt
-                if PER_STEP:
-                    r = reference(traj, t, fp, P)
-                    rx, rdx, rddx, ry, rdy, rddy = r
-                    th_r = math.atan2(rdy, rdx)
-                    ni = sample_index(k, per_period)
-                    cx1, cx2 = counters(ni, 0)
-                    cy1, cy2 = counters(ni, 1)
-                    ct1, ct2 = counters(ni, 2)
-                else:
-                    rx, rdx, rddx = ref[k, 0], ref[k, 1], ref[k, 2]
-                    ry, rdy, rddy, th_r = ref[k, 3], ref[k, 4], ref[k, 5], ref[k, 6]
-                    cx1, cx2, cy1, cy2 = ctr[k, 0], ctr[k, 1], ctr[k, 2], ctr[k, 3]
-                    ct1, ct2 = ctr[k, 4], ctr[k, 5]
-                j = k & mask
-                ia, ib = (k - tw) & mask, (k - tw - 1) & mask
-                # 1. measurement z_k = q(t_k − τ) + n_k
-                if ROWS:
-                    buf[0, j], buf[1, j], buf[2, j] = qx, qy, qt
-                    zx = buf[0, ia] + tf * (buf[0, ib] - buf[0, ia])
-                    zy = buf[1, ia] + tf * (buf[1, ib] - buf[1, ia])
-                    zt = buf[2, ia] + tf * (buf[2, ib] - buf[2, ia])
-                else:
-                    buf[j, 0], buf[j, 1], buf[j, 2] = qx, qy, qt
-                    zx = buf[ia, 0] + tf * (buf[ib, 0] - buf[ia, 0])
-                    zy = buf[ia, 1] + tf * (buf[ib, 1] - buf[ia, 1])
-                    zt = buf[ia, 2] + tf * (buf[ib, 2] - buf[ia, 2])
+        # trials handed out in chunks of CHUNK as threads come free (Numba's default gives
+        # each thread one equal share up front: on a shared machine one busy core then
+        # holds the whole kernel back)
+        with numba.parallel_chunksize(CHUNK):
+            for i in numba.prange(n):
+                key = np.uint64(keys[i])
+                tau, G = tau_t[i], G_t[i]
+                d = tau / dt
+                dfl = np.floor(d)
+                tw, tf = np.int64(dfl), d - dfl
+                # start (loop.init): the robot at rest, q̂(0) = z(0) + ê
+                qx = r0[0] + fp[_F_E0_X]
+                qy = r0[3] + fp[_F_E0_Y]
+                qt = math.atan2(r0[4], r0[1]) + fp[_F_E0_THETA_DEG] * f(np.pi / 180)
+                n0x, n0y, n0t = ZERO, ZERO, ZERO
                 if noise_on:
-                    zx = zx + normal(key, cx1, cx2, std, bound)
-                    zy = zy + normal(key, cy1, cy2, std, bound)
-                    zt = zt + normal(key, ct1, ct2, std, bound)
-                # 2. controller on q̂_k
-                sh, ch = sincos(qht)
-                u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
-                u2 = (rddy + k1 * (ry - qhy)) + k2 * (rdy - v * sh)
-                dv = u1 * ch + u2 * sh
-                vg = v
-                if abs(v) < v_min:
-                    vg = -v_min if v < ZERO else v_min
-                w = (u2 * ch - u1 * sh) / vg
-                # 3. delay estimator: w(t − τ̂), w'(t − τ̂), the oracle's w(t − τ)
-                hat = tau_hat / dt
-                hfl = np.floor(hat)
-                hw = np.int64(hfl)
-                hf = hat - hfl
-                ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
+                    n0x = normal(key, ctr[0, 0], ctr[0, 1], std, bound)
+                    n0y = normal(key, ctr[0, 2], ctr[0, 3], std, bound)
+                    n0t = normal(key, ctr[0, 4], ctr[0, 5], std, bound)
+                qhx = (qx + n0x) + fp[_F_EH0_X]
+                qhy = (qy + n0y) + fp[_F_EH0_Y]
+                qht = (qt + n0t) + fp[_F_EH0_THETA_DEG] * f(np.pi / 180)
                 if ROWS:
-                    buf[3, j], buf[4, j], buf[5, j] = qhx, qhy, qht
-                    buf[6, j] = w
-                    w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
-                    w_ma, w_mb = buf[6, ia], buf[6, ib]
-                    w_up = buf[6, (k - hw + 1) & mask]
-                    qax, qay, qat = buf[3, ja], buf[4, ja], buf[5, ja]
-                    qbx, qby, qbt = buf[3, jb], buf[4, jb], buf[5, jb]
+                    buf = np.empty((8, slots), f)
+                    for s in range(slots):
+                        buf[0, s], buf[1, s], buf[2, s] = qx, qy, qt
+                        buf[3, s], buf[4, s], buf[5, s] = qhx, qhy, qht
+                        buf[6, s] = ZERO
                 else:
-                    buf[j, 3], buf[j, 4], buf[j, 5] = qhx, qhy, qht
-                    buf[j, 6] = w
-                    w_a, w_b, w_c = buf[ja, 6], buf[jb, 6], buf[jc, 6]
-                    w_ma, w_mb = buf[ia, 6], buf[ib, 6]
-                    w_up = buf[(k - hw + 1) & mask, 6]
-                    qax, qay, qat = buf[ja, 3], buf[ja, 4], buf[ja, 5]
-                    qbx, qby, qbt = buf[jb, 3], buf[jb, 4], buf[jb, 5]
-                w_hat = w_a + hf * (w_b - w_a)
-                w_before = w_b + hf * (w_c - w_b)
-                if central and hw > 0:
-                    dw = ((w_up + hf * (w_a - w_up)) - w_before) / (TWO * dt)
-                else:
-                    dw = (w_hat - w_before) / dt
-                dw_f_new = dw_f + alpha * (dw - dw_f)
-                w_m = w_ma + tf * (w_mb - w_ma)
-                if implicit:
-                    reach = ((dt * G) * dw_f_new) * dw_f_new
-                    rate = ZERO
-                    if reach > ZERO:
-                        rate = ((-G) * dw_f_new) * clip((w_m - w_hat) / reach, -ONE, ONE)
-                else:
-                    rate = ((-G) * dw_f_new) * sign_(w_m - w_hat)
-                tau_hat_new = tau_hat
-                if not (t < hold_until or abs(dw_f_new) < dw_hold or tau_known):
-                    tau_hat_new = clip(tau_hat + dt * rate, ZERO, tau_max)
-                # 4. observer (16) with q̂(t − τ̂), plant (2), compensator
-                qhx_n = qhx + dt * (v * ch + L1 * (zx - (qax + hf * (qbx - qax))))
-                qhy_n = qhy + dt * (v * sh + L2 * (zy - (qay + hf * (qby - qay))))
-                qht_n = qht + dt * (w + L3 * (zt - (qat + hf * (qbt - qat))))
-                sq, cq = sincos(qt)
-                qx_n = qx + dt * (v * cq)
-                qy_n = qy + dt * (v * sq)
-                qt_n = qt + dt * w
-                v_n = v + dt * dv
-                # 5. metrics on sample k (the carried state)
-                ex, ey = qx - rx, qy - ry
-                pos = math.sqrt(ex * ex + ey * ey)  # jnp.hypot's formula costs a division
-                head = wrap_(qt - th_r)
-                if pos > band_pos or abs(head) > band_theta:
-                    last_out = k
-                if abs(tau_hat - tau) > band_tau:
-                    last_tau = k
-                if not pos <= peak_e:  # jnp.maximum (nan propagates)
-                    peak_e = pos
-                if k >= rms_from:
-                    sum_sq = sum_sq + pos * pos
-                if not abs(v) <= peak_v:
-                    peak_v = abs(v)
-                if not abs(w) <= peak_w:
-                    peak_w = abs(w)
-                if k >= g_last or (k >= g_second and k < g_second + g_m):
-                    u = (f(k - (g_last if k >= g_last else g_second)) + HALF) / f(g_m)
-                    uu = u * (ONE - u)
-                    wt = uu * uu
-                    ex, ey, et = qhx - qx, qhy - qy, qht - qt
-                    e2 = (ex * ex + ey * ey) + et * et
-                    ln = (math.log(max(e2, TINY)) - LOG_TINY) * wt
-                    if k >= g_last:
-                        log_g, g_w = log_g + ln, g_w + wt
+                    buf = np.empty((slots, 8), f)
+                    for s in range(slots):
+                        buf[s, 0], buf[s, 1], buf[s, 2] = qx, qy, qt
+                        buf[s, 3], buf[s, 4], buf[s, 5] = qhx, qhy, qht
+                        buf[s, 6] = ZERO
+                tau_hat = tau if tau_known else fp[_F_TAU_HAT0]
+                v = math.sqrt(r0[1] * r0[1] + r0[4] * r0[4])
+                dw_f = ZERO
+                last_out, last_tau, div = -1, -1, -1
+                peak_e, sum_sq, peak_v, peak_w, log_g, g_w = ZERO, ZERO, ZERO, ZERO, ZERO, ZERO
+                for k in range(n_end):
+                    t = f(k) * dt
+                    if PER_STEP:
+                        r = reference(traj, t, fp, P)
+                        rx, rdx, rddx, ry, rdy, rddy = r
+                        th_r = math.atan2(rdy, rdx)
+                        ni = sample_index(k, per_period)
+                        cx1, cx2 = counters(ni, 0)
+                        cy1, cy2 = counters(ni, 1)
+                        ct1, ct2 = counters(ni, 2)
                     else:
-                        log_g = log_g - ln
-                total = (((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
-                         + tau_hat_new)
-                if pos > diverge_pos or not math.isfinite(total):
-                    div = k if pos > diverge_pos else k + 1  # frozen from here on
-                    break
-                qx, qy, qt, qhx, qhy, qht = qx_n, qy_n, qt_n, qhx_n, qhy_n, qht_n
-                v, tau_hat, dw_f = v_n, tau_hat_new, dw_f_new
-            o_last_out[i], o_last_tau[i], o_div[i] = last_out, last_tau, div
-            o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
-            o_tau_hat[i], o_log_g[i], o_g_w[i] = tau_hat, log_g, g_w
+                        rx, rdx, rddx = ref[k, 0], ref[k, 1], ref[k, 2]
+                        ry, rdy, rddy, th_r = ref[k, 3], ref[k, 4], ref[k, 5], ref[k, 6]
+                        cx1, cx2, cy1, cy2 = ctr[k, 0], ctr[k, 1], ctr[k, 2], ctr[k, 3]
+                        ct1, ct2 = ctr[k, 4], ctr[k, 5]
+                    j = k & mask
+                    ia, ib = (k - tw) & mask, (k - tw - 1) & mask
+                    # 1. measurement z_k = q(t_k − τ) + n_k
+                    if ROWS:
+                        buf[0, j], buf[1, j], buf[2, j] = qx, qy, qt
+                        zx = buf[0, ia] + tf * (buf[0, ib] - buf[0, ia])
+                        zy = buf[1, ia] + tf * (buf[1, ib] - buf[1, ia])
+                        zt = buf[2, ia] + tf * (buf[2, ib] - buf[2, ia])
+                    else:
+                        buf[j, 0], buf[j, 1], buf[j, 2] = qx, qy, qt
+                        zx = buf[ia, 0] + tf * (buf[ib, 0] - buf[ia, 0])
+                        zy = buf[ia, 1] + tf * (buf[ib, 1] - buf[ia, 1])
+                        zt = buf[ia, 2] + tf * (buf[ib, 2] - buf[ia, 2])
+                    if noise_on:
+                        zx = zx + normal(key, cx1, cx2, std, bound)
+                        zy = zy + normal(key, cy1, cy2, std, bound)
+                        zt = zt + normal(key, ct1, ct2, std, bound)
+                    # 2. controller on q̂_k
+                    sh, ch = sincos(qht)
+                    u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
+                    u2 = (rddy + k1 * (ry - qhy)) + k2 * (rdy - v * sh)
+                    dv = u1 * ch + u2 * sh
+                    vg = v
+                    if abs(v) < v_min:
+                        vg = -v_min if v < ZERO else v_min
+                    w = (u2 * ch - u1 * sh) / vg
+                    # 3. delay estimator: w(t − τ̂), w'(t − τ̂), the oracle's w(t − τ)
+                    hat = tau_hat / dt
+                    hfl = np.floor(hat)
+                    hw = np.int64(hfl)
+                    hf = hat - hfl
+                    ja, jb, jc = (k - hw) & mask, (k - hw - 1) & mask, (k - hw - 2) & mask
+                    if ROWS:
+                        buf[3, j], buf[4, j], buf[5, j] = qhx, qhy, qht
+                        buf[6, j] = w
+                        w_a, w_b, w_c = buf[6, ja], buf[6, jb], buf[6, jc]
+                        w_ma, w_mb = buf[6, ia], buf[6, ib]
+                        w_up = buf[6, (k - hw + 1) & mask]
+                        qax, qay, qat = buf[3, ja], buf[4, ja], buf[5, ja]
+                        qbx, qby, qbt = buf[3, jb], buf[4, jb], buf[5, jb]
+                    else:
+                        buf[j, 3], buf[j, 4], buf[j, 5] = qhx, qhy, qht
+                        buf[j, 6] = w
+                        w_a, w_b, w_c = buf[ja, 6], buf[jb, 6], buf[jc, 6]
+                        w_ma, w_mb = buf[ia, 6], buf[ib, 6]
+                        w_up = buf[(k - hw + 1) & mask, 6]
+                        qax, qay, qat = buf[ja, 3], buf[ja, 4], buf[ja, 5]
+                        qbx, qby, qbt = buf[jb, 3], buf[jb, 4], buf[jb, 5]
+                    w_hat = w_a + hf * (w_b - w_a)
+                    w_before = w_b + hf * (w_c - w_b)
+                    if central and hw > 0:
+                        dw = ((w_up + hf * (w_a - w_up)) - w_before) / (TWO * dt)
+                    else:
+                        dw = (w_hat - w_before) / dt
+                    dw_f_new = dw_f + alpha * (dw - dw_f)
+                    w_m = w_ma + tf * (w_mb - w_ma)
+                    if implicit:
+                        reach = ((dt * G) * dw_f_new) * dw_f_new
+                        rate = ZERO
+                        if reach > ZERO:
+                            rate = ((-G) * dw_f_new) * clip((w_m - w_hat) / reach, -ONE, ONE)
+                    else:
+                        rate = ((-G) * dw_f_new) * sign_(w_m - w_hat)
+                    tau_hat_new = tau_hat
+                    if not (t < hold_until or abs(dw_f_new) < dw_hold or tau_known):
+                        tau_hat_new = clip(tau_hat + dt * rate, ZERO, tau_max)
+                    # 4. observer (16) with q̂(t − τ̂), plant (2), compensator
+                    qhx_n = qhx + dt * (v * ch + L1 * (zx - (qax + hf * (qbx - qax))))
+                    qhy_n = qhy + dt * (v * sh + L2 * (zy - (qay + hf * (qby - qay))))
+                    qht_n = qht + dt * (w + L3 * (zt - (qat + hf * (qbt - qat))))
+                    sq, cq = sincos(qt)
+                    qx_n = qx + dt * (v * cq)
+                    qy_n = qy + dt * (v * sq)
+                    qt_n = qt + dt * w
+                    v_n = v + dt * dv
+                    # 5. metrics on sample k (the carried state)
+                    ex, ey = qx - rx, qy - ry
+                    pos = math.sqrt(ex * ex + ey * ey)  # jnp.hypot's formula costs a division
+                    head = wrap_(qt - th_r)
+                    if pos > band_pos or abs(head) > band_theta:
+                        last_out = k
+                    if abs(tau_hat - tau) > band_tau:
+                        last_tau = k
+                    if not pos <= peak_e:  # jnp.maximum (nan propagates)
+                        peak_e = pos
+                    if k >= rms_from:
+                        sum_sq = sum_sq + pos * pos
+                    if not abs(v) <= peak_v:
+                        peak_v = abs(v)
+                    if not abs(w) <= peak_w:
+                        peak_w = abs(w)
+                    if k >= g_last or (k >= g_second and k < g_second + g_m):
+                        u = (f(k - (g_last if k >= g_last else g_second)) + HALF) / f(g_m)
+                        uu = u * (ONE - u)
+                        wt = uu * uu
+                        ex, ey, et = qhx - qx, qhy - qy, qht - qt
+                        e2 = (ex * ex + ey * ey) + et * et
+                        ln = (math.log(max(e2, TINY)) - LOG_TINY) * wt
+                        if k >= g_last:
+                            log_g, g_w = log_g + ln, g_w + wt
+                        else:
+                            log_g = log_g - ln
+                    total = (((((((qx_n + qy_n) + qt_n) + qhx_n) + qhy_n) + qht_n) + v_n)
+                             + tau_hat_new)
+                    if pos > diverge_pos or not math.isfinite(total):
+                        div = k if pos > diverge_pos else k + 1  # frozen from here on
+                        break
+                    qx, qy, qt, qhx, qhy, qht = qx_n, qy_n, qt_n, qhx_n, qhy_n, qht_n
+                    v, tau_hat, dw_f = v_n, tau_hat_new, dw_f_new
+                o_last_out[i], o_last_tau[i], o_div[i] = last_out, last_tau, div
+                o_peak_e[i], o_sum_sq[i], o_peak_v[i], o_peak_w[i] = peak_e, sum_sq, peak_v, peak_w
+                o_tau_hat[i], o_log_g[i], o_g_w[i] = tau_hat, log_g, g_w
 
     return tuned
 

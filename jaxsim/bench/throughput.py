@@ -232,6 +232,20 @@ def implementations(gpu: bool | None = None) -> list[str]:
     return out
 
 
+def select(impls: list[str], rows: str | None) -> list[str]:
+    """The rows of ``impls`` that ``--rows`` names (all of them without it), in table order;
+    an unknown name, or one this machine cannot run, is refused in one line."""
+    if not rows:
+        return impls
+    want = [r.strip() for r in rows.split(",") if r.strip()]
+    for r in want:
+        if r not in IMPLS:
+            raise JaxsimError(f"--rows {r}: not a row (one of {', '.join(IMPLS)})")
+        if r not in impls:
+            raise JaxsimError(f"--rows {r}: this machine cannot run it")
+    return [i for i in impls if i in want]
+
+
 def check(args) -> None:
     """Refuse, in one line, options the parser cannot check."""
     if not (0 < args.duration <= 3600):

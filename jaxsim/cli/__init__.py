@@ -215,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "delay τ or their gain G (16 values, as the cells of a sweep)")
     b.add_argument("--trajectory", choices=SPECS["trajectory"].choices, default="bezier",
                    help="the reference path (default bezier)")
+    b.add_argument("--rows", default=None, metavar="IMPL,...",
+                   help="only these rows, by name (jaxsim-workers, numba-tuned-hash, …: "
+                        "docs/performance.md); default every row this machine can run")
     b.add_argument("--json", action="store_true", help="the measurements as one JSON document "
                    "on stdout (docs/json.md); the header and notes go to stderr")
 

@@ -10,7 +10,7 @@ from . import guard, jsonout
 
 def cmd_bench(args) -> int:
     T.check(args)
-    impls = T.implementations()
+    impls = T.select(T.implementations(), getattr(args, "rows", None))
     head = T.settings(args, impls)
     if args.json:  # stdout holds the document alone: the heading goes with the run lines
         guard.say(T.heading(head))
