@@ -17,7 +17,9 @@ for every trial and on ``t_conv`` within one step (``tests/test_baselines.py``).
 - :func:`numpy_run`: a Python loop over time, NumPy-vectorised over trials, [slots, trials]
   buffers with one shared write head.
 - :func:`numba_run`: a Numba kernel, ``prange`` over trials with the time loop inside each
-  trial (per-trial ring buffers), libm sin/cos. Compiled once per dtype and reused;
+  trial (per-trial ring buffers), libm sin/cos, or the time loop outside; or the tuned kernel
+  (:func:`_tuned`: the same structure with the engine's algorithmic choices, the polynomial
+  sin/cos of :mod:`jaxsim.model.trig` among them). Compiled once per dtype and reused;
   :func:`numba_compile` compiles ahead of timing and returns the compile time.
 
 ``noise_std = 0`` switches the noise off (no samples are drawn).
