@@ -43,9 +43,10 @@ def test_rows_follow_the_machine(monkeypatch):
     rows = T.implementations(gpu=False)
     assert "jaxsim-gpu" not in rows
     assert "jaxsim-gpu" in T.implementations(gpu=True)
-    if T.baselines.HAVE_NUMBA:  # both loop structures, each with both generators
+    if T.baselines.HAVE_NUMBA:  # both loop structures with both generators, the tuned kernel
         assert {r for r in rows if r.startswith("numba")} == {
-            f"numba-{s}-{g}" for s in T.baselines.STRUCTURES for g in T.baselines.RNGS}
+            f"numba-{s}-{g}" for s, g in T.baselines.KERNELS}
+        assert "numba-tuned-hash" in rows
     monkeypatch.setattr(devices, "usable_cores", lambda: 1)
     assert "jaxsim-workers" not in T.implementations(gpu=False)
 
@@ -110,3 +111,15 @@ def test_the_benchmark_scripts_still_drive_the_engine():
     out = dv.main(per_cell=32, duration=2.0, repeats=1)
     assert out["none diverge"][1] == 0.0 and out["half diverge"][1] == 0.5  # L·τ = 4 diverges
     assert all(math.isfinite(rate) and rate > 0 for rate, _ in out.values())
+
+
+def test_rows_picks_rows_by_name_in_table_order():
+    rows = ["jaxsim-workers", "jaxsim-core", "numpy", "numba-tuned-hash"]
+    assert T.select(rows, None) == rows
+    assert T.select(rows, "numba-tuned-hash, jaxsim-workers") == ["jaxsim-workers",
+                                                                   "numba-tuned-hash"]
+    with pytest.raises(JaxsimError, match="--rows bogus: not a row"):
+        T.select(rows, "bogus")
+    with pytest.raises(JaxsimError, match="--rows jaxsim-gpu: this machine cannot run it"):
+        T.select(rows, "jaxsim-gpu")
+    assert cli.build_parser().parse_args(["bench", "--rows", "numpy"]).rows == "numpy"

@@ -40,6 +40,7 @@ IMPLS = {
     "numba-trials-numpy": "Numba prange over trials, time inside; np.random",
     "numba-steps-hash": "Numba time outer, prange over trials; counter hash",
     "numba-steps-numpy": "Numba time outer, prange over trials; np.random",
+    "numba-tuned-hash": "Numba tuned: prange over trials, time inside; counter hash",
 }
 AXES = ("none", "tau", "G")
 AXIS_CELLS = 16  # values of the swept parameter (--axis tau|G)
@@ -229,6 +230,20 @@ def implementations(gpu: bool | None = None) -> list[str]:
             continue
         out.append(i)
     return out
+
+
+def select(impls: list[str], rows: str | None) -> list[str]:
+    """The rows of ``impls`` that ``--rows`` names (all of them without it), in table order;
+    an unknown name, or one this machine cannot run, is refused in one line."""
+    if not rows:
+        return impls
+    want = [r.strip() for r in rows.split(",") if r.strip()]
+    for r in want:
+        if r not in IMPLS:
+            raise JaxsimError(f"--rows {r}: not a row (one of {', '.join(IMPLS)})")
+        if r not in impls:
+            raise JaxsimError(f"--rows {r}: this machine cannot run it")
+    return [i for i in impls if i in want]
 
 
 def check(args) -> None:
