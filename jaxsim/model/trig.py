@@ -24,6 +24,14 @@ _COS_F64 = (-1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.755731417
             2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
 
 
+def coefficients(dtype) -> tuple[tuple, tuple, tuple]:
+    """(π/2 split in three, sin's and cos's polynomial coefficients) for float32 or float64:
+    what another implementation of :func:`sincos` (the bench's Numba kernels) computes with."""
+    if np.dtype(dtype) == np.float64:
+        return _PIO2_F64, _SIN_F64, _COS_F64
+    return _PIO2_F32, _SIN_F32, _COS_F32
+
+
 def _horner(coeffs, z):
     acc = coeffs[0]
     for c in coeffs[1:]:
