@@ -62,9 +62,28 @@ class MapData:
     selected: dict[str, Any] = field(default_factory=dict)  # the values --select fixed
 
 
+def metric_meta(name: str) -> Mapping[str, Any]:
+    """What the metric table says of a map (label, source, log), {} for a name it lacks (a
+    map of a file whose metric is not registered here)."""
+    metrics = registry.components("metric")
+    return metrics.entry(name).meta if name in metrics else {}
+
+
+def _log(metric: str) -> bool:
+    """Drawn on a log scale: a time, or a map of one (the metric table's ``log``)."""
+    return metric in LOG_METRICS or bool(metric_meta(metric).get("log"))
+
+
+def _is_map(metric: str) -> bool:
+    return metric in MAPS or metric in registry.components("metric")
+
+
 def label(name: str) -> str:
     if name in LABELS:
         return LABELS[name]
+    if name not in P.SPECS and name in registry.components("metric"):  # from outside
+        c = registry.components("metric").entry(name)
+        return str(c.meta.get("label") or c.doc or name)
     key = P.ALIASES.get(name, (name,))[0]
     spec = P.SPECS.get(key)
     if spec is None:
@@ -78,7 +97,8 @@ def load(path: Path, metric: str = "stable_fraction",
     select = dict(select or {})
     with store.open_jaxsim(path, "sweep") as f:
         axes = store.axis_values(f)
-        available = list(MAPS) + [k for k in OUTCOME_FIELDS] + ["n_trials"] + [
+        own = store.map_names(f.attrs)  # the file's maps, not the metric table's
+        available = list(own) + [k for k in OUTCOME_FIELDS] + ["n_trials"] + [
             k for k in INTERVAL_FIELDS if k in f]
         if metric not in available:
             raise JaxsimError(f"{path}: no metric {metric!r}; available: {', '.join(available)}")
@@ -95,14 +115,15 @@ def load(path: Path, metric: str = "stable_fraction",
             attrs[name] = axes[name][index[i]]
         key = tuple(index)
         done = f["done"][()][key].astype(bool)
-        source = metric if metric in OUTCOME_FIELDS else SOURCE.get(metric)
+        source = (metric if metric in OUTCOME_FIELDS else
+                  SOURCE.get(metric, metric_meta(metric).get("source")))
         lo = hi = None
         ci = uncertain = None
         uncertain_label = ""
         if metric == "n_trials":  # a fixed study runs trials_per_cell in every done cell
             value = (f["n_trials"][()][key] if "n_trials" in f else
                      np.where(done, int(f.attrs["trials_per_cell"]), 0)).astype(float)
-        elif metric in MAPS or metric in INTERVAL_FIELDS:
+        elif metric in own or metric in INTERVAL_FIELDS:
             value = f[metric][()][key].astype(float)
             if f"{metric}_lo" in f:
                 ci = (f[f"{metric}_lo"][()][key].astype(float),
@@ -188,7 +209,7 @@ def figure(d: MapData):
             ax.set_visible(False)
         cb = fig.colorbar(mesh, ax=axs, shrink=0.9)
         cb.set_label(label(d.metric))
-        if d.metric in LOG_METRICS:
+        if _log(d.metric):
             S.plain_log_colorbar(cb)
         else:
             finite = d.value[np.isfinite(d.value)]
@@ -222,7 +243,7 @@ def _norm(d: MapData):
         top = float(np.abs(finite).max()) if finite.size else 1.0
         top = top if top > 0 else 1.0
         return mcolors.Normalize(vmin=-top, vmax=top), "RdBu_r"
-    if d.metric in LOG_METRICS:
+    if _log(d.metric):
         pos = finite[finite > 0]
         vmin, vmax = (float(pos.min()), float(pos.max())) if pos.size else (1e-2, 1.0)
         if vmin == vmax:
@@ -256,7 +277,7 @@ def _heat(ax, d: MapData, sub: tuple):
     done = d.done[(slice(None), slice(None)) + sub]
     sx, sy = map_scales(d)
     xe, ye = sx.edges(), sy.edges()
-    log = d.metric in LOG_METRICS
+    log = _log(d.metric)
     norm, cmap = _norm(d)
     # a log scale cannot show a time of 0 (settled from the start): such cells are drawn
     # in their own colour and named in the legend, not as the fastest colour of the scale
@@ -363,7 +384,7 @@ def _line(ax, d: MapData) -> None:
     y = d.value
     finite = np.isfinite(y)
     ax.plot(x[finite], y[finite], "o-", color="#0072B2", label="median over trials"
-            if d.metric not in MAPS or d.lo is not None else d.metric)
+            if not _is_map(d.metric) or d.lo is not None else d.metric)
     if d.ci is not None:  # the map's confidence interval, where both ends are finite
         ok = finite & np.isfinite(d.ci[0]) & np.isfinite(d.ci[1])
         ax.errorbar(x[ok], y[ok], yerr=[y[ok] - d.ci[0][ok], d.ci[1][ok] - y[ok]], fmt="none",

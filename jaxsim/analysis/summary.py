@@ -165,6 +165,7 @@ def sweep_file_data(f) -> dict[str, Any]:
         "overrides": _text(a.get("study_overrides")) or None,
         "axes": {k: list(v) for k, v in axes.items()},
         "cells_done": n_done, "complete": bool(a.get("complete")),
+        "maps": list(store.map_names(a)), "layout_version": int(a.get("layout_version", 0)),
         "stable_fraction_done": (float(np.mean(f["stable_fraction"][()][done])) if n_done
                                  else None),
         "certainty": certainty_data(f), "warning": unexcited_warning(f)}
@@ -188,6 +189,10 @@ def sweep_file_lines(d: Mapping[str, Any]) -> list[str]:
     state = "complete" if d["complete"] else "incomplete (resume with " \
         "`jaxsim sweep STUDY --resume -o FILE`)"
     lines.append(f"  cells done: {d['cells_done']} of {d['cells']} — {state}")
+    if d.get("maps") is not None:
+        layout = (f"layout {d['layout_version']}" if d.get("layout_version") else
+                  "layout 0: written before the maps were recorded")
+        lines.append(f"  maps: {', '.join(d['maps'])} ({layout})")
     if d["cells_done"]:
         lines.append(f"  stable fraction over done cells: {d['stable_fraction_done']:.3f}")
     lines += ["  " + s for s in certainty_lines(d["certainty"])]

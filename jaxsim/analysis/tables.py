@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from ..engine import store
-from ..model.maps import MAP_FIELDS, quantile
+from ..model.maps import quantile
 from . import theory as th
 from .summary import fmt_value
 
@@ -122,7 +122,8 @@ def _map(path: Path, metric: str) -> tuple[dict, np.ndarray]:
             raise ValueError(f"{path}: no dataset {metric!r}")
         data = f[metric][()]
         done = f["done"][()].astype(bool)
-    if metric not in MAP_FIELDS:
+        own = store.map_names(f.attrs)  # the file's maps
+    if metric not in own:
         data = quantile(data.astype(float), 0.5)
     return axes, np.where(done, data, np.nan)
 

@@ -161,6 +161,11 @@ SCHEMAS: dict[str, tuple[str, str, list[Entry]]] = {
         ("axes.*[]", "number|string", "axis unit", ""),
         ("cells_done", "integer", "cells", "cells done"),
         ("complete", "boolean", "", "every cell done"),
+        ("maps", "array", "", "the file's map datasets (its attribute `maps`; a file "
+         "without it: the maps every sweep file held before it)"),
+        ("maps[]", "string", "", "a map (a metric's name)"),
+        ("layout_version", "integer", "", "the file's layout (0: written before it was "
+         "recorded)"),
         ("stable_fraction_done", "number|null", "1", "mean stable fraction over the done "
          "cells (null: none done)"),
         *_certainty("certainty"),

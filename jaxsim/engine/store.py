@@ -21,7 +21,8 @@ import numpy as np
 
 from ..errors import JaxsimError
 from ..model import params as P, registry
-from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, MAP_META
+from ..model.maps import (INTERVAL_FIELDS, LAYOUT_VERSION, LEGACY_MAPS, MAP_META, map_fields,
+                          map_meta)
 from ..model.outcomes import OUTCOME_FIELDS, OUTCOME_META
 from ..version import __version__
 from . import outputs
@@ -85,6 +86,8 @@ def meta(name: str) -> tuple[str, str] | None:
     for table in (OUTCOME_META, MAP_META, SERIES_META):
         if name in table:
             return table[name]
+    if map_meta(name) is not None:  # a metric registered from outside the package
+        return map_meta(name)
     if name == "trial":
         return "1", "trial index within the cell"
     key = P.ALIASES.get(name, (name,))[0]
@@ -259,9 +262,13 @@ _RUN_SERIES = ("t", "x", "y", "theta", "tau_hat")
 
 
 def _attr_problem(f: h5py.File, name: str, types: tuple) -> str | None:
-    if name not in f.attrs:
+    return _attr_problem_of(f.attrs, name, types)
+
+
+def _attr_problem_of(attrs, name: str, types: tuple) -> str | None:
+    if name not in attrs:
         return f"no attribute {name!r}"
-    v = f.attrs[name]
+    v = attrs[name]
     if not isinstance(v, types) or (types[0] is int and isinstance(v, (bool, np.bool_))):
         return (f"attribute {name!r} is {type(v).__name__} {v!r:.40}, expected "
                 f"{types[0].__name__} (was the file saved by another tool?)")
@@ -343,8 +350,11 @@ def _damage(f: h5py.File, kind: str) -> str | None:
             return f"axis dataset {a!r} holds a value that is not finite"
         shape.append(f[a].shape[0])
     shape = tuple(shape)
+    problem = layout_problem(f.attrs)
+    if problem:
+        return problem
     extras = map_extras(f.attrs)
-    for name, shp in ([("done", shape)] + [(m, shape) for m in list(MAP_FIELDS) + extras]
+    for name, shp in ([("done", shape)] + [(m, shape) for m in list(map_names(f.attrs)) + extras]
                       + [(k, shape + (trials,)) for k in OUTCOME_FIELDS]):
         if name not in f or not isinstance(f[name], h5py.Dataset):
             return f"no dataset {name!r}"
@@ -392,8 +402,58 @@ PER_TRIAL_BOOL = ("stable", "diverged")
 ADAPTIVE_FIELDS = {"n_trials": np.int32, "decision": np.int8}
 
 
+def map_names(attrs: Mapping[str, Any]) -> tuple[str, ...]:
+    """The map datasets of a sweep file: the names it was laid out with (attribute ``maps``,
+    a JSON list, :data:`~jaxsim.model.maps.LAYOUT_VERSION` ≥ 1), or for a file written before
+    the layout was versioned (no ``maps``) the frozen
+    :data:`~jaxsim.model.maps.LEGACY_MAPS`. Every reader, checker and writer of a sweep file's
+    maps takes this list, never the metric registry: a metric added later (built-in or from
+    outside) leaves older files intact, and a resumed file keeps its own maps. (The attribute
+    is checked by :func:`layout_problem`; a malformed one reads as the legacy list here.)"""
+    if "maps" not in attrs:
+        return LEGACY_MAPS
+    names = _json_names(attrs["maps"])
+    return LEGACY_MAPS if names is None else names
+
+
+def _json_names(text) -> tuple[str, ...] | None:
+    if isinstance(text, bytes):
+        text = text.decode(errors="replace")
+    try:
+        names = json.loads(text) if isinstance(text, str) else None
+    except ValueError:
+        return None
+    if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+        return None
+    return tuple(names)
+
+
+def layout_problem(attrs: Mapping[str, Any]) -> str | None:
+    """What is wrong with a sweep file's ``maps`` and ``layout_version`` attributes (None:
+    both well formed, or both absent as in a file written before them)."""
+    if "maps" not in attrs and "layout_version" not in attrs:
+        return None
+    for name, other in (("maps", "layout_version"), ("layout_version", "maps")):
+        if name not in attrs:
+            return f"no attribute {name!r} (but one {other!r})"
+    problem = _attr_problem_of(attrs, "layout_version", (int, np.integer))
+    if problem:
+        return problem
+    version = int(attrs["layout_version"])
+    if version < 1 or version > LAYOUT_VERSION:
+        return (f"attribute 'layout_version' is {version}; this jaxsim reads layouts 1 to "
+                f"{LAYOUT_VERSION} (a newer jaxsim wrote it?)")
+    names = _json_names(attrs["maps"])
+    if names is None:
+        return f"attribute 'maps' is {attrs['maps']!r:.60}, expected a JSON list of names"
+    if len(set(names)) != len(names):
+        return f"attribute 'maps' repeats a name: {attrs['maps']!r:.60}"
+    return None
+
+
 def map_extras(attrs: Mapping[str, Any]) -> list[str]:
-    """The per-cell datasets a sweep file has beyond MAP_FIELDS and ``done``, from its
+    """The per-cell datasets a sweep file has beyond its maps (:func:`map_names`) and
+    ``done``, from its
     attributes: intervals when it has a ``confidence`` (files written before intervals have
     none), ``n_trials`` (and ``decision``) when it is adaptive."""
     extras = list(INTERVAL_FIELDS) if "confidence" in attrs else []
@@ -476,23 +536,28 @@ def _early(fill) -> h5py.h5p.PropDCID:
 METADATA_BYTES = 2**16  # a sweep file's headers, attributes and scales, about (≤ 40 kB seen)
 
 
-def sweep_bytes(shape: tuple[int, ...], trials: int, dtype, attrs: Mapping[str, Any]) -> int:
+def sweep_bytes(shape: tuple[int, ...], trials: int, dtype, attrs: Mapping[str, Any],
+                maps=None) -> int:
     """The bytes of a sweep file's data (all allocated when it is created; its metadata
-    adds a few kB more)."""
+    adds a few kB more); ``maps`` as :func:`create_sweep`'s."""
+    maps = map_fields() if maps is None else tuple(maps)
     cells = int(np.prod(shape, dtype=object)) if shape else 1
     item = np.dtype(dtype).itemsize
     per_trial = sum(1 if k in PER_TRIAL_BOOL else item for k in OUTCOME_FIELDS)
-    per_cell = 1 + item * len(MAP_FIELDS) + sum(
+    per_cell = 1 + item * len(maps) + sum(
         np.dtype(ADAPTIVE_FIELDS.get(k, dtype)).itemsize for k in map_extras(attrs))
     return cells * (trials * per_trial + per_cell) + METADATA_BYTES
 
 
 def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
-                 attrs: Mapping[str, Any]) -> None:
-    """Lay out a sweep file with every dataset allocated; ``done`` all false."""
+                 attrs: Mapping[str, Any], maps=None) -> None:
+    """Lay out a sweep file with every dataset allocated; ``done`` all false. ``maps``: the
+    map datasets, default every registered metric (:func:`jaxsim.model.maps.map_fields`),
+    recorded in the file (attributes ``maps``, JSON, and ``layout_version``)."""
+    maps = map_fields() if maps is None else tuple(maps)
     shape = tuple(len(v) for v in axes.values())
     dims = tuple(axes) + ("trial",)
-    outputs.check_room(path, sweep_bytes(shape, trials, dtype, attrs))
+    outputs.check_room(path, sweep_bytes(shape, trials, dtype, attrs, maps))
     with atomic_create(path) as f:
         scales = {}
         for name, values in {**axes, "trial": np.arange(trials)}.items():
@@ -512,7 +577,7 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
             boolean = name in PER_TRIAL_BOOL
             make(name, shape + (trials,), np.bool_ if boolean else dtype,
                  False if boolean else np.nan, dims)
-        for name in MAP_FIELDS:
+        for name in maps:
             make(name, shape, dtype, np.nan, dims[:-1])
         for name in map_extras(attrs):
             if name in ADAPTIVE_FIELDS:
@@ -523,6 +588,8 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
         describe(f)
         write_attrs(f, provenance("sweep", attrs, axes))
         write_attrs(f, attrs)
+        f.attrs["maps"] = json.dumps(list(maps))
+        f.attrs["layout_version"] = LAYOUT_VERSION
         f.attrs["complete"] = False
 
 

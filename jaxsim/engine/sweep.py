@@ -25,8 +25,9 @@ import numpy as np
 from ..errors import JaxsimError
 from ..model import confidence as C
 from ..model.lanes import LANES
-from ..model.maps import INTERVAL_FIELDS, MAP_FIELDS, cell_maps
-from ..model.outcomes import MAP_INPUTS, OUTCOME_FIELDS
+from ..model import registry
+from ..model.maps import INTERVAL_FIELDS, cell_maps, map_inputs
+from ..model.outcomes import OUTCOME_FIELDS
 from . import blocks as B
 from . import outputs, store
 from .plan import Plan, blocks, chunks, round_trials, study_attrs, work
@@ -61,6 +62,7 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
         if "confidence" not in f.attrs:
             raise JaxsimError(f"{out}: written by a jaxsim from before confidence intervals; "
                               f"it cannot be resumed. Use --overwrite or another -o")
+        check_metrics(out, f)
         if on_start is not None:
             on_start()
         if s.adaptive is not None:
@@ -97,6 +99,17 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
         f.attrs["complete"] = complete
         f.flush()
         return complete
+
+
+def check_metrics(out: Path, f) -> None:
+    """Every map the file was laid out with has its metric registered here (a file resumes
+    with its own maps, :func:`store.map_names`: one a module registered needs that module)."""
+    metrics = registry.components("metric")
+    for name in store.map_names(f.attrs):
+        if name not in metrics:
+            raise JaxsimError(f"{out}: maps={name!r} (a map of the file) is not a registered "
+                              f"metric; registered: {', '.join(metrics)}; name the module "
+                              f"that registers it in the study's `components`")
 
 
 def check_resumable(out: Path, pl: Plan) -> None:
@@ -190,14 +203,15 @@ def write(f, pl: Plan, trials: np.ndarray, result) -> None:
     first = last - (tpc - 1)  # a cell whose first trial is in the block too lies in it whole
     whole = first >= 0
     whole[whole] = trials[first[whole]] == cells[whole] * tpc
-    names = MAP_INPUTS
+    own = store.map_names(f.attrs)  # the file's maps, whatever is registered now
+    names = map_inputs(own)
     maps: dict[str, np.ndarray] = {}
     for sel, data in (
             (whole, {k: outcome[k][first[whole, None] + np.arange(tpc)] for k in names}),
             (~whole, {k: np.array([f[k][np.unravel_index(int(c), pl.shape) if pl.axes else ()]
                                    for c in cells[~whole]]).reshape(-1, tpc) for k in names})):
         if sel.any():
-            for k, v in cell_maps(data, pl.cell_confidence).items():
+            for k, v in cell_maps(data, pl.cell_confidence, own).items():
                 maps.setdefault(k, np.empty(len(cells), np.float64))[sel] = v
     for k, v in maps.items():
         store.write_flat(f[k], cells, v)
@@ -300,15 +314,16 @@ def settle(f, pl: Plan, cells: np.ndarray, n_run: np.ndarray) -> None:
     ad = s.adaptive
     tpc = s.trials_per_cell
     confidence = pl.cell_confidence
-    names = MAP_FIELDS + INTERVAL_FIELDS
+    own = store.map_names(f.attrs)  # the file's maps, whatever is registered now
+    names = own + INTERVAL_FIELDS
     maps = {k: f[k][()].reshape(-1) for k in names}
     done = f["done"][()].reshape(-1)
     decision = f["decision"][()].reshape(-1) if ad.rule == "decide" else None
     for m in np.unique(n_run[cells]):
         sel = cells[n_run[cells] == m]
         data = {k: f[k][(Ellipsis, slice(0, int(m)))].reshape(-1, int(m))[sel]
-                for k in MAP_INPUTS}
-        for k, v in cell_maps(data, confidence).items():
+                for k in map_inputs(own)}
+        for k, v in cell_maps(data, confidence, own).items():
             maps[k][sel] = v
         k_stable = data["stable"].sum(axis=-1)
         if ad.rule == "half_width":

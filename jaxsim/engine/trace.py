@@ -211,7 +211,7 @@ def _write_intervals(f, ep: EdgePlan, r: int, where, results) -> None:
         return
     data = {k: np.concatenate([np.asarray(getattr(res, k)) for res in results])[order]
             .reshape(len(groups), n[0]) for k in MAP_INPUTS}
-    maps = cell_maps(data, ep.plan.cell_confidence)
+    maps = cell_maps(data, ep.plan.cell_confidence, ())  # an edge file holds no maps
     for name in INTERVAL_FIELDS:
         full = f[name][(Ellipsis, r, slice(None))].reshape(-1)
         full[groups] = maps[name]

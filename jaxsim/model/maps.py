@@ -6,19 +6,34 @@ is what a cell of a parameter grid gives, taken over its trials (the last axis).
 
 from __future__ import annotations
 
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..errors import JaxsimError
 from . import registry
 from .confidence import clopper_pearson, median_interval
-from .outcomes import FLAGS
+from .outcomes import FLAGS, MAP_INPUTS, OUTCOME_FIELDS
 
-# Map datasets of a sweep file, over the grid's axes: the metric registry's built-in entries
-# (:mod:`.registry`; each a function below). A metric registered from outside the package is
-# not yet written to files (their layout is fixed by these names).
+# Map datasets of a sweep file, over the grid's axes: one per entry of the metric registry
+# (:mod:`.registry`; the built-ins are the functions below, in MAP_FIELDS). Which maps a file
+# holds is the file's own: a sweep file records the names it was laid out with (attribute
+# ``maps``, JSON, with ``layout_version`` = LAYOUT_VERSION); a file without them (written
+# before the layout was versioned) holds LEGACY_MAPS, frozen here: adding a metric never
+# changes what an older file must hold (:func:`jaxsim.engine.store.map_names`).
 _METRICS = registry.components("metric")
 MAP_FIELDS = tuple(k for k in _METRICS if not _METRICS.entry(k).module)
+LEGACY_MAPS = ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90",
+               "t_tau_median")
+LAYOUT_VERSION = 1
+
+
+def map_fields() -> tuple[str, ...]:
+    """The maps a new sweep file is laid out with: every registered metric (the built-ins,
+    then those registered from outside the package), in the order of registration."""
+    return tuple(_METRICS)
+
+
 # How sure each map is: the ends of its interval at the study's confidence (exact
 # Clopper–Pearson for the fractions, order statistics for the medians), over the grid's axes.
 INTERVAL_FIELDS = ("stable_fraction_lo", "stable_fraction_hi", "diverged_fraction_lo",
@@ -83,11 +98,65 @@ def t_tau_median(outcome):
     return quantile(outcome["t_tau"], 0.5)
 
 
-def cell_maps(outcome: Mapping[str, np.ndarray],
-              confidence: float = DEFAULT_CONFIDENCE) -> dict[str, np.ndarray]:
+# the other datasets of a sweep file, whose names no metric may take
+_TAKEN = ("done", "n_trials", "decision", "trial")
+
+
+def _metric_registered(c: registry.Component) -> None:
+    """A metric's name becomes a dataset of the sweep files: one that names another dataset
+    (an outcome, an interval, ``done``, ``trial``, a parameter: an axis) is refused."""
+    if c.kind != "metric" or not c.module:
+        return
+    from . import params as P
+
+    taken = {*OUTCOME_FIELDS, *INTERVAL_FIELDS, *_TAKEN, *P.SPECS, *P.ALIASES}
+    if c.name in taken:
+        raise JaxsimError(
+            f"register: metric={c.name!r} is not allowed; a metric's name is a dataset of "
+            f"the sweep files, and {c.name!r} is already one (an outcome, an interval, "
+            f"done, n_trials, decision, trial or a parameter)")
+    reads = ([c.meta["source"]] if "source" in c.meta else []) + list(c.meta.get("inputs", ()))
+    for k in reads:
+        if k not in OUTCOME_FIELDS:
+            raise JaxsimError(f"register: metric {c.name!r}: source/inputs {k!r} is not an "
+                              f"outcome; allowed: {', '.join(OUTCOME_FIELDS)}")
+
+
+registry.listen(_metric_registered)
+
+
+def map_meta(name: str) -> tuple[str, str] | None:
+    """(units, long name) of a map dataset: MAP_META's, else its metric's in the registry
+    (a metric registered from outside: its ``units``, default "1", and its doc)."""
+    if name in MAP_META:
+        return MAP_META[name]
+    if name in _METRICS:
+        c = _METRICS.entry(name)
+        return str(c.meta.get("units", "1")), c.doc or name
+    return None
+
+
+def map_inputs(names: Sequence[str]) -> tuple[str, ...]:
+    """The per-trial outcomes the maps ``names`` and the intervals are taken of: MAP_INPUTS,
+    and each metric's ``source`` and ``inputs`` (a metric registered from outside may read any
+    outcome: ``jaxsim.register("metric", "rms_median", source="rms_error")``)."""
+    out = list(MAP_INPUTS)
+    for name in names:
+        meta = _METRICS.entry(name).meta if name in _METRICS else {}
+        for k in ([meta["source"]] if "source" in meta else []) + list(meta.get("inputs", ())):
+            if k not in out:
+                out.append(k)
+    return tuple(out)
+
+
+def cell_maps(outcome: Mapping[str, np.ndarray], confidence: float = DEFAULT_CONFIDENCE,
+              names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """The per-cell maps and their intervals from per-trial outcomes with trials on the last
-    axis (every trial run: cells of an adaptive sweep are passed their first n_trials)."""
-    maps = {name: _METRICS[name](outcome) for name in MAP_FIELDS}
+    axis (every trial run: cells of an adaptive sweep are passed their first n_trials).
+    ``names``: the maps to compute (a file's own, :func:`jaxsim.engine.store.map_names`);
+    default every registered metric (:func:`map_fields`); ``()`` the intervals only."""
+    maps = {name: _METRICS[name](outcome)
+            for name in (map_fields() if names is None else names)}
     for name in FLAGS:
         x = np.asarray(outcome[name])
         lo, hi = clopper_pearson(np.sum(x, axis=-1), x.shape[-1], confidence)
