@@ -15,7 +15,8 @@ Kinds (:data:`KINDS`) and the parameter that picks each one's component (:data:`
   ``f(stage) -> (q, qh, v, x, tau_hat)`` over :func:`jaxsim.model.loop.rhs`
   (:mod:`jaxsim.model.integrators`);
 - ``metric``: a per-cell map of a sweep, ``f(outcome) -> array`` over a cell's trials (every
-  registered metric is computed; no parameter picks one).
+  registered metric is computed and written to each new sweep file, no parameter picks one;
+  a file's maps are those it records, :func:`jaxsim.engine.store.map_names`).
 
 Every component is pure JAX (a metric: NumPy) of the shapes above. The parameter choices,
 ``docs/parameters.md``, the file fingerprint and the maps are derived from these tables. A
