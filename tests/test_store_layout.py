@@ -55,6 +55,16 @@ def examples_on_path(monkeypatch):
         [str(EXAMPLES), *filter(None, [os.environ.get("PYTHONPATH")])]))
 
 
+def undo(out, cells):
+    """The file as a sweep stopped before ``cells`` (flat) were run leaves it."""
+    with h5py.File(out, "r+") as f:
+        for c in cells:
+            f["done"][c] = False
+            for k in ("t_conv", "rms_error"):
+                f[k][c] = np.nan
+        f.attrs["complete"] = False
+
+
 def register_peak_w_median():
     """A metric added here (registered from this test module, undone by the fixture)."""
     @jaxsim.register("metric", "peak_w_median", units="rad/s", source="peak_w")
@@ -76,6 +86,7 @@ def test_a_metric_added_later_leaves_the_committed_file_reading(tmp_path, capsys
     path = tmp_path / "default.h5"
     shutil.copy(ROOT / "results" / "default.h5", path)
     before = summary.sweep_summary(path)
+    p90 = tables.value_text(path, "t_conv_p90", "range", {}, [])
     register_peak_w_median()
     assert "peak_w_median" in M.map_fields()
     assert summary.sweep_summary(path) == before
@@ -89,7 +100,7 @@ def test_a_metric_added_later_leaves_the_committed_file_reading(tmp_path, capsys
     assert cli.main(["plot", str(path), "--metric", "t_conv_median", "-o",
                      str(tmp_path / "t.png")]) == 0
     assert (tmp_path / "t.png").stat().st_size > 0
-    assert "0." in tables.value_text(path, "t_conv_p90", "median", {}, [])
+    assert tables.value_text(path, "t_conv_p90", "range", {}, []) == p90
     with pytest.raises(jaxsim.JaxsimError, match=r"no metric 'peak_w_median'; available: "
                                                  r"stable_fraction, diverged_fraction"):
         plots.load(path, "peak_w_median")  # the file's maps, not the metric table's
@@ -99,7 +110,8 @@ def test_a_file_written_before_the_registration_resumes_with_its_own_maps(tmp_pa
     whole = jaxsim.sweep(TINY, workers=0)
     for legacy in (False, True):
         out = tmp_path / f"before_{legacy}.h5"
-        jaxsim.sweep(TINY, out=out, workers=0, max_trials=2)  # one cell of three
+        jaxsim.sweep(TINY, out=out, workers=0)
+        undo(out, [1, 2])  # one cell of three run
         if legacy:  # as a file written before the layout was recorded
             with h5py.File(out, "r+") as f:
                 del f.attrs["maps"], f.attrs["layout_version"]
@@ -124,7 +136,8 @@ def test_a_file_written_with_the_new_metric_carries_its_dataset_and_resumes(tmp_
                                   quantile(whole["peak_w"].values, 0.5))
     assert whole["peak_w_median"].attrs["units"] == "rad/s"
     out = tmp_path / "new.h5"
-    jaxsim.sweep(TINY, out=out, workers=0, max_trials=2)
+    jaxsim.sweep(TINY, out=out, workers=0)
+    undo(out, [0, 2])
     ds = jaxsim.sweep(TINY, out=out, workers=0, resume=True)
     for name in whole.data_vars:
         np.testing.assert_array_equal(ds[name].values, whole[name].values, err_msg=name)
