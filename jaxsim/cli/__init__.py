@@ -189,7 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=None,
                    help="figure file (default: beside the input, FILE.png or FILE_METRIC.png)")
     p.add_argument("--metric", default="stable_fraction",
-                   help="what to draw: a map (" + ", ".join(MAP_FIELDS) + "), an end of its "
+                   help="what to draw: a map (" + ", ".join(MAP_FIELDS) + ", or one a metric "
+                   "registered from outside wrote to the file), an end of its "
                    "confidence interval (" + ", ".join(INTERVAL_FIELDS) + "), n_trials (adaptive "
                    "studies), or a per-trial outcome, drawn as its median over trials ("
                    + ", ".join(OUTCOME_FIELDS) + "); default stable_fraction")
