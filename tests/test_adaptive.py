@@ -139,6 +139,7 @@ def test_resume_settles_cells_a_kill_left_between_n_trials_and_done(files, tmp_p
     assert_same(datasets(ref), datasets(out))
 
 
+@pytest.mark.slow
 def test_kill_9_then_resume(files, tmp_path):
     p = files(HALF, "long")
     ref = tmp_path / "ref.h5"
@@ -179,6 +180,7 @@ def test_adaptive_file_reads_as_xarray_and_is_checked_for_damage(files, tmp_path
         store.open_jaxsim(out, "sweep")
 
 
+@pytest.mark.slow
 def test_fixed_sweep_files_carry_intervals_and_old_files_still_read(files, tmp_path, capsys):
     p = files(BASE.replace("seed = 7", "seed = 7\ntrials_per_cell = 16"), "fixed")
     out = tmp_path / "f.h5"
@@ -348,6 +350,7 @@ rtol = 0.2
 """
 
 
+@pytest.mark.slow
 def test_edge_files_carry_each_probes_intervals(files, tmp_path):
     out = tmp_path / "e.h5"
     assert cli.main(["edge", str(files(EDGE, "edge")), "-o", str(out), "--quiet"]) == 0

@@ -75,6 +75,7 @@ def test_verdict_names_the_noise_only_where_it_is_drawn_per_step():
     assert "use a smaller dt" in converge.verdict(False, True, 1e-3, False)
 
 
+@pytest.mark.slow
 def test_converge_command_reruns_the_same_trials(tmp_path, capsys):
     """Noise off, τ̂ = τ, ê_θ = 2°: the observer of L = 40 (L·τ = 4) is unstable at every dt
     and L = 5, 10 converge, so no outcome changes; the t_conv of the same trials move by the

@@ -289,6 +289,7 @@ def test_one_progress_bar_over_the_whole_trace(tmp_path, monkeypatch):
     assert bar.totals[0] >= bar.total  # the first total is the bound
 
 
+@pytest.mark.slow
 def test_sigint_stops_the_trace_and_resume_ends_bit_identical(tmp_path):
     """Ctrl-C (SIGINT) stops after the block in flight with exit 130 and the resume command;
     --resume then ends bit-identical to an uninterrupted trace."""

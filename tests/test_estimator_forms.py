@@ -21,6 +21,10 @@ from jaxsim.model.keys import trial_key
 # each form at its default G (params.FORM_GAIN)
 FORMS = {"increments": {"w_source": "increments", "duration": 6.0},
          "washout": {"w_source": "washout", "duration": 10.0}}  # slower: 10 s
+# washout's runs of the slowest checks go to the slow tier: increments, the form the findings
+# lead with, keeps them in every run
+FORM_PARAMS = [pytest.param(f, marks=pytest.mark.slow) if f == "washout" else f
+               for f in sorted(FORMS)]
 
 
 def _off_grid(rng, n, lo, hi):
@@ -42,7 +46,7 @@ def test_increments_meets_the_papers_scenario_off_the_grid_and_at_half_the_step(
     assert abs(m_half - m_full) <= 0.2 * m_full, (m_full, m_half)
 
 
-@pytest.mark.parametrize("form", sorted(FORMS))
+@pytest.mark.parametrize("form", FORM_PARAMS)
 @settings(max_examples=4, deadline=None)
 @given(tau_steps=st.integers(40, 130), shift=st.floats(0.05, 0.95))
 def test_a_sub_step_shift_of_tau_does_not_change_a_window_forms_outcome(form, tau_steps, shift):
@@ -60,7 +64,7 @@ def test_a_sub_step_shift_of_tau_does_not_change_a_window_forms_outcome(form, ta
     assert np.isfinite(a["t_tau"]).mean() > 0.9  # and the form does settle
 
 
-@pytest.mark.parametrize("form", sorted(FORMS))
+@pytest.mark.parametrize("form", FORM_PARAMS)
 def test_a_window_form_gives_the_same_distribution_in_float32_and_float64(form):
     tau = 0.1 + np.random.default_rng(12).uniform(-5e-4, 5e-4, N)
     a = ensemble(tau, {**FORMS[form], "dtype": "float32"})
@@ -128,6 +132,7 @@ def test_the_release_rule_holds_until_the_transient_error_is_in_the_band_and_the
                                   [False, False, True])
 
 
+@pytest.mark.slow
 def test_the_window_forms_run_under_heun():
     """integrator = heun with a window form: σ once a step (its τ̂' reused by the second
     stage), the form's own states trapezoidal; it settles as under Euler (tolerance: the

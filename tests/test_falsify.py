@@ -108,6 +108,7 @@ def test_random_search_falls_far_short(tmp_path):
         assert float(f["overall_objective"][()]) < 0.75 * l1_bound()
 
 
+@pytest.mark.slow
 def test_the_worst_delay_of_a_stable_linear_channel_is_the_upper_bound(tmp_path):
     """τ ∈ [0.05, 0.1] s with L3 = 10 (L3·τ ≤ 1 < π/2: stable). The worst-case gain grows
     with τ (checked on the recursion at τ = 5 … 10 steps), so the search must put τ at the
@@ -120,6 +121,7 @@ def test_the_worst_delay_of_a_stable_linear_channel_is_the_upper_bound(tmp_path)
         assert float(f["overall_objective"][()]) >= 0.95 * gains[-1]
 
 
+@pytest.mark.slow
 def test_gradient_through_the_loop_matches_central_differences():
     """A smooth case: τ known (no sign() switching), τ off the bounds' grid points, rms of the
     tracking error, float64. Central differences with h = 1e-5 in the unit cube: truncation

@@ -15,13 +15,13 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_paper_run_is_reproduced_from_its_own_parameters_bit_for_bit():
     """results/paper/paper.h5 records every parameter it was run with; rerunning those gives
     the same series to the last bit. A file older than some parameter cannot say which value
-    it ran with (issue 12 added the noise rate and the estimator's discretisation options):
-    it is skipped until `jaxsim reproduce` regenerates it."""
+    it ran with, except for the choices added since at the value that was the only one
+    before (params.QUIET_DEFAULTS: the integrator, the controller, the noise model); any
+    other parameter it lacks fails this test until `jaxsim reproduce` regenerates it."""
     with h5py.File(ROOT / "results" / "paper" / "paper.h5") as f:
-        attrs = dict(f.attrs)
+        attrs = {**params.QUIET_DEFAULTS, **dict(f.attrs)}
         missing = sorted(set(params.SPECS) - set(attrs))
-        if missing:
-            pytest.skip(f"paper.h5 predates {missing}; regenerate it with `jaxsim reproduce`")
+        assert not missing, f"paper.h5 predates {missing}; regenerate it with `jaxsim reproduce`"
         given = {k: (v.decode() if isinstance(v, bytes) else v.item() if hasattr(v, "item")
                      else v) for k, v in attrs.items() if k in params.SPECS}
         r = params.resolve(given)
