@@ -38,3 +38,38 @@ def repo_root():
     from pathlib import Path
 
     return Path(__file__).resolve().parents[1]
+
+
+EXAMPLES = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples"
+
+
+@pytest.fixture
+def registries_restored():
+    """What a test registers (and the example modules it imports) is gone after it: the
+    tables, the parameters and the docs page the other test files see are the built-ins'.
+    Used by the test files that register components (``pytestmark``)."""
+    import sys
+
+    from jaxsim.model import params as P, registry
+
+    tables = {k: dict(t._entries) for k, t in registry._TABLES.items()}
+    specs, extra, gain = dict(P.SPECS), dict(P.EXTRA_KEYS), dict(P.FORM_GAIN)
+    modules = set(sys.modules)
+    yield
+    for k, t in registry._TABLES.items():
+        t._entries.clear()
+        t._entries.update(tables[k])
+    for now, then in ((P.SPECS, specs), (P.EXTRA_KEYS, extra), (P.FORM_GAIN, gain)):
+        now.clear()
+        now.update(then)
+    for m in set(sys.modules) - modules:
+        if m.startswith("jaxsim_examples"):
+            del sys.modules[m]
+
+
+@pytest.fixture
+def examples_on_path(monkeypatch):
+    """examples/ importable here and in every worker process a sweep starts."""
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
+        [str(EXAMPLES), *filter(None, [os.environ.get("PYTHONPATH")])]))

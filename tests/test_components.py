@@ -6,7 +6,6 @@ The example package is examples/jaxsim_examples (on PYTHONPATH for these tests a
 worker processes)."""
 
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -19,34 +18,9 @@ from jaxsim import cli
 from jaxsim.engine import study as S
 from jaxsim.model import params as P, registry
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-@pytest.fixture(autouse=True)
-def registries_restored():
-    """What a test registers (and the modules it imports) is gone after it: the tables, the
-    parameters and the docs page the other test files see are the built-ins'."""
-    tables = {k: dict(t._entries) for k, t in registry._TABLES.items()}
-    specs, extra, gain = dict(P.SPECS), dict(P.EXTRA_KEYS), dict(P.FORM_GAIN)
-    modules = set(sys.modules)
-    yield
-    for k, t in registry._TABLES.items():
-        t._entries.clear()
-        t._entries.update(tables[k])
-    for now, then in ((P.SPECS, specs), (P.EXTRA_KEYS, extra), (P.FORM_GAIN, gain)):
-        now.clear()
-        now.update(then)
-    for m in set(sys.modules) - modules:
-        if m.startswith("jaxsim_examples"):
-            del sys.modules[m]
-
-
-@pytest.fixture
-def examples_on_path(monkeypatch):
-    """examples/ importable here and in every worker process a sweep starts."""
-    monkeypatch.syspath_prepend(str(EXAMPLES))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
-        [str(EXAMPLES), *filter(None, [os.environ.get("PYTHONPATH")])]))
+pytestmark = pytest.mark.usefixtures("registries_restored")
 
 
 def test_every_kind_has_its_table_and_the_parameters_come_from_it():

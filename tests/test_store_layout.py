@@ -7,9 +7,7 @@ reading and resuming, and a metric registered from outside is written to new fil
 The example metric is examples/jaxsim_examples/metrics.py (on PYTHONPATH for these tests)."""
 
 import json
-import os
 import shutil
-import sys
 from pathlib import Path
 
 import h5py
@@ -20,39 +18,15 @@ import jaxsim
 from jaxsim import cli
 from jaxsim.analysis import plots, summary, tables
 from jaxsim.engine import store
-from jaxsim.model import maps as M, params as P, registry
+from jaxsim.model import maps as M, registry
 from jaxsim.model.maps import LEGACY_MAPS, quantile
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
 TINY = {"name": "layout", "trials_per_cell": 2, "params": {"duration": 0.2},
         "grid": {"tau": [0.05, 0.1, 0.15]}}
 
 
-@pytest.fixture(autouse=True)
-def registries_restored():
-    """What a test registers (and the example modules it imports) is gone after it, as in
-    tests/test_components.py."""
-    tables_ = {k: dict(t._entries) for k, t in registry._TABLES.items()}
-    specs, extra, gain = dict(P.SPECS), dict(P.EXTRA_KEYS), dict(P.FORM_GAIN)
-    modules = set(sys.modules)
-    yield
-    for k, t in registry._TABLES.items():
-        t._entries.clear()
-        t._entries.update(tables_[k])
-    for now, then in ((P.SPECS, specs), (P.EXTRA_KEYS, extra), (P.FORM_GAIN, gain)):
-        now.clear()
-        now.update(then)
-    for m in set(sys.modules) - modules:
-        if m.startswith("jaxsim_examples"):
-            del sys.modules[m]
-
-
-@pytest.fixture
-def examples_on_path(monkeypatch):
-    monkeypatch.syspath_prepend(str(EXAMPLES))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
-        [str(EXAMPLES), *filter(None, [os.environ.get("PYTHONPATH")])]))
+pytestmark = pytest.mark.usefixtures("registries_restored")
 
 
 def undo(out, cells):
