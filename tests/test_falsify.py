@@ -146,32 +146,40 @@ def test_gradient_through_the_loop_matches_central_differences():
     np.testing.assert_allclose(g, fd, rtol=0, atol=1e-6 * np.abs(fd).max())
 
 
+class StopAfter:
+    """An interrupt that is requested at its n-th look (after n − 1 whole generations)."""
+
+    def __init__(self, n):
+        self.n, self.seen = n, 0
+
+    @property
+    def requested(self):
+        self.seen += 1
+        return self.seen >= self.n
+
+
+def stopped_and_resumed_is(pb, path, ref, stop_after):
+    """A search of pb stopped after ``stop_after`` generations and resumed ends in a file
+    whose datasets equal ``ref`` (an uninterrupted search's) bit for bit."""
+    store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
+                                    "fingerprint": pb.fingerprint()})
+    with h5py.File(path, "r+") as f:
+        assert not falsify.run(pb, f, StopAfter(stop_after))
+        assert int(f["generations_done"][0]) == stop_after
+    with h5py.File(path, "r+") as f:
+        assert falsify.run(pb, f)
+        for k, v in ref.items():
+            np.testing.assert_array_equal(f[k][()], v, err_msg=k)
+
+
 def test_same_seed_same_search_and_resume_per_generation(tmp_path):
     """Deterministic for a seed; a search stopped after 3 generations and resumed ends in the
     same file as an uninterrupted one (the optimiser's state is replayed)."""
     pb = problem(optimizer="cmaes", budget=16 * 6)
 
-    class StopAfter:
-        def __init__(self, n):
-            self.n, self.seen = n, 0
-
-        @property
-        def requested(self):
-            self.seen += 1
-            return self.seen >= self.n
-
     with search(pb, tmp_path / "a.h5") as a:
         ref = {k: a[k][()] for k in ("x", "objective", "best_x", "generation_best")}
-    path = tmp_path / "b.h5"
-    store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
-                                    "fingerprint": pb.fingerprint()})
-    with h5py.File(path, "r+") as f:
-        assert not falsify.run(pb, f, StopAfter(3))
-        assert int(f["generations_done"][0]) == 3
-    with h5py.File(path, "r+") as f:
-        assert falsify.run(pb, f)
-        for k, v in ref.items():
-            np.testing.assert_array_equal(f[k][()], v, err_msg=k)
+    stopped_and_resumed_is(pb, tmp_path / "b.h5", ref, stop_after=3)
 
 
 def test_auto_explores_then_runs_cma_then_refines_and_resumes_bit_identical(tmp_path):
@@ -184,15 +192,6 @@ def test_auto_explores_then_runs_cma_then_refines_and_resumes_bit_identical(tmp_
     ).search.optimizer == "auto"  # the default
     opt = falsify.optimiser(pb, 0)
     assert (opt.n_explore, opt.n_cma, opt.n_refine) == (4, 2, 2)
-
-    class StopAfter:
-        def __init__(self, n):
-            self.n, self.seen = n, 0
-
-        @property
-        def requested(self):
-            self.seen += 1
-            return self.seen >= self.n
 
     keys = ("x", "objective", "gradient", "best_x", "generation_best")
     with search(pb, tmp_path / "a.h5") as a:
@@ -208,16 +207,7 @@ def test_auto_explores_then_runs_cma_then_refines_and_resumes_bit_identical(tmp_
     # 16·dim numbers, each snapped with probability 1/2: 4.5 standard deviations either side
     n = X.size
     assert abs(on.sum() - n / 2) <= 4.5 * np.sqrt(n / 4), (on.sum(), n)
-    path = tmp_path / "b.h5"
-    store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
-                                    "fingerprint": pb.fingerprint()})
-    with h5py.File(path, "r+") as f:
-        assert not falsify.run(pb, f, StopAfter(5))
-        assert int(f["generations_done"][0]) == 5
-    with h5py.File(path, "r+") as f:
-        assert falsify.run(pb, f)
-        for k, v in ref.items():
-            np.testing.assert_array_equal(f[k][()], v, err_msg=k)
+    stopped_and_resumed_is(pb, tmp_path / "b.h5", ref, stop_after=5)
 
 
 def test_auto_reaches_95_percent_of_the_known_worst_case(tmp_path):
