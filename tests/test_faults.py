@@ -163,6 +163,64 @@ def test_two_signals_20_ms_apart_stop_at_once_with_one_line(tmp_path):
     assert r.returncode == 0 and "incomplete" in r.stdout  # the file stays valid
 
 
+# The races behind the two-signal test, made certain: the signal watcher thread and the main
+# thread each try to end the process. Each script is run in its own interpreter (the guard
+# takes the process's signals); the sleeps only order the two threads, the assertion does not
+# depend on their length.
+RACES = {
+    # a signal's stop removes temporaries and closes the lock file under the main thread's
+    # feet (in CI: "Bad file descriptor"); the main thread's failure that follows must not
+    # print a second line or change the status
+    "stop-then-main-fails": """
+ev = threading.Event()
+guard.on_exit(lambda: (ev.set(), time.sleep(0.5)))
+os.kill(os.getpid(), signal.SIGINT)
+assert ev.wait(20)
+guard.say("jaxsim sweep: error: [Errno 9] Bad file descriptor")
+guard.finish(1)
+""",
+    # the second signal lands after the sweep stopped at its block, before its last line:
+    # the stop still says how to resume
+    "second-signal-between": """
+asked = threading.Event()
+with guard.soft(lambda s: asked.set(), lambda: "o.h5 holds every finished cell; continue "
+                "with: jaxsim sweep s.toml -o o.h5 --resume"):
+    os.kill(os.getpid(), signal.SIGINT)
+    assert asked.wait(20)
+os.kill(os.getpid(), signal.SIGINT)
+time.sleep(0.5)
+guard.last_word("jaxsim sweep: interrupted: o.h5 holds every finished cell; continue with: "
+                "jaxsim sweep s.toml -o o.h5 --resume")
+guard.finish(130)
+""",
+    # the second signal lands after that last line: nothing more is said
+    "second-signal-after": """
+asked = threading.Event()
+with guard.soft(lambda s: asked.set(), lambda: "o.h5 holds every finished cell; continue "
+                "with: jaxsim sweep s.toml -o o.h5 --resume"):
+    os.kill(os.getpid(), signal.SIGINT)
+    assert asked.wait(20)
+guard.last_word("jaxsim sweep: interrupted: o.h5 holds every finished cell; continue with: "
+                "jaxsim sweep s.toml -o o.h5 --resume")
+os.kill(os.getpid(), signal.SIGINT)
+time.sleep(0.5)
+guard.finish(130)
+""",
+}
+
+
+@pytest.mark.parametrize("race", sorted(RACES))
+def test_when_a_signal_and_the_main_thread_both_end_the_process_one_line_and_130(race):
+    head = ("import os, signal, threading, time\nfrom jaxsim.cli import guard\n"
+            "guard.install('sweep')\n")
+    r = subprocess.run([sys.executable, "-c", head + RACES[race]], env=ENV,
+                       capture_output=True, text=True, timeout=60)
+    line = one_line(r.stderr)
+    assert r.returncode == 130, (r.returncode, r.stderr)
+    assert line.startswith("jaxsim sweep: interrupted")
+    assert race == "stop-then-main-fails" or line.endswith("--resume")
+
+
 def test_the_first_signal_is_acknowledged_at_once_and_the_stop_still_says_how_to_resume(
         tmp_path):
     """Without --quiet a sweep names its output when it starts, and the first Ctrl-C is

@@ -4,7 +4,6 @@ locally or on Dask (the options and their behaviour are those of ``jaxsim sweep`
 
 from __future__ import annotations
 
-import signal
 import sys
 from pathlib import Path
 
@@ -29,10 +28,7 @@ def cmd_edge(args) -> int:
         on_start=lambda: resumable.starting(out, args),
         check=lambda: resumable.check_output(out, args, "edge"), words=resumable.WORDS)
     if not complete:
-        signum = intr.signum or signal.SIGINT
-        guard.say(f"jaxsim edge: {guard.WORD.get(signum, 'interrupted')}: "
-                  f"{resumable.stopped('edge', args, out, 'round')}")
-        return guard.status(signum)
+        return resumable.stop_here("edge", args, out, intr, "round")
     if intr.requested and not args.quiet:  # the work was done: say so, then as usual
         guard.say(f"jaxsim edge: the last round ended before the stop; {out} is complete")
     if args.json:

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import signal
 import sys
 from pathlib import Path
 
@@ -29,10 +28,7 @@ def cmd_falsify(args) -> int:
         check=lambda: resumable.check_output(out, args, "falsify"), words=resumable.WORDS,
         on_start=lambda: resumable.starting(out, args))  # "writing …", as sweep and edge say
     if not complete:
-        signum = intr.signum or signal.SIGINT
-        guard.say(f"jaxsim falsify: {guard.WORD.get(signum, 'interrupted')}: "
-                  f"{resumable.stopped('falsify', args, out, 'generation')}")
-        return guard.status(signum)
+        return resumable.stop_here("falsify", args, out, intr, "generation")
     if args.json:
         with store.open_jaxsim(out, "falsify") as f:
             jsonout.emit("falsify", {"output": str(out), **falsify_data(f)})

@@ -49,6 +49,10 @@ class _State:
     heard: int | None = None
     cleanups: list[Callable[[], None]] = []
     lock = threading.Lock()
+    # held by the thread that ends the process, from its first step until os._exit: a stop's
+    # cleanups close the lock file and remove temporaries under the main thread's feet, so
+    # the main thread's own failure that follows must neither print nor pick the status
+    ending = threading.RLock()
 
 
 def install(command: str = "jaxsim") -> None:
@@ -125,6 +129,7 @@ def status(signum: int) -> int:
 
 def stop_now(signum: int) -> None:
     """End the process now: one line, cleanups, status 130 or 143."""
+    _State.ending.acquire()  # never released: this thread ends the process
     who = "jaxsim" if _State.command == "jaxsim" else f"jaxsim {_State.command}"
     line = f"{who}: {WORD.get(signum, 'interrupted')}"
     if _State.message is not None:
@@ -152,8 +157,19 @@ def soft(request: Callable[[int], None], message: Callable[[], str],
     try:
         yield
     finally:
-        with _State.lock:
-            _State.soft = _State.message = _State.ack = None
+        with _State.lock:  # after a stop was asked for, a second signal still says how to
+            _State.soft = _State.ack = None  # resume, until the command's own last word
+            if _State.heard is None:
+                _State.message = None
+
+
+def last_word(line: str) -> None:
+    """Say the command's final line (a stopped run's resume command); from here on no signal
+    adds a line of its own or changes the status the command returns. If a signal's stop
+    is under way already, waits for it to end the process (its line says the same)."""
+    if _State.installed:
+        _State.ending.acquire()  # kept until finish(): this thread ends the process
+    say(line)
 
 
 def _acknowledge(signum: int) -> None:
@@ -187,10 +203,19 @@ def forget(fn: Callable[[], None]) -> None:
 
 
 def say(line: str) -> None:
-    """One line on stderr; a closed stderr is not an error."""
+    """One line on stderr; a closed stderr is not an error. While another thread ends the
+    process (a signal's stop), waits for that end instead: the stop's line is the one line."""
+    _wait_if_ending()
     with contextlib.suppress(Exception):
         sys.stderr.write(line + "\n")
         sys.stderr.flush()
+
+
+def _wait_if_ending() -> None:
+    if _State.ending.acquire(blocking=False):  # free, or held by this thread
+        _State.ending.release()
+    else:
+        _State.ending.acquire()  # another thread is ending the process: wait for os._exit
 
 
 def quiet_stdout() -> None:
@@ -204,7 +229,9 @@ def quiet_stdout() -> None:
 
 def finish(code: int) -> None:
     """Flush stdout and stderr and end the process with ``code``, skipping interpreter
-    teardown (see the module docstring). A closed stdout turns status 0 into 141."""
+    teardown (see the module docstring). A closed stdout turns status 0 into 141. If another
+    thread is ending the process already (a signal's stop), waits for it: its status wins."""
+    _State.ending.acquire()  # never released: os._exit follows
     try:
         sys.stdout.flush()
     except BrokenPipeError:

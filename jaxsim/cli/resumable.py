@@ -4,6 +4,7 @@ checks before any work, and the command that continues an interrupted run."""
 from __future__ import annotations
 
 import shlex
+import signal
 import sys
 from pathlib import Path
 
@@ -48,6 +49,15 @@ def resume_command(command: str, args, out: Path) -> str:
     if args.quiet:
         words.append("--quiet")
     return " ".join(shlex.quote(w) for w in words + ["--resume"])
+
+
+def stop_here(command: str, args, out: Path, intr, unit: str) -> int:
+    """End an interrupted run: its one line (what the file holds, how to continue) and the
+    status of the signal that stopped it."""
+    signum = intr.signum or signal.SIGINT
+    guard.last_word(f"jaxsim {command}: {guard.WORD.get(signum, 'interrupted')}: "
+                    f"{stopped(command, args, out, unit)}")
+    return guard.status(signum)
 
 
 def stopped(command: str, args, out: Path, unit: str) -> str:

@@ -33,10 +33,7 @@ def cmd_sweep(args) -> int:
         started=getattr(args, "started_workers", None),
         check=lambda: resumable.check_output(out, args, "sweep"), words=resumable.WORDS)
     if intr.requested and not complete:
-        signum = intr.signum or 2
-        word = guard.WORD.get(signum, "interrupted")
-        guard.say(f"jaxsim sweep: {word}: {resumable.stopped('sweep', args, out, 'cell')}")
-        return guard.status(signum)
+        return resumable.stop_here("sweep", args, out, intr, "cell")
     if intr.requested and not args.quiet:  # the work was done: say so, then as usual
         guard.say(f"jaxsim sweep: the last block ended before the stop; {out} is complete")
     if args.json:
