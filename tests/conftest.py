@@ -73,3 +73,10 @@ def examples_on_path(monkeypatch):
     monkeypatch.syspath_prepend(str(EXAMPLES))
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
         [str(EXAMPLES), *filter(None, [os.environ.get("PYTHONPATH")])]))
+
+
+def pytest_collection_modifyitems(config, items):
+    """A bench-tier test is slow too: the working tier, -m "not slow", leaves both out."""
+    for item in items:
+        if item.get_closest_marker("bench") is not None:
+            item.add_marker(pytest.mark.slow)

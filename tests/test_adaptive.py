@@ -48,6 +48,7 @@ def files(tmp_path):
     return make
 
 
+@pytest.mark.slow
 def test_every_cell_stops_when_its_rule_is_met(files, tmp_path):
     out = tmp_path / "h.h5"
     assert run(files(HALF), "-o", out) == 0
@@ -78,6 +79,7 @@ def test_every_cell_stops_when_its_rule_is_met(files, tmp_path):
         np.testing.assert_allclose([lo[idx], hi[idx]], [l_, h_], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_decide_runs_walds_test_per_cell(files, tmp_path):
     out = tmp_path / "d.h5"
     assert run(files(DECIDE), "-o", out) == 0
@@ -93,6 +95,7 @@ def test_decide_runs_walds_test_per_cell(files, tmp_path):
     assert (dec[0] == 1).all() and (dec[2] == -1).all() and (n[[0, 2]] <= 8).all()
 
 
+@pytest.mark.slow
 def test_trial_j_has_the_same_numbers_whatever_runs_it(files, tmp_path):
     ref = tmp_path / "ref.h5"
     assert run(files(HALF), "-o", ref) == 0
@@ -139,7 +142,7 @@ def test_resume_settles_cells_a_kill_left_between_n_trials_and_done(files, tmp_p
     assert_same(datasets(ref), datasets(out))
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_kill_9_then_resume(files, tmp_path):
     p = files(HALF, "long")
     ref = tmp_path / "ref.h5"
@@ -180,7 +183,7 @@ def test_adaptive_file_reads_as_xarray_and_is_checked_for_damage(files, tmp_path
         store.open_jaxsim(out, "sweep")
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_fixed_sweep_files_carry_intervals_and_old_files_still_read(files, tmp_path, capsys):
     p = files(BASE.replace("seed = 7", "seed = 7\ntrials_per_cell = 16"), "fixed")
     out = tmp_path / "f.h5"
@@ -212,6 +215,7 @@ def test_fixed_sweep_files_carry_intervals_and_old_files_still_read(files, tmp_p
     assert out.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_bonferroni_widens_every_interval_to_hold_jointly(files, tmp_path):
     p = files(BASE.replace("seed = 7", "seed = 7\ntrials_per_cell = 16\nbonferroni = true"))
     out = tmp_path / "b.h5"
@@ -350,7 +354,7 @@ rtol = 0.2
 """
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_edge_files_carry_each_probes_intervals(files, tmp_path):
     out = tmp_path / "e.h5"
     assert cli.main(["edge", str(files(EDGE, "edge")), "-o", str(out), "--quiet"]) == 0

@@ -51,7 +51,7 @@ def no_signal_handlers(monkeypatch):
     assert not [s for s in calls if s in (signal.SIGINT, signal.SIGTERM)], calls
 
 
-@pytest.mark.slow  # about 40 s on 2 shared cores: the 1680 trials twice; the tiny study below
+@pytest.mark.bench  # about 40 s on 2 shared cores: the 1680 trials twice; the tiny study below
 def test_sweep_of_the_default_study_is_the_command_lines(tmp_path, capsys,
                                                           no_signal_handlers):
     out = tmp_path / "cli.h5"
@@ -87,6 +87,7 @@ def test_an_existing_out_is_refused_in_the_apis_words_and_resumed(tmp_path):
     assert_same_dataset(jaxsim.sweep(TINY, out=out, overwrite=True), first)
 
 
+@pytest.mark.slow
 def test_simulate_returns_the_time_series_over_t(no_signal_handlers, capsys):
     ds = jaxsim.simulate({"duration": 1})
     assert capsys.readouterr() == ("", "")
@@ -131,6 +132,7 @@ def test_bad_arguments_are_errors_in_the_apis_words():
         jaxsim.sweep({"nmae": "x", "params": {}})
 
 
+@pytest.mark.slow
 def test_converge_returns_the_report(no_signal_handlers, capsys):
     report = jaxsim.converge(TINY, cells=2)
     assert capsys.readouterr() == ("", "")
@@ -160,6 +162,7 @@ FALSIFY = {"name": "fz", "seed": 3,
                       "bounds": {"tau": [0.02, 0.12]}}}
 
 
+@pytest.mark.slow
 def test_falsify_of_a_dict_is_the_command_lines_and_its_case_replays(tmp_path, capsys,
                                                                       no_signal_handlers):
     path = tmp_path / "fz.toml"

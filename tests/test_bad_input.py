@@ -661,6 +661,7 @@ CASES = [  # (damage, command, expected exit status)
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage, command, status", CASES)
 def test_damaged_sweep_file(damage, command, status, tiny, tmp_path, capsys):
     src, good = tiny
@@ -733,6 +734,7 @@ def _read(path):
         return {k: f[k][()] for k in f}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SCENARIOS))
 def test_diverging_trials_do_not_touch_their_block_neighbours(name, diverging):
     both, healthy = map(_read, diverging(name))

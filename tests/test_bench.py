@@ -72,7 +72,7 @@ def test_the_default_block_follows_the_platform(monkeypatch):
     assert workers.default_workers() == 0  # the GPUs are the devices: no CPU workers
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_worker_blocks_are_the_in_process_blocks():
     """ProcessExecutor.run_all (the bench's worker row) returns, in order, bit for bit what
     the in-process engine computes for the same blocks."""
@@ -89,7 +89,7 @@ def test_worker_blocks_are_the_in_process_blocks():
             np.testing.assert_array_equal(getattr(out, field), getattr(ref, field), field)
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_the_benchmark_scripts_still_drive_the_engine():
     """benchmarks/work_precision.py and diverging.py compile and run engine blocks
     themselves; both had broken silently when the block API changed. This runs their engine

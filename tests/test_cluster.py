@@ -71,7 +71,7 @@ def test_blocks_and_their_dependencies():
                           np.r_[200:240, 280:320])
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_same_file_as_the_local_engine(tmp_path):
     """--dask local:2 end to end, through the command line."""
     p = tmp_path / "tiny.toml"
@@ -84,7 +84,7 @@ def test_same_file_as_the_local_engine(tmp_path):
         assert f.attrs["complete"] and f.attrs["fingerprint"]
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_interrupted_on_the_cluster_resumes_locally(tmp_path, dask_cluster):
     _, client = dask_cluster
     p = tmp_path / "tiny.toml"
@@ -103,7 +103,7 @@ def test_interrupted_on_the_cluster_resumes_locally(tmp_path, dask_cluster):
     assert_same(datasets(ref), datasets(out))
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_killing_a_worker_mid_sweep_loses_and_duplicates_nothing(tmp_path, dask_cluster,
                                                                monkeypatch):
     lc, client = dask_cluster
@@ -145,7 +145,7 @@ def test_killing_a_worker_mid_sweep_loses_and_duplicates_nothing(tmp_path, dask_
     assert killed["pid"] not in client.run(os.getpid).values()
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_bad_address_is_one_line_and_exit_2(tmp_path):
     p = tmp_path / "tiny.toml"
     p.write_text(STUDY)

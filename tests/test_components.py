@@ -67,7 +67,7 @@ def test_registering_a_taken_name_or_parameter_is_refused():
     assert "clash" not in jaxsim.components("controller")  # undone
 
 
-@pytest.mark.slow  # about 40 s on 2 shared cores: two worker processes import JAX and compile
+@pytest.mark.slow  # about 40 s on 2 shared cores: two worker processes import JAX and compile (the issue's done-when: CI runs it)
 def test_a_copy_of_flatness_from_outside_sweeps_on_workers_to_the_same_maps(
         tmp_path, examples_on_path):
     """The issue's done-when: a module outside the package takes the registered flatness
@@ -134,7 +134,7 @@ def test_a_components_parameter_is_a_leaf_like_the_others(examples_on_path):
     assert P.from_leaves(leaves, tuple(q.extra)) == q
 
 
-@pytest.mark.slow  # about 45 s on 2 shared cores: three sweeps, two compiled controllers
+@pytest.mark.bench  # about 45 s on 2 shared cores: three sweeps, two compiled controllers
 def test_the_example_controller_sweeps_over_its_own_parameter(examples_on_path):
     peak = jaxsim.sweep(SATURATED, workers=0)["peak_w"].values  # [accel_max, trial]
     assert np.isfinite(peak).all()
@@ -171,6 +171,7 @@ def test_a_module_that_is_not_installed_is_one_line_and_nothing_is_run(tmp_path,
         S.from_dict({"components": "jaxsim_examples", "params": {}}, source="s.toml")
 
 
+@pytest.mark.slow
 def test_every_result_file_records_its_components_and_info_shows_them(tmp_path, capsys):
     from jaxsim.engine import store
 

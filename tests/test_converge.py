@@ -75,7 +75,7 @@ def test_verdict_names_the_noise_only_where_it_is_drawn_per_step():
     assert "use a smaller dt" in converge.verdict(False, True, 1e-3, False)
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_converge_command_reruns_the_same_trials(tmp_path, capsys):
     """Noise off, τ̂ = τ, ê_θ = 2°: the observer of L = 40 (L·τ = 4) is unstable at every dt
     and L = 5, 10 converge, so no outcome changes; the t_conv of the same trials move by the
@@ -109,6 +109,7 @@ def test_converge_bad_input_exits_2(tmp_path, capsys):
     assert "integrator must be one of" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_report_follows_the_output_rule(tmp_path, capsys):
     """An existing report is replaced only with --overwrite, only if it is a JSON report, and
     not while another jaxsim writes it (each refusal one line, the file untouched)."""

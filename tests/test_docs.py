@@ -87,6 +87,7 @@ def test_jaxsim_params_lists_what_the_docs_list(capsys):
     assert capsys.readouterr().out.strip() == params.markdown_table()
 
 
+@pytest.mark.slow
 def test_the_tables_of_the_docs_are_the_committed_data():
     """Every `<!-- table ... -->` block is what jaxsim.analysis.tables makes of the committed
     file it names (regenerate with `python -m jaxsim.analysis.tables`)."""

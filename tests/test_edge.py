@@ -41,6 +41,7 @@ def edge_cli(tmp_path, text, *extra, name="s.toml"):
     return cli.main(["edge", str(path), "-o", str(out), "--quiet", *map(str, extra)]), out
 
 
+@pytest.mark.slow
 @settings(max_examples=3, deadline=None)
 @given(st.integers(10, 120), st.sampled_from([1e-3, 2e-3]))
 def test_decaying_edge_is_the_euler_boundary(tmp_path_factory, N, dt):
@@ -89,7 +90,7 @@ def _error(limit):  # an initial estimation error in one channel: zero, or up to
     return st.one_of(st.just(0.0), st.floats(-limit, limit).filter(lambda x: abs(x) > 1e-5))
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 @settings(max_examples=6, deadline=None)
 @given(tau=st.floats(0.02, 0.3), on_grid=st.booleans(),
        integrator=st.sampled_from(["euler", "heun"]),
@@ -203,6 +204,7 @@ def read(path):
         return {k: f[k][()] for k in f}
 
 
+@pytest.mark.slow
 def test_edge_file_is_independent_of_block_and_resumes_bit_identical(tmp_path):
     rc, out = edge_cli(tmp_path, EASY)
     assert rc == 0
@@ -289,7 +291,7 @@ def test_one_progress_bar_over_the_whole_trace(tmp_path, monkeypatch):
     assert bar.totals[0] >= bar.total  # the first total is the bound
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_sigint_stops_the_trace_and_resume_ends_bit_identical(tmp_path):
     """Ctrl-C (SIGINT) stops after the block in flight with exit 130 and the resume command;
     --resume then ends bit-identical to an uninterrupted trace."""

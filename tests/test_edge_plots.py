@@ -69,7 +69,7 @@ def texts(ax):
     return [t.get_text() for leg in ax.figure.legends for t in leg.get_texts()]
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_one_base_axis_draws_the_edge_with_its_bracket_and_theory(files):
     e = plots.load_edge(files / "one.h5")
     assert list(e.axes) == ["tau"] and e.along == "L"
@@ -98,6 +98,7 @@ def test_one_base_axis_draws_the_edge_with_its_bracket_and_theory(files):
     assert "study 'one': edge of L ('stable', level 0.5)" in fig._suptitle.get_text()
 
 
+@pytest.mark.slow
 def test_two_base_axes_draw_a_contour_with_missing_edges_hatched(files):
     e = plots.load_edge(files / "two.h5")
     fig = plots.edge_figure(e)
@@ -149,7 +150,7 @@ class StopAfter:
         return self.n < 0
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_unfinished_trace_marks_open_brackets(files, tmp_path):
     ep = trace.edge_plan(study.load(files / "one.toml"), block=64)  # round 0: 48 trials
     assert not trace.execute(ep, tmp_path / "part.h5", False, 64, 1, False, StopAfter(1))

@@ -75,6 +75,7 @@ def shifted_pair(tau, shift, over=None):
     return ({k: v[:N] for k, v in out.items()}, {k: v[N:] for k, v in out.items()})
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None)
 @given(tau_steps=st.integers(60, 140), shift=st.floats(0.05, 0.95))
 def test_a_sub_step_shift_of_tau_does_not_change_the_estimator_outcome(tau_steps, shift):
@@ -86,6 +87,7 @@ def test_a_sub_step_shift_of_tau_does_not_change_the_estimator_outcome(tau_steps
     assert np.isfinite(a["t_tau"]).mean() > 0.9  # and the estimator does settle
 
 
+@pytest.mark.slow
 def test_the_papers_literal_step_depends_on_the_grid():
     """The same test rejects the explicit sign step with the backward w' (G = 0.01): on the
     grid τ̂ settles in every trial, half a step off it in about a third (measured 64/64 vs
@@ -96,6 +98,7 @@ def test_the_papers_literal_step_depends_on_the_grid():
     assert np.isfinite(a["t_tau"]).all() and np.isfinite(b["t_tau"]).mean() < 0.6
 
 
+@pytest.mark.slow
 def test_float32_and_float64_give_the_same_estimator_maps():
     """A small G × τ̂(0) map, τ dithered within ±0.5 ms of 0.1 s: every cell's outcome
     distribution is the same in both dtypes (α = 1e-3 per comparison, Bonferroni over the
@@ -111,6 +114,7 @@ def test_float32_and_float64_give_the_same_estimator_maps():
             assert pv > alpha, (G, hat0, name, pv)
 
 
+@pytest.mark.slow
 def test_the_outcome_converges_as_dt_shrinks():
     """The noise is held for 1 ms whatever dt is (noise_rate), so the same trial sees the same
     noise realisation n(t) at every dt: trial by trial, t_tau and t_conv converge as dt is
@@ -127,6 +131,7 @@ def test_the_outcome_converges_as_dt_shrinks():
         assert pv["settled"] > ALPHA and pv["stable"] > ALPHA, pv
 
 
+@pytest.mark.slow
 def test_a_map_that_cannot_excite_the_observer_is_flagged():
     """L·τ = 4 ≫ π/2 with τ known and no noise: the observer error is exactly zero and the
     loop reports "stable"; the check says so. With the paper's noise the same cell diverges,
@@ -161,6 +166,7 @@ def test_every_shipped_study_excites_the_observer(repo_root):
         assert not cells.any(), (path.name, int(cells.sum()))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame_age", ["compensated", "ignored"])
 def test_held_frames_are_compared_at_their_capture_time(frame_age):
     """Noise off, frames at 30 and 120 Hz, τ off the grid. A held frame compared with the live

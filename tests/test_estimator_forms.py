@@ -23,7 +23,7 @@ FORMS = {"increments": {"w_source": "increments", "duration": 6.0},
          "washout": {"w_source": "washout", "duration": 10.0}}  # slower: 10 s
 # washout's runs of the slowest checks go to the slow tier: increments, the form the findings
 # lead with, keeps them in every run
-FORM_PARAMS = [pytest.param(f, marks=pytest.mark.slow) if f == "washout" else f
+FORM_PARAMS = [pytest.param(f, marks=pytest.mark.bench) if f == "washout" else f
                for f in sorted(FORMS)]
 
 
@@ -32,6 +32,7 @@ def _off_grid(rng, n, lo, hi):
     return np.floor(rng.uniform(lo, hi, n) / DT) * DT + rng.uniform(0.05, 0.95, n) * DT
 
 
+@pytest.mark.slow
 def test_increments_meets_the_papers_scenario_off_the_grid_and_at_half_the_step():
     """The paper's noise and initial errors, τ a fraction of a step off the grid anywhere in
     [20, 130] ms, 32 trials, 10 s, float32, the form's default G: stable fraction ≥ 0.95 and
@@ -46,6 +47,7 @@ def test_increments_meets_the_papers_scenario_off_the_grid_and_at_half_the_step(
     assert abs(m_half - m_full) <= 0.2 * m_full, (m_full, m_half)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("form", FORM_PARAMS)
 @settings(max_examples=4, deadline=None)
 @given(tau_steps=st.integers(40, 130), shift=st.floats(0.05, 0.95))
@@ -64,6 +66,7 @@ def test_a_sub_step_shift_of_tau_does_not_change_a_window_forms_outcome(form, ta
     assert np.isfinite(a["t_tau"]).mean() > 0.9  # and the form does settle
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("form", FORM_PARAMS)
 def test_a_window_form_gives_the_same_distribution_in_float32_and_float64(form):
     tau = 0.1 + np.random.default_rng(12).uniform(-5e-4, 5e-4, N)
@@ -73,6 +76,7 @@ def test_a_window_form_gives_the_same_distribution_in_float32_and_float64(form):
         assert pv > ALPHA, (form, name, pv)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tau_hat0", [0.02, 0.14])
 def test_the_increments_law_moves_tau_hat_towards_tau_from_either_side(tau_hat0):
     """Noise off, τ = 80.3 ms: τ̂ starts 60 ms below or above and ends within 0.1 ms of τ
@@ -106,6 +110,7 @@ REPLAY = {"tau": 0.0051, "tau_hat0": 0.04, "e0_x": -0.18, "e0_y": 0.09, "e0_thet
           "noise_std": 0.0, "duration": 4.0, "rms_window": 2.0}
 
 
+@pytest.mark.slow
 def test_the_release_rule_waits_for_the_start_transient():
     """The falsifier's small-delay worst case, replayed (noise off, oracle): released at
     hold_until = τ_max alone, τ̂ is thrown to τ_max by the start transient's w swings and the
@@ -132,7 +137,7 @@ def test_the_release_rule_holds_until_the_transient_error_is_in_the_band_and_the
                                   [False, False, True])
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_the_window_forms_run_under_heun():
     """integrator = heun with a window form: σ once a step (its τ̂' reused by the second
     stage), the form's own states trapezoidal; it settles as under Euler (tolerance: the
@@ -144,6 +149,7 @@ def test_the_window_forms_run_under_heun():
         assert np.median(np.abs(out["final_tau_hat"] - tau)) < 0.005, form
 
 
+@pytest.mark.slow
 def test_held_frames_feed_the_increments_form_at_their_capture_time():
     """Noise off, frames at 30 Hz, τ off the grid: each end of the window compares a frame
     with Θ at that frame's own capture time, so τ̂ settles on τ (tolerance 0.1 ms), not on τ

@@ -75,6 +75,7 @@ def search(pb: falsify.Problem, path) -> h5py.File:
     return f
 
 
+@pytest.mark.slow
 def test_the_loop_reaches_the_l1_bound_with_bang_bang_noise():
     """The premise: the closed loop's θ channel is the recursion, to rounding (float64).
     Tolerance 1e-12 rad: the recursion and the loop round differently (θ itself grows to a
@@ -92,6 +93,7 @@ def test_the_loop_reaches_the_l1_bound_with_bang_bang_noise():
     assert segment_bound(SEGMENTS, c) > 0.99 * l1_bound(c)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("optimizer, budget", [("gradient", 160), ("cmaes", 1600)])
 def test_search_reaches_95_percent_of_the_known_worst_case(optimizer, budget, tmp_path):
     """float32 (the default): the bound holds to 1e-5 relative (float32 rounding of a peak
@@ -108,7 +110,7 @@ def test_random_search_falls_far_short(tmp_path):
         assert float(f["overall_objective"][()]) < 0.75 * l1_bound()
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_the_worst_delay_of_a_stable_linear_channel_is_the_upper_bound(tmp_path):
     """τ ∈ [0.05, 0.1] s with L3 = 10 (L3·τ ≤ 1 < π/2: stable). The worst-case gain grows
     with τ (checked on the recursion at τ = 5 … 10 steps), so the search must put τ at the
@@ -121,7 +123,7 @@ def test_the_worst_delay_of_a_stable_linear_channel_is_the_upper_bound(tmp_path)
         assert float(f["overall_objective"][()]) >= 0.95 * gains[-1]
 
 
-@pytest.mark.slow
+@pytest.mark.bench
 def test_gradient_through_the_loop_matches_central_differences():
     """A smooth case: τ known (no sign() switching), τ off the bounds' grid points, rms of the
     tracking error, float64. Central differences with h = 1e-5 in the unit cube: truncation
@@ -246,6 +248,7 @@ tau = [0.02, 0.12]
 """
 
 
+@pytest.mark.slow
 def test_cli_writes_an_xarray_file_and_simulate_case_replays_it_exactly(tmp_path, capsys):
     xr = pytest.importorskip("xarray")
     study = tmp_path / "fz.toml"
@@ -328,6 +331,7 @@ def test_committed_falsify_studies_load():
         assert copy.deepcopy(doc)["search"]["maximize"] in falsify.METRICS
 
 
+@pytest.mark.slow
 def test_observer_error_metrics_on_cases_with_known_values():
     """No noise, τ̂ = τ: each observer channel is the linear delayed equation of the known
     answer driven by its initial error alone, whose response never exceeds that error (the

@@ -110,6 +110,7 @@ def long_ref(tmp_path_factory):
     return src, datasets(ref)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum, status, delay", [
     (signal.SIGINT, 130, 0.3), (signal.SIGTERM, 143, 1.2), (signal.SIGINT, 130, 1.6),
 ], ids=["int-early", "term-mid", "int-later"])
@@ -146,6 +147,7 @@ def test_a_signal_stops_a_sweep_after_its_block_and_the_printed_command_resumes_
     assert_same(ref, datasets(out))
 
 
+@pytest.mark.slow
 def test_two_signals_20_ms_apart_stop_at_once_with_one_line(tmp_path):
     src = tmp_path / "long.toml"
     src.write_text(LONG)
@@ -221,6 +223,7 @@ def test_when_a_signal_and_the_main_thread_both_end_the_process_one_line_and_130
     assert race == "stop-then-main-fails" or line.endswith("--resume")
 
 
+@pytest.mark.slow
 def test_the_first_signal_is_acknowledged_at_once_and_the_stop_still_says_how_to_resume(
         tmp_path):
     """Without --quiet a sweep names its output when it starts, and the first Ctrl-C is
@@ -273,6 +276,7 @@ def test_a_signal_at_any_moment_of_simulate_ends_it_in_one_line(delay, tmp_path)
 # 2. Two runs, one file
 # =============================================================================================
 
+@pytest.mark.slow
 def test_a_second_writer_is_refused_and_readers_see_the_file_in_progress(tiny, tmp_path,
                                                                           capsys):
     src = tmp_path / "long.toml"
@@ -410,6 +414,7 @@ def _call(command, path, tiny, tmp_path):
             }[command]
 
 
+@pytest.mark.slow
 @given(flips=st.lists(st.tuples(st.integers(0, 2559), st.integers(1, 255)), min_size=1,
                       max_size=3),
        command=st.sampled_from(["info", "plot", "resume"]))
@@ -487,6 +492,7 @@ KINDS = {"sweep": lambda t, p: shutil.copy(t[1], p), "run": lambda t, p: shutil.
 WRITES = {"sweep": ("sweep", "out.h5"), "simulate": ("run", "out.h5"), "plot": ("png", "out.png")}
 
 
+@pytest.mark.slow
 @given(command=st.sampled_from(sorted(WRITES)), existing=st.sampled_from(sorted(KINDS)),
        overwrite=st.booleans())
 @settings(max_examples=20, deadline=None, database=None,

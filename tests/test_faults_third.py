@@ -173,6 +173,7 @@ probes = 2
 """
 
 
+@pytest.mark.slow
 def test_info_of_a_file_being_written_names_its_writer_by_kind(tmp_path, capsys):
     """`info` of an edge file in progress says an edge trace writes it (not "a sweep")."""
     from jaxsim.engine import outputs
@@ -210,7 +211,7 @@ def _children(pid: int) -> list[int]:
     return found
 
 
-@pytest.mark.slow  # about 30 s: two worker processes start on a loaded machine
+@pytest.mark.bench  # about 30 s: two worker processes start on a loaded machine
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the workers through /proc")
 def test_kill_9_of_a_worker_is_survived_and_the_file_is_the_uninterrupted_one(tmp_path):
     """kill -9 of one worker of a running `jaxsim sweep`: a note says so, a new worker runs
@@ -299,6 +300,7 @@ def test_a_sweep_past_the_file_size_limit_is_status_1_naming_the_file_and_the_li
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.toml"]
 
 
+@pytest.mark.slow
 def test_resuming_a_file_larger_than_the_limit_is_refused_and_the_file_kept(tmp_path):
     src = tmp_path / "big.toml"
     src.write_text(BIG)
@@ -328,7 +330,7 @@ def test_resuming_a_file_larger_than_the_limit_is_refused_and_the_file_kept(tmp_
 # A damaged compilation cache
 # =============================================================================================
 
-@pytest.mark.slow  # about 35 s: three sweeps in fresh processes, two of them compiling
+@pytest.mark.bench  # about 35 s: three sweeps in fresh processes, two of them compiling
 def test_a_cache_entry_damaged_inside_a_valid_frame_is_replaced_silently(tiny, tmp_path):
     """Bits flipped inside a still-valid compressed frame: the entry no longer matches the
     checksum jaxsim keeps beside it, so it is compiled again and replaced, with nothing on

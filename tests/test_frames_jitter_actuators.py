@@ -37,6 +37,7 @@ def run(**over):
                              every=1)
 
 
+@pytest.mark.slow
 def test_frames_hold_the_measurement_between_frames():
     _, s = run(frame_rate=50.0)
     changes = np.flatnonzero(np.diff(s["z_x"]) != 0) + 1
@@ -47,6 +48,7 @@ def test_frames_hold_the_measurement_between_frames():
     assert frame_times[0] == pytest.approx(0.12, abs=1.5e-3) and len(changes) == 94
 
 
+@pytest.mark.slow
 def test_jitter_keeps_each_frame_delay_within_its_bounds():
     tau, jitter = 0.1, 0.03
     _, s = run(tau_jitter=jitter, frame_rate=100.0)
@@ -64,6 +66,7 @@ def test_jitter_keeps_each_frame_delay_within_its_bounds():
     np.testing.assert_array_equal(s["z_x"], again["z_x"])  # drawn from the trial's key
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("v_max, w_max", [(0.8, 2.0), (5.0, 1.0)])
 def test_the_plant_receives_the_saturated_inputs(v_max, w_max):
     outcome, s = run(v_max=v_max, w_max=w_max)

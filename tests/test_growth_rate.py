@@ -8,6 +8,7 @@ dominant mode is :func:`jaxsim.analysis.theory.discrete_rate`.
 
 import jax
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from jaxsim.analysis import theory
@@ -34,6 +35,7 @@ def growth(dt, tau, L, duration):
 case = st.tuples(st.integers(10, 150), st.sampled_from(DTS), st.floats(0.8, 2.8))
 
 
+@pytest.mark.slow
 @settings(max_examples=4, deadline=None)
 @given(st.lists(case, min_size=B, max_size=B))
 def test_growth_rate_is_the_discrete_characteristic_rate(cases):
@@ -58,6 +60,7 @@ def test_growth_rate_is_the_discrete_characteristic_rate(cases):
     assert np.all(np.sign(g[big]) == np.sign(rate[big]))
 
 
+@pytest.mark.slow
 def test_growth_rate_edge_cases():
     # an identically zero estimation error (no noise, τ̂ = τ, ê = 0) has rate 0; a diverged
     # trial has +inf; fewer than 4 steps: NaN

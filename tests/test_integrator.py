@@ -74,6 +74,7 @@ def tracking_errors(integrator: str, duration: float = 1.0):
     return out
 
 
+@pytest.mark.slow
 def test_heun_is_second_order_on_the_closed_form_tracking_case():
     """Fitted order of Heun 2 ± 0.1 (measured 2.00 and 2.06 for x and y), and its error at
     dt = 1 ms 100× below Euler's (measured 2.0e-6 against 3.4e-4 m: test_loop.py)."""
@@ -97,6 +98,7 @@ def _steps_solution(e0, L, tau, t):
     return e0 * total
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("integrator, lo, hi", [("euler", 0.9, 1.1), ("heun", 1.9, 2.1)])
 def test_observer_channel_order(integrator, lo, hi):
     """θ̃' = −L3 θ̃(t − τ) (τ̂ = τ, no noise, ê_θ = 2°, L3 τ = 1, τ = 0.1 s), against the
@@ -183,6 +185,7 @@ def _heun_recursion(e0, a, N, n_steps):
     return e
 
 
+@pytest.mark.slow
 def test_heading_channel_follows_heuns_recursion_and_its_boundary():
     """τ̂ = τ, no noise, ê_θ = 1°, dt = 1 ms, 6 s: the simulated θ̃ *is* Heun's recursion (to
     rounding: n·eps·(|θ| + |θ̂| + 1) per run), and it decays below the exact boundary b(N)
@@ -220,6 +223,7 @@ def test_heading_channel_follows_heuns_recursion_and_its_boundary():
 
 
 # ----------------------------------------------------------------- `integrator` as a sweep axis
+@pytest.mark.slow
 def test_integrator_is_a_sweep_axis_compiled_once_per_value(tmp_path):
     """A study with an `integrator` axis: one compilation per value, and the stable verdict
     of each cell is the theory's for its scheme: at N = 10 (τ = 10 ms, dt = 1 ms) the L3
@@ -260,6 +264,7 @@ def test_integrator_is_validated():
     assert "integrator" in params.STATIC_KEYS
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame_rate", [0.0, 50.0])
 def test_heun_block_results_do_not_depend_on_the_read_path(frame_rate):
     """Heun's second stage reuses the first stage's taps while τ̂'s whole part moves by 0 or

@@ -88,6 +88,7 @@ def test_the_schema_check_finds_a_missing_an_undocumented_and_a_mistyped_key():
         jsonout.problems({**good, "schema": "jaxsim.simulate/0"})
 
 
+@pytest.mark.slow
 def test_simulate_json_is_one_document_that_agrees_with_the_text_and_the_file(tmp_path,
                                                                                capsys):
     a, b = tmp_path / "a.h5", tmp_path / "b.h5"
@@ -126,6 +127,7 @@ def sweep_file(tmp_path_factory):
     return src, d
 
 
+@pytest.mark.slow
 def test_sweep_json_is_the_summary_of_the_file(sweep_file, capsys):
     src, d = sweep_file
     text_out, json_out = d / "text.h5", d / "json.h5"
@@ -229,6 +231,7 @@ def test_bench_json_is_the_measurements_their_medians_and_the_targets(monkeypatc
     assert f"{6e7:>13.3g}" in text and "60.00" in text
 
 
+@pytest.mark.slow
 def test_adaptive_and_old_files_are_documented_too(tmp_path, capsys):
     """An adaptive study (rule decide, Bonferroni) fills the certainty's adaptive table; a file
     from before confidence intervals empties it. Both as documented, both as the text says."""
@@ -279,6 +282,7 @@ def test_a_replayed_case_is_documented_and_says_what_the_text_says():
     assert jsonout.document("simulate", other)["case"]["equal"] is False
 
 
+@pytest.mark.slow
 def test_edge_json_is_the_traced_edge_of_the_file(tmp_path, capsys):
     """Issue 30: `--json` on every command that prints a result; edge's is info's of its
     file, with the file written."""
@@ -309,6 +313,7 @@ def test_falsify_json_is_the_best_cases_of_the_file(tmp_path, capsys):
     assert [c["case"] for c in doc["cases"]] == [0]
 
 
+@pytest.mark.slow
 def test_converge_json_is_its_report(tmp_path, capsys):
     study = tmp_path / "c.toml"
     study.write_text('seed = 1\ntrials_per_cell = 2\n[params]\nduration = 0.5\n'

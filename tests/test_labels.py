@@ -29,6 +29,7 @@ def _check(ds):
         assert attrs.get("units") and attrs.get("long_name"), name
 
 
+@pytest.mark.slow
 def test_every_variable_of_a_sweep_file_is_labelled(tmp_path):
     p = tmp_path / "labels.toml"
     p.write_text(STUDY)

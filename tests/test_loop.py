@@ -31,6 +31,7 @@ def tracking_error_vs_closed_form(dt):
     return np.array(out), s
 
 
+@pytest.mark.slow
 def test_tracking_error_obeys_the_linearised_closed_form_and_euler_is_first_order():
     dts = [2e-3, 1e-3, 5e-4]
     errs = []
@@ -65,6 +66,7 @@ def run_block(n, seed=0, **over):
     return {k: np.asarray(v)[:n] for k, v in out._asdict().items()}
 
 
+@pytest.mark.slow
 def test_paper_scenario_outcome():
     """Section 4: τ̂ converges to τ and the tracking error tends to zero despite the noise."""
     out = run_block(32)
@@ -75,6 +77,7 @@ def test_paper_scenario_outcome():
     assert np.all(out["t_conv"] < 2.0)
 
 
+@pytest.mark.slow
 def test_float32_and_float64_agree_in_distribution():
     """Noise makes the estimator chaotic: compare ensembles, not trials."""
     a = run_block(64, duration=5.0)
@@ -85,6 +88,7 @@ def test_float32_and_float64_agree_in_distribution():
     assert np.median(a["rms_error"]) == pytest.approx(np.median(b["rms_error"]), rel=0.1)
 
 
+@pytest.mark.slow
 def test_divergence_is_a_result_and_stays_in_its_trial():
     base = np.full(16, 10.0)
     mixed = base.copy()
@@ -99,6 +103,7 @@ def test_divergence_is_a_result_and_stays_in_its_trial():
         np.testing.assert_array_equal(v[:8], a[k][:8])  # neighbours untouched, bit for bit
 
 
+@pytest.mark.slow
 def test_huge_gains_and_v_through_zero_diverge_or_survive_without_nan():
     out = run_block(16, k1=np.geomspace(1e2, 1e6, 16), duration=3.0)
     for k, v in out.items():
@@ -106,6 +111,7 @@ def test_huge_gains_and_v_through_zero_diverge_or_survive_without_nan():
     assert out["diverged"][-1]  # k1 = 1e6 with dt = 1 ms: Euler is unstable
 
 
+@pytest.mark.slow
 def test_simulate_is_trial_zero_of_a_block():
     """The recorded run is trial 0 of a block with the same seed. ``loop.run`` jitted whole is
     another XLA program than the engine's (tests/test_record.py asks bit-identity of those),
@@ -127,16 +133,19 @@ def test_simulate_is_trial_zero_of_a_block():
             assert block[k][0] == pytest.approx(v, rel=rel), k
 
 
+@pytest.mark.slow
 def test_tau_hat_stays_in_its_projection_interval():
     out = run_block(16, duration=3.0, G=np.geomspace(1e-3, 10.0, 16), tau=0.14)
     assert np.all(out["final_tau_hat"] >= 0) and np.all(out["final_tau_hat"] <= 0.15)
 
 
+@pytest.mark.slow
 def test_differentiator_source_recovers_the_delay_without_noise():
     out = run_block(16, duration=6.0, w_source="differentiator", noise_std=0.0, G=0.02)
     assert np.all(np.abs(out["final_tau_hat"] - 0.1) < 0.005)
 
 
+@pytest.mark.slow
 def test_horizon_is_counted_alike_by_the_scan_and_the_metrics():
     """Regression: the scan length was rounded in float64 and the metrics' n in float32; for
     duration = 0.1435 s they differed by one step and a trial outside its band at every sample

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import pytest
+
 
 from jaxsim import cli
 from sweep_helpers import run  # noqa: E402
@@ -31,6 +33,7 @@ def test_a_set_on_a_swept_axis_is_blamed_on_set(tmp_path, capsys):
     assert not (tmp_path / "x.h5").exists()
 
 
+@pytest.mark.slow
 def test_a_refused_resume_names_the_parameter_and_both_values(tmp_path, capsys):
     study = tmp_path / "tiny.toml"
     study.write_text(STUDY)

@@ -154,6 +154,7 @@ def test_the_command_line_takes_the_signals_before_numpy_is_imported():
     assert r == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_a_library_user_runs_either_dtype_without_a_global_switch(dtype):
     """float64 comes from the engine's own x64 context, not from the user's session."""

@@ -47,6 +47,7 @@ def legend_texts(ax):
     return [t.get_text() for leg in ax.figure.legends for t in leg.get_texts()]
 
 
+@pytest.mark.slow
 def test_heat_map_has_labels_colour_bar_boundaries_and_title(result):
     d, _ = result
     fig = plots.figure(plots.load(d / "tl.h5"))
@@ -103,6 +104,7 @@ def test_unfinished_file_plots_with_unfinished_cells_marked(result, tmp_path):
     assert "unfinished" in legend_texts(fig.axes[0])
 
 
+@pytest.mark.slow
 def test_three_axes_make_small_multiples(tmp_path):
     p = tmp_path / "three.toml"
     p.write_text('name = "three"\ntrials_per_cell = 2\n[params]\nduration = 0.5\n'
@@ -256,6 +258,7 @@ def test_lemma2_line_on_the_delay_axis_at_the_fixed_gain():
     assert "L = 10 1/s" in line.get_label()
 
 
+@pytest.mark.slow
 def test_actuator_axes_carry_the_paths_top_speed_and_yaw_rate():
     top = theory.path_extremes("bezier", duration=20.0)
     # the default path as documented in model/paths.py (0.48–0.88 m/s, |w_r| ≤ 1.22 rad/s);
@@ -306,6 +309,7 @@ def run_file(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_plot_of_a_simulate_file_draws_its_time_series(run_file, capsys):
     assert cli.main(["plot", str(run_file)]) == 0
     png = run_file.with_suffix(".png")

@@ -8,6 +8,8 @@ from __future__ import annotations
 import io
 import signal
 
+import pytest
+
 from jaxsim.cli import guard
 from jaxsim.engine.progress import Progress
 
@@ -104,6 +106,7 @@ def test_the_acknowledgement_says_what_happens_and_how_to_stop_now():
         "\r\x1b[Kjaxsim edge: Ctrl-C heard")
 
 
+@pytest.mark.slow
 def test_a_sweep_tells_its_bar_how_many_blocks_it_runs(tmp_path, monkeypatch):
     """Blocks do not span the values of a choice-valued axis (each is its own program), so a
     small sweep over two of them is two blocks, not one; one over a numeric axis is one."""

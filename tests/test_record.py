@@ -17,6 +17,7 @@ def every_one():
     return record.simulate(params.resolve(OVER), every=1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("every", [2, 3, 10, 7])
 def test_every_n_records_the_same_states_as_every_step(every_one, every):
     """Not "equal to rounding": equal. Sample k of ``--every N`` is sample k of ``--every 1``
@@ -30,6 +31,7 @@ def test_every_n_records_the_same_states_as_every_step(every_one, every):
     assert outcome == outcome1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_simulate_is_trial_zero_of_a_sweep_block_bit_for_bit(dtype):
     """A study with these parameters, 16 trials, one device, one block of 16 (the sweep's own
@@ -45,6 +47,7 @@ def test_simulate_is_trial_zero_of_a_sweep_block_bit_for_bit(dtype):
     assert abs(outcome["final_tau_hat"] - 0.1003) < 0.005
 
 
+@pytest.mark.slow
 def test_the_recorder_compiles_once_whatever_every_is():
     r = params.resolve({**OVER, "duration": 0.3})
     record.simulate(r, every=1)

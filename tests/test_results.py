@@ -46,6 +46,7 @@ def test_committed_edge_is_of_this_study_and_complete(path):
         assert bool(f.attrs["complete"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SWEEPS, ids=[p.stem for p in SWEEPS])
 def test_committed_result_is_what_the_code_computes_now(path):
     """The first and the last cell, recomputed through the engine's own blocks (one block
@@ -66,6 +67,7 @@ def test_committed_result_is_what_the_code_computes_now(path):
                     np.asarray(getattr(got, k)), f[k][index], err_msg=f"{s.name} cell {cell} {k}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", FALSIFY, ids=[p.stem for p in FALSIFY])
 def test_committed_falsify_file_is_of_this_study_and_its_best_case_replays(path):
     """The committed search was made from this study, is complete, and its overall best case

@@ -6,6 +6,8 @@ import json
 import re
 from pathlib import Path
 
+import pytest
+
 
 from jaxsim import cli
 from jaxsim.analysis import paper, plots, summary
@@ -26,6 +28,7 @@ def _info_json(capsys, path):
     return doc
 
 
+@pytest.mark.slow
 def test_the_run_title_names_the_integrator_and_tau_hat0(tmp_path, capsys):
     out = tmp_path / "heun.h5"
     _simulate(capsys, "--set", "integrator=heun", "--set", "duration=0.3", "-o", out)
@@ -38,6 +41,7 @@ def test_the_run_title_names_the_integrator_and_tau_hat0(tmp_path, capsys):
         capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_replayed_case_is_titled_with_its_adversarial_noise_and_named_by_info(tmp_path,
                                                                                 capsys):
     case = ROOT / "results/falsify_tau.h5"
@@ -52,6 +56,7 @@ def test_a_replayed_case_is_titled_with_its_adversarial_noise_and_named_by_info(
     assert "replayed case 0 of" in summary.info(out)
 
 
+@pytest.mark.slow
 def test_every_file_records_when_it_was_created(tmp_path, capsys, monkeypatch):
     out = tmp_path / "now.h5"
     _simulate(capsys, "--set", "duration=0.1", "-o", out)

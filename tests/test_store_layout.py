@@ -80,6 +80,7 @@ def test_a_metric_added_later_leaves_the_committed_file_reading(tmp_path, capsys
         plots.load(path, "peak_w_median")  # the file's maps, not the metric table's
 
 
+@pytest.mark.slow
 def test_a_file_written_before_the_registration_resumes_with_its_own_maps(tmp_path):
     whole = jaxsim.sweep(TINY, workers=0)
     for legacy in (False, True):

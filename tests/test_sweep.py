@@ -35,6 +35,7 @@ def study_file(tmp_path):
     return p
 
 
+@pytest.mark.slow
 def test_one_compilation_per_sweep_whatever_the_values(study_file, tmp_path):
     blocks.compiled.cache_clear()
     before = blocks.TRACES["count"]
@@ -47,6 +48,7 @@ def test_one_compilation_per_sweep_whatever_the_values(study_file, tmp_path):
     assert blocks.TRACES["count"] == before + 1  # same shapes: no new trace
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_block_size_or_devices(study_file, tmp_path):
     import jax
 
@@ -85,6 +87,7 @@ def test_layout_reads_as_a_labelled_xarray_dataset(study_file, tmp_path):
     ds.close()
 
 
+@pytest.mark.slow
 def test_interrupted_sweep_resumes_to_the_uninterrupted_result(tmp_path):
     study_file = tmp_path / "more.toml"  # 120 trials: 8 blocks of 16
     study_file.write_text(STUDY.replace("trials_per_cell = 5", "trials_per_cell = 20"))
@@ -119,6 +122,7 @@ def _sweep_cmd(study_file, out, *extra):
             "--block", "16", "--devices", "1", *extra]
 
 
+@pytest.mark.slow
 def test_kill_9_at_random_moments_then_resume(study_file, tmp_path):
     long = tmp_path / "long.toml"  # 60 blocks of 16 trials: a kill lands mid-sweep
     long.write_text(STUDY.replace("trials_per_cell = 5", "trials_per_cell = 160")
@@ -203,6 +207,7 @@ def test_max_trials_refuses_up_front(study_file, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_static_axis_compiles_once_per_value_and_labels_strings(tmp_path):
     p = tmp_path / "ws.toml"
     p.write_text('name = "ws"\ntrials_per_cell = 2\n[params]\nduration = 0.5\n'
@@ -251,6 +256,7 @@ def test_summary_ranges_name_every_run_and_unfinished_cells():
     assert _ranges(v, np.zeros(40, bool), np.ones(40, bool)) == "none"
 
 
+@pytest.mark.slow
 def test_summary_and_info_warn_when_cells_cannot_excite_the_observer(tmp_path, capsys):
     """No noise, τ known, no initial estimation error: the observer error is exactly zero, so
     an unstable L·τ reads "stable"; the summary and info say so for those cells only."""

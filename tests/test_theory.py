@@ -11,8 +11,8 @@ Two groups:
 
 Every simulation property runs a fixed-shape block of B = 16 trials with per-trial parameter
 arrays, so each static configuration compiles once (two in this file: BASE_A at dt = 1 ms,
-BASE_L1 at dt = 0.2 ms for Lemma 1; test_the_recorder_compiled_once_per_configuration counts
-them). Set JAXSIM_THEORY_EXAMPLES to draw more
+BASE_L1 at dt = 0.2 ms for Lemma 1; each call asserts that a configuration run before
+compiled nothing new). Set JAXSIM_THEORY_EXAMPLES to draw more
 hypothesis examples than the default (a few, to keep the file well under two minutes).
 """
 
@@ -58,7 +58,7 @@ MARGIN = 0.25
 SLOWEST_RATE = 0.7  # 1/s, |discrete_rate| at b(τ_max) ± MARGIN, rounded down
 
 
-_CACHE_BEFORE: list[int] = []  # compiled recorders before this module's first run
+_SEEN: set = set()  # static configurations this module's calls have run (in this process)
 
 
 def _recorder_cache() -> int:
@@ -83,9 +83,12 @@ def run_block(fixed: dict, per_trial: dict, every: int = 1, seed: int = 0):
     p = params.Params(*(np.broadcast_to(np.asarray(arr[k], float), (B,))
                         for k in params.TRACED_KEYS))
     keys = trial_key(seed, jnp.arange(B, dtype=jnp.uint32))
-    if not _CACHE_BEFORE:
-        _CACHE_BEFORE.append(_recorder_cache())
+    before = _recorder_cache()
     out, rec = record.record(static, every, p, keys)
+    # a configuration run before (whatever ``every`` and the draws) compiles nothing new: the
+    # call's own count, so the modules a pytest-xdist worker runs in between do not enter it
+    assert static not in _SEEN or _recorder_cache() == before, f"compiled again: {static}"
+    _SEEN.add(static)
     q, qh, tau_hat, alive = rec.q, rec.qh, rec.tau_hat, rec.alive
     out = {k: np.asarray(v) for k, v in out._asdict().items()}
     q, qh = [np.asarray(c) for c in q], [np.asarray(c) for c in qh]
@@ -303,6 +306,7 @@ def _channel_trials(tau, LT, channel, size):
     return per
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(unit_vectors(), unit_vectors(), unit_vectors(), unit_vectors(), unit_vectors())
 def test_each_observer_channel_decays_below_and_grows_above_the_discrete_boundary(
@@ -392,6 +396,7 @@ def _fitted_rate(e, t, alive, L, tau):
     return np.polyfit(t[lag:-lag][mm], np.log(cas[mm]), 1)[0] / 2
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(st.integers(10, 150), unit_vectors())
 # Lτ = 1 exactly in trials 4–15: the constant-history response is exactly 0 at k = N
@@ -427,6 +432,7 @@ def test_fitted_rates_match_the_discrete_rate_and_lambert_w(N, u):
     assert np.all((fit < 0) == (LT < b))
 
 
+@pytest.mark.slow
 def test_between_the_euler_boundary_and_pi_over_2_the_simulation_grows():
     """Where the continuous delay equation decays (Lτ < π/2) but the simulated scheme is past
     its own boundary b(N) < Lτ, the simulated error grows at the discrete rate: the π/2 of
@@ -450,6 +456,7 @@ def test_between_the_euler_boundary_and_pi_over_2_the_simulation_grows():
     assert np.all(late[:12] > np.abs(e[0, :12])) and np.all(late[12:] < np.abs(e[0, 12:]))
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(unit_vectors(), unit_vectors(3 * B), unit_vectors(3 * B), unit_vectors(3 * B))
 def test_whole_loop_is_stable_below_the_boundary(u_tau, u_L, u_size, u_sign):
@@ -469,6 +476,7 @@ def test_whole_loop_is_stable_below_the_boundary(u_tau, u_L, u_size, u_sign):
     assert out["stable"].all(), (tau[~out["stable"]], L[:, ~out["stable"]] * TAU_MAX)
 
 
+@pytest.mark.slow
 @PROPERTY
 @given(unit_vectors(), unit_vectors(3 * B), unit_vectors(), unit_vectors(), unit_vectors(3 * B),
        unit_vectors(3 * B))
@@ -554,6 +562,7 @@ def _loop_gain(G, w_max):
     return G * DT_L1 * BASE_L1["k2"] * BASE_L1["L"] * w_max
 
 
+@pytest.mark.slow
 @settings(max_examples=max(2, EXAMPLES - 1), deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(unit_vectors(), unit_vectors(), unit_vectors())
@@ -583,6 +592,7 @@ def _late_deviation(s, tau, since=4.5):
     return np.abs(s["tau_hat"][s["t"] >= since] - tau).max(axis=0)
 
 
+@pytest.mark.slow
 def test_lemma1_below_the_bound_and_beyond_the_discrete_limit():
     """Documents the two sides of the window of (ii):
     * below Lemma 1's bound (G = 0.1× and 0.02× the bound) τ̂ still converges — the lemma is
@@ -610,6 +620,7 @@ def test_lemma1_below_the_bound_and_beyond_the_discrete_limit():
     assert np.median(_late_deviation(s, tau)) > 0.005
 
 
+@pytest.mark.slow
 def test_tau_hat_chatters_with_noise_by_about_one_estimator_step():
     """The paper's law stepped literally (explicit sign step, backward w'; the default implicit
     step does not chatter: tests/test_estimator.py). The paper's scenario (τ = 0.1 s, τ̂(0) = 0.04 s, noise σ² = 1e-3 clipped at 0.02, initial
@@ -641,10 +652,3 @@ def test_tau_hat_chatters_with_noise_by_about_one_estimator_step():
     assert np.all(np.abs(late.mean(axis=0) - 0.1) < 1e-3)
     assert np.all(np.abs(late - 0.1) < 0.005)
 
-
-def test_the_recorder_compiled_once_per_configuration():
-    """Runs last: every property above reused one of at most four compiled programs (BASE_A,
-    BASE_L1, and the paper's literal estimator step for the discrete-limit and chatter tests;
-    the recorder compiles once per configuration whatever ``every`` is), whatever its draws
-    (STYLE: count traces)."""
-    assert _recorder_cache() - _CACHE_BEFORE[0] <= 4

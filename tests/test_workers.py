@@ -34,6 +34,7 @@ def study_file(tmp_path):
     return p
 
 
+@pytest.mark.slow
 def test_workers_write_the_file_the_in_process_engine_writes(study_file, tmp_path):
     ref, out = tmp_path / "ref.h5", tmp_path / "w.h5"
     assert run(study_file, "-o", ref, "--workers", "0") == 0
@@ -41,6 +42,7 @@ def test_workers_write_the_file_the_in_process_engine_writes(study_file, tmp_pat
     assert_same(datasets(ref), datasets(out))
 
 
+@pytest.mark.slow
 def test_the_parent_of_a_sweep_on_workers_never_imports_jax(study_file, tmp_path):
     """The parent plans, feeds its workers and writes the file, all NumPy and HDF5: importing
     JAX there (0.5–2 s, competing with the workers for the cores) would only delay the
@@ -67,6 +69,7 @@ def test_workers_with_devices_or_dask_is_refused_in_one_line(study_file, tmp_pat
     assert not (tmp_path / "x.h5").exists()
 
 
+@pytest.mark.slow
 def test_a_dead_worker_is_replaced_and_its_blocks_run_again(study_file, tmp_path,
                                                              monkeypatch, capfd):
     """kill -9 of both workers after the first block: each is replaced on its core, the
@@ -92,6 +95,7 @@ def test_a_dead_worker_is_replaced_and_its_blocks_run_again(study_file, tmp_path
     assert_same(datasets(ref), datasets(out))
 
 
+@pytest.mark.slow
 def test_a_block_that_keeps_killing_its_worker_stops_the_sweep_resumably(
         study_file, tmp_path, monkeypatch):
     """Workers that die whatever they run (here: replacements that exit at once): the
@@ -137,6 +141,7 @@ def test_workers_that_cannot_live_are_status_3_on_the_command_line(study_file, t
         assert not f["done"][()].any()
 
 
+@pytest.mark.slow
 def test_interrupt_keeps_the_blocks_in_flight_and_resumes(study_file, tmp_path):
     ref, out = tmp_path / "ref.h5", tmp_path / "part.h5"
     assert run(study_file, "-o", ref, "--workers", "0") == 0
@@ -150,6 +155,7 @@ def test_interrupt_keeps_the_blocks_in_flight_and_resumes(study_file, tmp_path):
     assert_same(datasets(ref), datasets(out))
 
 
+@pytest.mark.slow
 def test_sigint_at_the_terminal_stops_the_parent_and_its_workers(tmp_path):
     long = tmp_path / "long.toml"  # 150 blocks of 16: Ctrl-C lands mid-sweep
     long.write_text(STUDY.replace("trials_per_cell = 20", "trials_per_cell = 400")
@@ -177,6 +183,7 @@ def test_sigint_at_the_terminal_stops_the_parent_and_its_workers(tmp_path):
     assert np.isfinite(datasets(out)["t_conv"][done.astype(bool)]).any()
 
 
+@pytest.mark.slow
 def test_the_command_starts_its_workers_first_and_stops_unused_ones(study_file, tmp_path,
                                                                     monkeypatch):
     from jaxsim.cli import prestart
@@ -217,6 +224,7 @@ def test_compilation_cache_location_and_switch(tmp_path, monkeypatch):
     assert devices.compilation_cache() is None  # cannot be created: no cache, no error
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_compilation_cache(study_file, tmp_path):
     """Cold, warm and corrupted cache: the same file, bit for bit (each run a fresh
     process, so that each compiles or loads its programs)."""
@@ -238,6 +246,7 @@ def test_results_do_not_depend_on_the_compilation_cache(study_file, tmp_path):
     assert_same(cold, sweep_to(tmp_path / "corrupt.h5"))  # compiled again, same numbers
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_first_blocks_does_not_wait_for_the_queued_ones(study_file,
                                                                        tmp_path, monkeypatch):
     """Issue 30: Ctrl-C in the first block said "stopping after this block", then ran every
@@ -266,6 +275,7 @@ def test_ctrl_c_during_the_first_blocks_does_not_wait_for_the_queued_ones(study_
     assert_same(datasets(ref), datasets(out))
 
 
+@pytest.mark.slow
 def test_a_stop_heard_in_the_last_block_ends_0_with_the_summary(study_file, tmp_path,
                                                                  monkeypatch, capsys):
     """Issue 30: a sweep whose work finished although Ctrl-C came ended "interrupted: … is

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The slow tier of the tests (marked `slow`): the bench's baselines against the engine, the
+# The bench tier of the tests (marked `bench`): the bench's baselines against the engine, the
 # benchmark scripts, Dask, killed and interrupted processes, whole studies. CI runs the rest
 # (README, "Set up"); run this with the benchmarks, before a release, on both cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python -m pytest -q -n 2 -m slow "$@"
+python -m pytest -q -n 2 -m bench "$@"
