@@ -14,7 +14,7 @@ import os
 import stat
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import h5py
 import numpy as np
@@ -533,6 +533,29 @@ def _early(fill) -> h5py.h5p.PropDCID:
     return dcpl
 
 
+def lay_out(f: h5py.File, coords: Mapping[str, Any]) -> Callable[..., h5py.Dataset]:
+    """The layout every kind of file shares: ``coords`` written as dimension scales at the
+    root (strings as HDF5 strings), and ``make(name, dims, dtype, fill)``, which creates a
+    dataset over those dimensions, allocated and filled when the file is created (a run killed
+    at any moment leaves a readable file), each dimension attached to its scale (xarray reads
+    the file as a labelled Dataset)."""
+    scales = {}
+    for name, values in coords.items():
+        values = np.asarray(values)
+        if values.dtype.kind == "O":
+            values = values.astype(h5py.string_dtype())
+        scales[name] = f.create_dataset(name, data=values)
+        scales[name].make_scale(name)
+
+    def make(name: str, dims: tuple[str, ...], dtype, fill) -> h5py.Dataset:
+        shape = tuple(len(scales[d]) for d in dims)
+        d = f.create_dataset(name, shape=shape, dtype=dtype, fillvalue=fill, dcpl=_early(fill))
+        for i, dn in enumerate(dims):
+            d.dims[i].attach_scale(scales[dn])
+        return d
+    return make
+
+
 METADATA_BYTES = 2**16  # a sweep file's headers, attributes and scales, about (≤ 40 kB seen)
 
 
@@ -559,32 +582,18 @@ def create_sweep(path: Path, axes: Mapping[str, np.ndarray], trials: int, dtype,
     dims = tuple(axes) + ("trial",)
     outputs.check_room(path, sweep_bytes(shape, trials, dtype, attrs, maps))
     with atomic_create(path) as f:
-        scales = {}
-        for name, values in {**axes, "trial": np.arange(trials)}.items():
-            values = np.asarray(values)
-            if values.dtype.kind == "O":
-                values = values.astype(h5py.string_dtype())
-            scales[name] = f.create_dataset(name, data=values)
-            scales[name].make_scale(name)
-
-        def make(name, shp, dt, fill, dim_names):
-            d = f.create_dataset(name, shape=shp, dtype=dt, fillvalue=fill, dcpl=_early(fill))
-            for i, dn in enumerate(dim_names):
-                d.dims[i].attach_scale(scales[dn])
-            return d
-
+        make = lay_out(f, {**axes, "trial": np.arange(trials)})
         for name in OUTCOME_FIELDS:
             boolean = name in PER_TRIAL_BOOL
-            make(name, shape + (trials,), np.bool_ if boolean else dtype,
-                 False if boolean else np.nan, dims)
+            make(name, dims, np.bool_ if boolean else dtype, False if boolean else np.nan)
         for name in maps:
-            make(name, shape, dtype, np.nan, dims[:-1])
+            make(name, dims[:-1], dtype, np.nan)
         for name in map_extras(attrs):
             if name in ADAPTIVE_FIELDS:
-                make(name, shape, ADAPTIVE_FIELDS[name], 0, dims[:-1])
+                make(name, dims[:-1], ADAPTIVE_FIELDS[name], 0)
             else:
-                make(name, shape, dtype, np.nan, dims[:-1])
-        make("done", shape, np.bool_, False, dims[:-1])
+                make(name, dims[:-1], dtype, np.nan)
+        make("done", dims[:-1], np.bool_, False)
         describe(f)
         write_attrs(f, provenance("sweep", attrs, axes))
         write_attrs(f, attrs)
@@ -650,23 +659,9 @@ def create_edge(path: Path, axes: Mapping[str, np.ndarray], rounds: int, probes:
                 attrs: Mapping[str, Any]) -> None:
     """Lay out an edge file with every dataset allocated; no round done."""
     with atomic_create(path) as f:
-        scales = {}
-        for name, values in {**axes, "round": np.arange(rounds),
-                             "probe": np.arange(probes)}.items():
-            values = np.asarray(values)
-            if values.dtype.kind == "O":
-                values = values.astype(h5py.string_dtype())
-            scales[name] = f.create_dataset(name, data=values)
-            scales[name].make_scale(name)
+        make = lay_out(f, {**axes, "round": np.arange(rounds), "probe": np.arange(probes)})
         base_dims = tuple(axes)
         probe_dims = base_dims + ("round", "probe")
-
-        def make(name, dims, dt, fill):
-            shp = tuple(len(scales[d]) for d in dims)
-            d = f.create_dataset(name, shape=shp, dtype=dt, fillvalue=fill, dcpl=_early(fill))
-            for i, dn in enumerate(dims):
-                d.dims[i].attach_scale(scales[dn])
-            return d
 
         for name in EDGE_MAPS:
             make(name, base_dims, np.float64, np.nan)
@@ -738,20 +733,7 @@ def create_falsify(path: Path, pb, attrs: Mapping[str, Any]) -> None:  # pb: fal
         coords["channel"] = np.array(["x", "y", "theta"], dtype=object)
         coords["segment"] = np.arange(s.noise_segments)
     with atomic_create(path) as f:
-        scales = {}
-        for name, values in coords.items():
-            values = np.asarray(values)
-            if values.dtype.kind == "O":
-                values = values.astype(h5py.string_dtype())
-            scales[name] = f.create_dataset(name, data=values)
-            scales[name].make_scale(name)
-
-        def make(name, dims, dt, fill):
-            shp = tuple(len(coords[d]) for d in dims)
-            d = f.create_dataset(name, shape=shp, dtype=dt, fillvalue=fill, dcpl=_early(fill))
-            for i, dn in enumerate(dims):
-                d.dims[i].attach_scale(scales[dn])
-            return d
+        make = lay_out(f, coords)
 
         f64 = np.float64
         make("x", ("restart", "generation", "member", "dim"), f64, np.nan)
