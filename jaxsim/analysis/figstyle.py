@@ -206,7 +206,7 @@ def subtitle(attrs: Mapping[str, Any], axes: Iterable[str], selected: Mapping[st
 
 
 def unit(name: str) -> str:
-    key = P.ALIASES.get(name, (name,))[0]
+    key = P.members(name)[0]
     spec = P.SPECS.get(key)
     if spec is None or spec.unit in ("-", ""):
         return ""

@@ -84,7 +84,7 @@ def label(name: str) -> str:
     if name not in P.SPECS and name in registry.components("metric"):  # from outside
         c = registry.components("metric").entry(name)
         return str(c.meta.get("label") or c.doc or name)
-    key = P.ALIASES.get(name, (name,))[0]
+    key = P.members(name)[0]
     spec = P.SPECS.get(key)
     if spec is None:
         return name

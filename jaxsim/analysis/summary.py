@@ -429,7 +429,7 @@ def unexcited_warning(f) -> str | None:
     axes = store.axis_values(f)
     mesh = np.meshgrid(*axes.values(), indexing="ij") if axes else []
     for axis, cell_values in zip(axes, mesh):
-        for member in P.ALIASES.get(axis, (axis,)):
+        for member in P.members(axis):
             values[member] = cell_values
     P.derive(values, set(axes) | {k for k in P.SPECS if k in f.attrs})
     quiet = ~np.broadcast_to(excited(values), tuple(len(v) for v in axes.values()))

@@ -168,9 +168,9 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     grid = doc.get("grid", {}) or {}
     if isinstance(grid, dict):
         for key in bounds_doc:
-            members = {key, *P.ALIASES.get(key, ())}
+            members = set(P.with_members(key))
             for axis in grid:
-                if members & {axis, *P.ALIASES.get(axis, ())}:
+                if members & set(P.with_members(axis)):
                     raise JaxsimError(f"{source}: {key!r} is both in [search.bounds] and "
                                       f"[grid] ({axis!r}); a parameter is searched or swept, "
                                       f"not both")
@@ -183,7 +183,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     fixed = set(P.expand_aliases(st.params, f"{source}: [params]"))
     bounds = {}
     for key, value in bounds_doc.items():
-        for member in P.ALIASES.get(key, (key,)):
+        for member in P.members(key):
             bounds[member] = _bound(key, member, value, f"{where} bounds", fixed)
     search = Search(**{**search.__dict__, "bounds": bounds})
     if not bounds and not search.adversarial:
@@ -328,8 +328,7 @@ def _block(pb: Problem, values: Mapping[str, np.ndarray], table, n: int):
     v = dict(pb.resolved)
     for key, arr in values.items():
         v[key] = pad(np.asarray(arr, float))
-    P.derive(v, set(pb.study.params) | set(values)
-             | {m for a in pb.study.params for m in P.ALIASES.get(a, ())})
+    P.derive(v, P.named(pb.study.params) | set(values))
     dtype = np.dtype(pb.static.dtype)
     params = P.params_of(v, lambda x: np.asarray(x, dtype))
     with devices.x64():
@@ -753,6 +752,5 @@ def resolved_case(pb: Problem, x: np.ndarray) -> tuple[dict[str, Any], np.ndarra
     values, table = decode(pb, np.asarray(x)[None])
     r = dict(pb.resolved)
     r.update({k: float(v[0]) for k, v in values.items()})
-    P.derive(r, set(pb.study.params) | set(values)
-             | {m for a in pb.study.params for m in P.ALIASES.get(a, ())})
+    P.derive(r, P.named(pb.study.params) | set(values))
     return r, None if table is None else table[..., 0]

@@ -46,8 +46,7 @@ class Plan:
     @property
     def given(self) -> set[str]:
         """Parameters the study sets, in [params] or as an axis (aliases expanded)."""
-        names = set(self.study.params) | set(self.axes)
-        return names | {m for a in names for m in P.ALIASES.get(a, ())}
+        return P.named({*self.study.params, *self.axes})
 
     @property
     def cell_confidence(self) -> float:
@@ -108,10 +107,10 @@ def configurations(study: Study, extra: dict[str, np.ndarray] | None = None):
     probe = dict(study.resolved)
     for a, v in axes.items():
         if a not in static_axes:
-            for m in P.ALIASES.get(a, (a,)):
+            for m in P.members(a):
                 probe[m] = v.astype(float)
     for a, v in (extra or {}).items():
-        for m in P.ALIASES.get(a, (a,)):
+        for m in P.members(a):
             probe[m] = np.asarray(v, float)
     statics = {}
     for combo in itertools.product(*(axes[a] for a in static_axes)):
@@ -131,11 +130,11 @@ def block_params(pl: Plan, cells: np.ndarray,
             values[axis] = np.asarray(axis_values)[index[i]]
             continue
         v = np.asarray(axis_values, dtype=float)[index[i]]
-        for m in P.ALIASES.get(axis, (axis,)):
+        for m in P.members(axis):
             values[m] = v
     given = pl.given
     for a, v in (extra or {}).items():
-        for m in P.ALIASES.get(a, (a,)):
+        for m in P.members(a):
             values[m] = np.asarray(v, float)
             given = given | {a, m}
     P.derive(values, given)
@@ -146,7 +145,7 @@ def block_params(pl: Plan, cells: np.ndarray,
 def study_attrs(pl: Plan) -> dict[str, Any]:
     """Root attributes of a sweep file: every fixed parameter, the study and its fingerprint."""
     s = pl.study
-    varying = set(pl.axes) | {m for a in pl.axes for m in P.ALIASES.get(a, ())}
+    varying = P.named(pl.axes)
     varying |= {k for k, src in P.DERIVED.items() if k not in pl.given and src in varying}
     attrs = {k: v for k, v in pl.base.items() if k not in varying}
     attrs.update(study_name=s.name, study_description=s.description, study_text=s.text,

@@ -90,7 +90,7 @@ def meta(name: str) -> tuple[str, str] | None:
         return map_meta(name)
     if name == "trial":
         return "1", "trial index within the cell"
-    key = P.ALIASES.get(name, (name,))[0]
+    key = P.members(name)[0]
     if key in P.SPECS:
         unit = P.SPECS[key].unit
         unit = {"-": "1", "deg": "degree"}.get(unit, unit)

@@ -211,8 +211,8 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
             P.check_value(k, v, in_file)
     for k, v in overrides.items():
         P.check_value(k, v, origin)
-        for member in (k, *P.ALIASES.get(k, ())):
-            axis = next((a for a in grid_doc if member in (a, *P.ALIASES.get(a, ()))), None)
+        for member in P.with_members(k):
+            axis = next((a for a in grid_doc if member in P.with_members(a)), None)
             if axis is not None:
                 raise JaxsimError(f"{origin}: {k}={v!r} sets {member}, which {source} sweeps "
                                   f"([grid] {axis}); drop it from {origin} or from the grid")
@@ -231,7 +231,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         grid[axis] = _axis(axis, spec, source)
     fixed_names = set(fixed) | set(P.expand_aliases(fixed, both))
     for axis in grid:
-        members = P.ALIASES.get(axis, (axis,))
+        members = P.members(axis)
         for other in [axis, *members]:
             if other in fixed_names:
                 raise JaxsimError(f"{source}: {other!r} is both in [params] and [grid]; "
@@ -252,8 +252,8 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     resolved = P.resolve(fixed, where=both)
     probe = dict(resolved)  # the relations over the whole grid, from each axis's extremes
     for axis, values in grid.items():
-        if not P.SPECS[P.ALIASES.get(axis, (axis,))[0]].is_choice:
-            for member in P.ALIASES.get(axis, (axis,)):
+        if not P.SPECS[P.members(axis)[0]].is_choice:
+            for member in P.members(axis):
                 probe[member] = values.astype(float)
     P.check_relations(probe, f"{source}: [grid]" + (f" with {origin}" if overrides else ""))
     edge = None
@@ -262,7 +262,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                           f"its own probes; give one of them")
     if "edge" in doc:
         edge = _edge(doc["edge"], source, fixed, grid, tpc, overrides, origin)
-        for member in P.ALIASES.get(edge.along, (edge.along,)):
+        for member in P.members(edge.along):
             probe[member] = np.array([edge.lo, edge.hi])
         P.check_relations(probe, f"{source}: [edge]")
     return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
@@ -303,15 +303,15 @@ def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, 
         raise JaxsimError(f"{where}: along={along!r} is not a numeric parameter"
                           f"{_close(str(along), numeric)} Allowed: any parameter name except "
                           f"{', '.join(P.NON_TRACED)}")
-    members = P.ALIASES.get(along, (along,))
+    members = P.members(along)
     for a in fixed:
         for name in (along, *members):
-            if name in (a, *P.ALIASES.get(a, ())):
+            if name in P.with_members(a):
                 there = origin if a in overrides else "[params]"
                 raise JaxsimError(f"{where}: along={along!r} is also set under {there} "
                                   f"({a}); the edge varies it, so give it in one place")
     for axis in grid:
-        if axis != along and (axis in members or along in P.ALIASES.get(axis, ())):
+        if axis != along and (axis in members or along in P.members(axis)):
             raise JaxsimError(f"{where}: along={along!r} overlaps the [grid] axis {axis!r}")
     lo, hi = (_edge_number(table[k], k, where) for k in ("lo", "hi"))
     for k, v in (("lo", lo), ("hi", hi)):
@@ -510,6 +510,6 @@ def unexcited_cells(s: Study) -> np.ndarray:
     values: dict[str, Any] = dict(s.resolved)
     mesh = np.meshgrid(*s.grid.values(), indexing="ij") if s.grid else []
     for axis, cell_values in zip(s.grid, mesh):
-        for member in P.ALIASES.get(axis, (axis,)):
+        for member in P.members(axis):
             values[member] = cell_values
     return np.broadcast_to(~excited(values), s.shape)

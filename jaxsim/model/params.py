@@ -192,6 +192,24 @@ SPECS: dict[str, Spec] = {
 }
 
 ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
+
+
+def members(name: str) -> tuple[str, ...]:
+    """The parameters ``name`` sets: an alias's members (``L``: L1, L2, L3), or itself. The one
+    place outside parsing where an alias is expanded."""
+    return ALIASES.get(name, (name,))
+
+
+def with_members(name: str) -> tuple[str, ...]:
+    """``name`` and, for an alias, the parameters it sets: the names a study's key or axis
+    ``name`` stands for (``L``: L, L1, L2, L3)."""
+    return (name, *ALIASES.get(name, ())) if name in ALIASES else (name,)
+
+
+def named(names) -> set[str]:
+    """Every name that ``names`` (keys or axes of a study) stand for, aliases with their
+    members."""
+    return {m for a in names for m in with_members(a)}
 # a parameter left unset takes another's value, or (DERIVED_BY) a value looked up by it
 DERIVED = {"hold_until": "tau_max", "G": "w_source"}
 DERIVED_BY = {"G": FORM_GAIN}
