@@ -79,19 +79,10 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
                 bar.close()
                 return False
         for combo, cells in todo:
-            pending = None
-            for trials in itertools.chain(blocks(cells, tpc, size), [None]):
-                # dispatch the next block before writing the previous one (async dispatch),
-                # unless a stop was asked for
-                stop = interrupt is not None and interrupt.requested
-                nxt = None if trials is None or stop else (
-                    trials, B.dispatch(B.inputs(pl, combo, trials, size), n_devices))
-                if pending is not None:
-                    write(f, pl, *pending)  # the block in flight is finished and kept
-                    bar.update(len(pending[0]))
-                if interrupt is not None and interrupt.requested:
-                    break  # a block dispatched behind it is dropped: it had not begun
-                pending = nxt
+            for trials, result in pipelined(pl, combo, blocks(cells, tpc, size), size,
+                                            n_devices, interrupt):
+                write(f, pl, trials, result)  # the block in flight is finished and kept
+                bar.update(len(trials))
             if interrupt is not None and interrupt.requested:
                 break
         bar.close()
@@ -286,25 +277,36 @@ def round_block(n_trials: int, per_device: int, n_devices: int) -> int:
     return per
 
 
+def pipelined(pl: Plan, combo, chunks, size: int, n_devices: int, interrupt):
+    """Run the blocks of trials ``chunks`` and yield each (trials, result) as it is needed,
+    the next block dispatched before the previous one is handed over (JAX's asynchronous
+    dispatch keeps the devices busy while the caller writes). Once a stop is asked for
+    nothing more is dispatched, and a block dispatched behind the one handed over is dropped
+    (it runs again on resume, with the same numbers)."""
+    def stopped() -> bool:
+        return interrupt is not None and interrupt.requested
+
+    pending = None
+    for trials in itertools.chain(chunks, [None]):
+        nxt = None if trials is None or stopped() else (
+            trials, B.dispatch(B.inputs(pl, combo, trials, size), n_devices))
+        if pending is not None:
+            yield pending
+        if stopped():
+            return
+        pending = nxt
+
+
 def _stream(f, pl: Plan, combo, trials: np.ndarray, size: int, n_devices: int, bar,
             interrupt) -> bool:
-    """Run and write ``trials`` in blocks, dispatching the next block before writing the
-    previous one; False when interrupted (after the block in flight is written)."""
-    pending = None
-    for chunk in itertools.chain(chunks(trials, size), [None]):
-        nxt = None if chunk is None else (
-            chunk, B.dispatch(B.inputs(pl, combo, chunk, size), n_devices))
-        if pending is not None:
-            write_trials(f, pl, *pending)
-            bar.update(len(pending[0]))
-            if interrupt is not None and interrupt.requested:
-                if nxt is not None:
-                    write_trials(f, pl, *nxt)
-                    bar.update(len(nxt[0]))
-                f.flush()
-                return False
-        pending = nxt
-    return True
+    """Run and write the per-trial data of ``trials`` in blocks (:func:`pipelined`); False
+    when interrupted (after the block in flight is written)."""
+    for chunk, result in pipelined(pl, combo, chunks(trials, size), size, n_devices,
+                                   interrupt):
+        write_trials(f, pl, chunk, result)
+        bar.update(len(chunk))
+    f.flush()
+    return not (interrupt is not None and interrupt.requested)
 
 
 def settle(f, pl: Plan, cells: np.ndarray, n_run: np.ndarray) -> None:

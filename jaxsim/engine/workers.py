@@ -198,21 +198,17 @@ class ProcessExecutor:
             bar.update(len(trials))
 
         order = InOrder(write)
-        specs = numbered_blocks(pl, todo, size)
+
+        def jobs():  # a block's inputs are made when a worker has room for it
+            for i, combo, trials, need in numbered_blocks(pl, todo, size):
+                order.expect(i, trials, need)
+                yield i, blocks.inputs(pl, combo, trials, size)
+        specs = jobs()
         exhausted, preloaded = False, False
         while True:
             stopping = interrupt is not None and interrupt.requested
-            while not (exhausted or stopping):
-                free = min(self.workers, key=lambda w: w.in_flight)
-                if free.in_flight >= IN_FLIGHT:
-                    break
-                nxt = next(specs, None)
-                if nxt is None:
-                    exhausted = True
-                    break
-                i, combo, trials, need = nxt
-                order.expect(i, trials, need)
-                self._send(free, i, blocks.inputs(pl, combo, trials, size))
+            if not (exhausted or stopping):
+                exhausted = self._fill(specs)
             if not preloaded:  # the workers start (a second or more): load what a cell needs
                 confidence.preload()
                 preloaded = True
@@ -277,20 +273,12 @@ class ProcessExecutor:
         """Run blocks without a file (``jaxsim bench``): their outcomes in the order given,
         at most IN_FLIGHT blocks per worker at a time."""
         out: list = [None] * len(inputs)
-        todo = iter(range(len(inputs)))
-        exhausted, waiting = False, 0
+        todo = iter(enumerate(inputs))
+        exhausted = False
         while True:
-            while not exhausted:
-                free = min(self.workers, key=lambda w: w.in_flight)
-                if free.in_flight >= IN_FLIGHT:
-                    break
-                i = next(todo, None)
-                if i is None:
-                    exhausted = True
-                    break
-                self._send(free, i, inputs[i])
-                waiting += 1
-            if not waiting:
+            if not exhausted:
+                exhausted = self._fill(todo)
+            if not any(w.in_flight for w in self.workers):
                 return out
             worker, i, outcome = self.results.get()
             if worker not in self.workers:
@@ -299,7 +287,6 @@ class ProcessExecutor:
                 self._replace(worker)
                 continue
             del worker.sent[i]
-            waiting -= 1
             out[i] = outcome
 
     def warm_up(self, b) -> None:
@@ -316,6 +303,18 @@ class ProcessExecutor:
                 continue
             del worker.sent[i]
             left -= 1
+
+    def _fill(self, jobs) -> bool:
+        """Send blocks ``(index, inputs)`` from the iterator ``jobs``, each to the least busy
+        worker, while one has fewer than IN_FLIGHT in flight; True once ``jobs`` is empty."""
+        while True:
+            free = min(self.workers, key=lambda w: w.in_flight)
+            if free.in_flight >= IN_FLIGHT:
+                return False
+            job = next(jobs, None)
+            if job is None:
+                return True
+            self._send(free, *job)
 
     def _send(self, worker: _Worker, i: int, b) -> None:
         worker.send(i, b)
