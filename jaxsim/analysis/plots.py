@@ -102,18 +102,8 @@ def load(path: Path, metric: str = "stable_fraction",
             k for k in INTERVAL_FIELDS if k in f]
         if metric not in available:
             raise JaxsimError(f"{path}: no metric {metric!r}; available: {', '.join(available)}")
-        index: list[Any] = [slice(None)] * len(axes)
         attrs = figure_attrs(f.attrs)
-        selected = {}
-        for name, text in select.items():
-            if name not in axes:
-                raise JaxsimError(f"{path}: --select {name}: no such axis; axes: "
-                                  f"{', '.join(axes) or '(none)'}")
-            i = list(axes).index(name)
-            index[i] = _position(path, name, text, axes[name])
-            selected[name] = axes[name][index[i]]
-            attrs[name] = axes[name][index[i]]
-        key = tuple(index)
+        key, selected, left = _select(path, axes, select, attrs, "axis")
         done = f["done"][()][key].astype(bool)
         source = (metric if metric in OUTCOME_FIELDS else
                   SOURCE.get(metric, metric_meta(metric).get("source")))
@@ -142,7 +132,6 @@ def load(path: Path, metric: str = "stable_fraction",
             lo, hi = quantile(trials, 0.1), quantile(trials, 0.9)
         dt = float(f.attrs["dt"]) if "dt" in f.attrs else None
         name = str(f.attrs.get("study_name", Path(path).stem))
-    left = {a: v for i, (a, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     value = np.where(done, value, np.nan)
     return MapData(name, metric, left, value, lo, hi, done, dt, uncertain,
                    uncertain_label, ci, attrs, selected)
@@ -157,6 +146,25 @@ def figure_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
     per cell and the adaptive rule."""
     out = {k: attrs[k] for k in (*P.SPECS, "trials_per_cell", "adaptive") if k in attrs}
     return {k: v.decode() if isinstance(v, bytes) else v for k, v in out.items()}
+
+
+def _select(path, axes: Mapping[str, np.ndarray], select: Mapping[str, str],
+            attrs: dict[str, Any], what: str):
+    """What ``--select`` (axis name → value as text) picks of a file's ``axes``: the index
+    into its datasets, the values picked (also put in ``attrs``, where a figure reads the
+    fixed parameters) and the axes left to draw. ``what`` names the axes in a refusal
+    (``axis``, ``base axis``)."""
+    index: list[Any] = [slice(None)] * len(axes)
+    selected = {}
+    for name, text in select.items():
+        if name not in axes:
+            raise JaxsimError(f"{path}: --select {name}: no such {what}; {what[:-4]}axes: "
+                              f"{', '.join(axes) or '(none)'}")
+        i = list(axes).index(name)
+        index[i] = _position(path, name, text, axes[name])
+        selected[name] = attrs[name] = axes[name][index[i]]
+    left = {a: v for a, v in axes.items() if a not in selected}
+    return tuple(index), selected, left
 
 
 def _position(path, name: str, text: str, values: np.ndarray) -> int:
@@ -560,17 +568,8 @@ def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
                           log=bool(a["edge_log"]), rtol=float(a["edge_rtol"]),
                           criterion=str(a["edge_criterion"]), level=float(a["edge_level"]),
                           probes=int(a["edge_probes"]))
-        index: list[Any] = [slice(None)] * len(axes)
         attrs = figure_attrs(a)
-        selected = {}
-        for name, text in select.items():
-            if name not in axes:
-                raise JaxsimError(f"{path}: --select {name}: no such base axis; base axes: "
-                                  f"{', '.join(axes) or '(none)'}")
-            i = list(axes).index(name)
-            index[i] = _position(path, name, text, axes[name])
-            selected[name] = attrs[name] = axes[name][index[i]]
-        key = tuple(index)
+        key, selected, left = _select(path, axes, select, attrs, "base axis")
         edge, lo, hi = (f[k][()][key].astype(float) for k in ("edge", "edge_lo", "edge_hi"))
         found = f["found"][()][key].astype(bool)
         monotone = f["monotone"][()][key].astype(bool)
@@ -582,7 +581,6 @@ def load_edge(path: Path, select: Mapping[str, str] | None = None) -> EdgeData:
     # a cell is finished when round 0 found no change (it ran, nothing to bracket) or its
     # bracket is final; the rest were still open when the trace stopped
     finished = np.where(found, narrow, rounds > 0)
-    left = {n: v for i, (n, v) in enumerate(axes.items()) if isinstance(index[i], slice)}
     return EdgeData(name, along, spec.criterion, spec.level, spec.log, left, edge, lo, hi,
                     found, np.asarray(finished, bool), monotone, (spec.lo, spec.hi), dt,
                     attrs, selected)
