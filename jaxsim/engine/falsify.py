@@ -190,9 +190,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
         raise JaxsimError(f"{where}: nothing to search; give [search.bounds] or "
                           f"noise = \"adversarial\"")
     resolved = dict(st.resolved)
-    probe = dict(resolved)
-    for key, (lo, hi) in bounds.items():
-        probe[key] = np.array([lo, hi])
+    probe = P.spanning(resolved, bounds)  # each bound's (lo, hi)
     P.check_relations(probe, f"{where} bounds")
     static = P.static_for(probe, st.components)
     if search.adversarial:

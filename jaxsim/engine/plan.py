@@ -104,14 +104,8 @@ def configurations(study: Study, extra: dict[str, np.ndarray] | None = None):
     needs, each sized for the extremes of every axis (and of ``extra``)."""
     axes = dict(study.grid)
     static_axes = tuple(a for a in axes if a in P.STATIC_KEYS)
-    probe = dict(study.resolved)
-    for a, v in axes.items():
-        if a not in static_axes:
-            for m in P.members(a):
-                probe[m] = v.astype(float)
-    for a, v in (extra or {}).items():
-        for m in P.members(a):
-            probe[m] = np.asarray(v, float)
+    probe = P.spanning(study.resolved, {**{a: v for a, v in axes.items()
+                                           if a not in static_axes}, **(extra or {})})
     statics = {}
     for combo in itertools.product(*(axes[a] for a in static_axes)):
         statics[combo] = P.static_for({**probe, **dict(zip(static_axes, combo))},

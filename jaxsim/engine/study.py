@@ -250,11 +250,8 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     if n_cells * tpc > 2**32:
         raise JaxsimError(f"{source}: {n_cells} cells × {tpc} trials is more than 2^32 trials")
     resolved = P.resolve(fixed, where=both)
-    probe = dict(resolved)  # the relations over the whole grid, from each axis's extremes
-    for axis, values in grid.items():
-        if not P.SPECS[P.members(axis)[0]].is_choice:
-            for member in P.members(axis):
-                probe[member] = values.astype(float)
+    probe = P.spanning(resolved, {a: v for a, v in grid.items()  # the relations over the
+                                  if not P.SPECS[P.members(a)[0]].is_choice})  # whole grid
     P.check_relations(probe, f"{source}: [grid]" + (f" with {origin}" if overrides else ""))
     edge = None
     if "edge" in doc and adaptive is not None:
@@ -262,9 +259,8 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
                           f"its own probes; give one of them")
     if "edge" in doc:
         edge = _edge(doc["edge"], source, fixed, grid, tpc, overrides, origin)
-        for member in P.members(edge.along):
-            probe[member] = np.array([edge.lo, edge.hi])
-        P.check_relations(probe, f"{source}: [edge]")
+        P.check_relations(P.spanning(probe, {edge.along: (edge.lo, edge.hi)}),
+                          f"{source}: [edge]")
     return Study(name=name, seed=seed, trials_per_cell=tpc, params=fixed, grid=grid,
                  description=description, text=text, source=source, resolved=resolved,
                  overrides=dict(overrides or {}), edge=edge, components=components,

@@ -206,6 +206,18 @@ def with_members(name: str) -> tuple[str, ...]:
     return (name, *ALIASES.get(name, ())) if name in ALIASES else (name,)
 
 
+def spanning(resolved: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
+    """``resolved`` with each name of ``values`` (a swept axis, a searched bound, an edge's
+    range; an alias for each of its members) taking all of its values at once, as a float
+    array: what the relations between parameters and the static configuration (the longest
+    delay line) are checked and sized over, so that they hold in every cell."""
+    probe = dict(resolved)
+    for name, v in values.items():
+        for m in members(name):
+            probe[m] = np.asarray(v, float)
+    return probe
+
+
 def named(names) -> set[str]:
     """Every name that ``names`` (keys or axes of a study) stand for, aliases with their
     members."""
