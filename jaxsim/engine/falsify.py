@@ -56,7 +56,7 @@ from ..model import bounded_noise, loop
 from ..model import params as P
 from ..model.keys import trial_key
 from ..model.outcomes import FLAGS, OUTCOME_FIELDS
-from . import devices, store
+from . import checks, devices, store
 from . import study as study_mod
 
 SEARCH_KEYS = ("maximize", "threshold", "optimizer", "budget", "population", "restarts",
@@ -217,11 +217,11 @@ def _search(t: Mapping[str, Any], where: str) -> Search:
     if metric not in METRICS:
         raise JaxsimError(f"{where}: maximize={metric!r} is not a per-trial metric; one of "
                           f"{', '.join(METRICS)}")
-    optimizer = _choice(t, "optimizer", OPTIMIZERS, "auto", where)
-    mode = _choice(t, "noise", NOISE_MODES, "random", where)
-    population = _int(t, "population", 16, 1, 1_000_000, where)
-    restarts = _int(t, "restarts", 1, 1, 10_000, where)
-    budget = _int(t, "budget", 1500, 1, 10**9, where)
+    optimizer = checks.choice(t.get("optimizer", "auto"), "optimizer", where, OPTIMIZERS)
+    mode = checks.choice(t.get("noise", "random"), "noise", where, NOISE_MODES)
+    population = checks.integer(t.get("population", 16), "population", where, 1, 1_000_000)
+    restarts = checks.integer(t.get("restarts", 1), "restarts", where, 1, 10_000)
+    budget = checks.integer(t.get("budget", 1500), "budget", where, 1, 10**9)
     if budget < population:
         raise JaxsimError(f"{where}: budget={budget} is less than population={population}; "
                           f"the budget must pay for at least one generation")
@@ -235,7 +235,7 @@ def _search(t: Mapping[str, Any], where: str) -> Search:
         raise JaxsimError(f"{where}: maximize={metric!r} is a settling time (a step count, "
                           f"gradient zero almost everywhere); optimizer \"gradient\" needs "
                           f"one of {', '.join(m for m in METRICS if m not in STEP_METRICS)}")
-    segments = _int(t, "noise_segments", 20, 1, 10**9, where)
+    segments = checks.integer(t.get("noise_segments", 20), "noise_segments", where, 1, 10**9)
     if "noise_segments" in t and t["noise_segments"] < 1:
         raise JaxsimError(f"{where}: noise_segments must be at least 1")
     channels = t.get("noise_channels", list(CHANNEL_NAMES))
@@ -246,37 +246,12 @@ def _search(t: Mapping[str, Any], where: str) -> Search:
     channels = tuple(c for c in CHANNEL_NAMES if c in channels)
     threshold = t.get("threshold")
     if threshold is not None:
-        threshold = _float(threshold, "threshold", where, -math.inf, math.inf)
-    sigma0 = _float(t.get("sigma0", 0.3), "sigma0", where, 0.0, 1.0, lo_open=True)
-    step = _float(t.get("step", 0.2), "step", where, 0.0, 1.0, lo_open=True)
-    chunk = _int(t, "checkpoint", 0, 0, 10**9, where)
+        threshold = checks.within(threshold, "threshold", where, -math.inf, math.inf)
+    sigma0 = checks.within(t.get("sigma0", 0.3), "sigma0", where, 0.0, 1.0, lo_open=True)
+    step = checks.within(t.get("step", 0.2), "step", where, 0.0, 1.0, lo_open=True)
+    chunk = checks.integer(t.get("checkpoint", 0), "checkpoint", where, 0, 10**9)
     return Search(metric, optimizer, budget, population, restarts, mode, segments, channels,
                   {}, threshold, sigma0, step, chunk)
-
-
-def _choice(t, key, options, default, where):
-    v = t.get(key, default)
-    if v not in options:
-        raise JaxsimError(f"{where}: {key}={v!r} is not allowed; one of "
-                          f"{', '.join(repr(o) for o in options)}")
-    return v
-
-
-def _int(t, key, default, lo, hi, where):
-    v = t.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        raise JaxsimError(f"{where}: {key}={v!r} must be an integer in [{lo}, {hi}]")
-    return v
-
-
-def _float(v, key, where, lo, hi, lo_open=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
-        raise JaxsimError(f"{where}: {key}={v!r} is not a number")
-    if v < lo or v > hi or (lo_open and v == lo) or math.isinf(v):
-        lb = "(" if lo_open else "["
-        raise JaxsimError(f"{where}: {key}={v!r} is out of range; {key} must be a number in "
-                          f"{lb}{lo:g}, {hi:g}]")
-    return float(v)
 
 
 def _bound(key, member, value, where, fixed) -> tuple[float, float]:

@@ -50,7 +50,7 @@ from ..model.confidence import (cell_confidence, trials_for_half_width,
                                 trials_for_half_width_estimate)
 from ..model.maps import DEFAULT_CONFIDENCE
 from ..errors import JaxsimError
-from . import edge as E
+from . import checks, edge as E
 
 TOP_KEYS = ("name", "description", "seed", "trials_per_cell", "params", "grid", "edge",
             "confidence", "bonferroni", "adaptive", "components")
@@ -190,11 +190,11 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     description = doc.get("description", "")
     if not isinstance(description, str):
         raise JaxsimError(f"{source}: description must be a string, not {description!r}")
-    seed = _integer(doc.get("seed", 0), "seed", source, 0, 2**32 - 1)
-    tpc = _integer(doc.get("trials_per_cell", 1), "trials_per_cell", source, 1,
-                   MAX_TRIALS_PER_CELL)
-    confidence = _fraction(doc.get("confidence", DEFAULT_CONFIDENCE), "confidence", source,
-                           0.0, 1.0)
+    seed = checks.integer(doc.get("seed", 0), "seed", source, 0, 2**32 - 1)
+    tpc = checks.integer(doc.get("trials_per_cell", 1), "trials_per_cell", source, 1,
+                         MAX_TRIALS_PER_CELL)
+    confidence = checks.inside(doc.get("confidence", DEFAULT_CONFIDENCE), "confidence",
+                               source, 0.0, 1.0)
     bonferroni = doc.get("bonferroni", False)
     if not isinstance(bonferroni, bool):
         raise JaxsimError(f"{source}: bonferroni={bonferroni!r} must be true or false")
@@ -309,7 +309,7 @@ def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, 
     for axis in grid:
         if axis != along and (axis in members or along in P.members(axis)):
             raise JaxsimError(f"{where}: along={along!r} overlaps the [grid] axis {axis!r}")
-    lo, hi = (_edge_number(table[k], k, where) for k in ("lo", "hi"))
+    lo, hi = (checks.number(table[k], k, where) for k in ("lo", "hi"))
     for k, v in (("lo", lo), ("hi", hi)):
         P.check_value(members[0], v, f"{where} {k}")
     if not lo < hi:
@@ -319,7 +319,7 @@ def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, 
         raise JaxsimError(f"{where}: log={log!r} must be true or false")
     if log and lo <= 0:
         raise JaxsimError(f"{where}: lo={lo:g} with log = true; a log search needs lo > 0")
-    rtol = _edge_number(table.get("rtol", E.DEFAULT_RTOL), "rtol", where)
+    rtol = checks.number(table.get("rtol", E.DEFAULT_RTOL), "rtol", where)
     if not 0 < rtol < 1:
         raise JaxsimError(f"{where}: rtol={rtol:g} must be in (0, 1)")
     criterion = table.get("criterion", "stable")
@@ -327,7 +327,7 @@ def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, 
         raise JaxsimError(f"{where}: criterion={criterion!r} is unknown"
                           f"{_close(str(criterion), E.CRITERIA)} Allowed: "
                           f"{', '.join(E.CRITERIA)}")
-    level = _edge_number(table.get("level", E.DEFAULT_LEVEL), "level", where)
+    level = checks.number(table.get("level", E.DEFAULT_LEVEL), "level", where)
     if not 0 < level < 1:
         raise JaxsimError(f"{where}: level={level:g} must be in (0, 1)")
     probes = table.get("probes", E.DEFAULT_PROBES)
@@ -344,14 +344,6 @@ def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, 
     return spec
 
 
-def _edge_number(value, key, where) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise JaxsimError(f"{where}: {key}={value!r} is not a number")
-    if not math.isfinite(value):
-        raise JaxsimError(f"{where}: {key}={value!r} is not finite")
-    return float(value)
-
-
 def _adaptive(table: Any, trials_per_cell: int | None, source: str,
               confidence: float) -> Adaptive:
     """The ``[adaptive]`` table, checked; ``trials_per_cell`` is the study's explicit value,
@@ -366,33 +358,33 @@ def _adaptive(table: Any, trials_per_cell: int | None, source: str,
     if ("half_width" in table) == ("decide" in table):
         raise JaxsimError(f"{where}: give exactly one rule: half_width = H, or decide = P "
                           f"with indifference (and optionally alpha, beta)")
-    rnd = _integer(table.get("round", 16), "[adaptive] round", source, 1, 10**7)
+    rnd = checks.integer(table.get("round", 16), "[adaptive] round", source, 1, 10**7)
     if "half_width" in table:
         for k in ("indifference", "alpha", "beta"):
             if k in table:
                 raise JaxsimError(f"{where}: {k} belongs to the decide rule, not to "
                                   f"half_width")
-        h = _fraction(table["half_width"], "[adaptive] half_width", source, 0.0, 0.5)
+        h = checks.inside(table["half_width"], "[adaptive] half_width", source, 0.0, 0.5)
         rule = dict(rule="half_width", half_width=h)
         if trials_for_half_width_estimate(confidence, h) > MAX_TRIALS_PER_CELL:
             raise JaxsimError(f"{where}: half_width={h:g} would need about "
                               f"{trials_for_half_width_estimate(confidence, h):.3g} trials "
                               f"per cell, more than {MAX_TRIALS_PER_CELL:.0e}")
     else:
-        d = _fraction(table["decide"], "[adaptive] decide", source, 0.0, 1.0)
+        d = checks.inside(table["decide"], "[adaptive] decide", source, 0.0, 1.0)
         if "indifference" not in table:
             raise JaxsimError(f"{where}: decide needs an indifference (the half-width of the "
                               f"band around decide = {d:g} where either answer is acceptable)")
-        ind = _fraction(table["indifference"], "[adaptive] indifference", source, 0.0, 1.0)
+        ind = checks.inside(table["indifference"], "[adaptive] indifference", source, 0.0, 1.0)
         if not (0 < d - ind and d + ind < 1):
             raise JaxsimError(f"{where}: decide ± indifference = [{d - ind:g}, {d + ind:g}] "
                               f"must lie inside (0, 1)")
-        a = _fraction(table.get("alpha", 0.05), "[adaptive] alpha", source, 0.0, 0.5)
-        b = _fraction(table.get("beta", 0.05), "[adaptive] beta", source, 0.0, 0.5)
+        a = checks.inside(table.get("alpha", 0.05), "[adaptive] alpha", source, 0.0, 0.5)
+        b = checks.inside(table.get("beta", 0.05), "[adaptive] beta", source, 0.0, 0.5)
         rule = dict(rule="decide", decide=d, indifference=ind, alpha=a, beta=b)
     if "max_trials_per_cell" in table:
-        top = _integer(table["max_trials_per_cell"], "[adaptive] max_trials_per_cell", source,
-                       1, MAX_TRIALS_PER_CELL)
+        top = checks.integer(table["max_trials_per_cell"], "[adaptive] max_trials_per_cell",
+                             source, 1, MAX_TRIALS_PER_CELL)
         if trials_per_cell is not None and trials_per_cell != top:
             raise JaxsimError(f"{source}: trials_per_cell={trials_per_cell} contradicts "
                               f"[adaptive] max_trials_per_cell={top}; an adaptive study "
@@ -409,19 +401,6 @@ def _adaptive(table: Any, trials_per_cell: int | None, source: str,
     return Adaptive(round=rnd, max_trials_per_cell=top, **rule)
 
 
-def _fraction(value, key, source, lo, hi) -> float:
-    """A number strictly inside (lo, hi)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo < value < hi:
-        raise JaxsimError(f"{source}: {key}={value!r} must be a number in ({lo:g}, {hi:g})")
-    return float(value)
-
-
-def _integer(value, key, source, lo, hi) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise JaxsimError(f"{source}: {key}={value!r} must be an integer in [{lo}, {hi}]")
-    return value
-
-
 def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
     where = f"{source}: [grid] {axis}"
     choice = P.spec_of(axis, where).is_choice
@@ -436,8 +415,9 @@ def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
                               f"{', '.join(missing)})")
         if choice:
             raise JaxsimError(f"{where}: {axis} takes a list of choices, not a range")
-        num = _integer(spec["num"], f"{axis}.num", source, 1, MAX_AXIS)
-        start, stop = (_number(spec[k], f"{axis}.{k}", source) for k in ("start", "stop"))
+        num = checks.integer(spec["num"], f"{axis}.num", source, 1, MAX_AXIS)
+        start, stop = (checks.number(spec[k], f"[grid] {axis}.{k}", source)
+                       for k in ("start", "stop"))
         log = spec.get("log", False)
         if not isinstance(log, bool):
             raise JaxsimError(f"{where}: log={log!r} must be true or false")
@@ -452,7 +432,8 @@ def _axis(axis: str, spec: Any, source: str) -> np.ndarray:
         if choice:
             values = np.array([P.check_value(axis, v, where) for v in spec], dtype=object)
         else:
-            values = np.array([_number(v, axis, source) for v in spec], dtype=float)
+            values = np.array([checks.number(v, f"[grid] {axis}", source) for v in spec],
+                              dtype=float)
     else:
         raise JaxsimError(f"{where}: must be a list of values or a table "
                           f"{{start, stop, num}}, not {spec!r}")
@@ -485,18 +466,6 @@ def range_values(start: float, stop: float, num: int, log: bool = False) -> np.n
         step = ctx.divide(ctx.subtract(b, a), n)
         exact = [ctx.add(a, ctx.multiply(step, decimal.Decimal(k))) for k in range(num)]
     return np.array([float(v) for v in exact])
-
-
-def _number(value, key, source) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise JaxsimError(f"{source}: [grid] {key}={value!r} is not a number")
-    try:
-        finite = math.isfinite(value)
-    except OverflowError:
-        finite = False
-    if not finite:
-        raise JaxsimError(f"{source}: [grid] {key}={value!r} is not finite")
-    return float(value)
 
 
 def unexcited_cells(s: Study) -> np.ndarray:
