@@ -98,6 +98,31 @@ def test_a_copy_of_flatness_from_outside_sweeps_on_workers_to_the_same_maps(
     assert blocks.TRACES["count"] == traces  # the worker processes traced, not this one
 
 
+@pytest.mark.slow  # about 20 s: four compiled configurations
+def test_copies_of_every_other_kind_from_outside_sweep_to_the_built_ins_maps(
+        examples_on_path):
+    """An estimator form, a trajectory, a noise model and an integrator registered from
+    outside the package (jaxsim_examples.copies), each the built-in called through its
+    table, sweep to the built-ins' maps bit for bit; with the copied Heun scheme the
+    differentiator form takes Heun's branch (the integrator's registered `stages`, not its
+    name)."""
+    def study(form, trajectory, noise, integrator):
+        return {"name": "copies", "trials_per_cell": 4,
+                "components": ["jaxsim_examples.copies"],
+                "params": {"duration": 0.4, "noise_std": 0.05, "trajectory": trajectory,
+                           "noise_model": noise, "integrator": integrator},
+                "grid": {"w_source": [form, "differentiator"], "tau": [0.05, 0.12]}}
+
+    built_in = jaxsim.sweep(study("increments", "bezier", "clipped_normal", "heun"),
+                            workers=0)
+    copies = jaxsim.sweep(study("increments_copy", "bezier_copy", "clipped_normal_copy",
+                                "heun_copy"), workers=0)
+    for name in built_in.data_vars:
+        np.testing.assert_array_equal(built_in[name].values, copies[name].values,
+                                      err_msg=name)  # bit for bit
+    assert np.isfinite(copies["rms_error"].values).all()  # the trials ran
+
+
 SATURATED = {"name": "sat", "trials_per_cell": 2, "components": ["jaxsim_examples.saturated"],
              "params": {"duration": 0.2, "controller": "saturated_flatness"},
              "grid": {"accel_max": [0.5, 1000.0]}}

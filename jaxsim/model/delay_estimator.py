@@ -6,7 +6,7 @@
 Check of the sign: with σ = w(t − τ) − w(t − τ̂), σ' ≈ w'(t − τ̂)·τ̂' + (terms bounded by ρ2),
 so σσ' ≤ (2ρ2 − Gρ1²)|σ| < 0 for G > 2ρ2/ρ1² (Lemma 1).
 
-Forms (:data:`FORM_STATES`): ``oracle`` reads the true w(t − τ); ``differentiator`` takes w_m
+Forms (the ``estimator`` registry, :mod:`.estimator_forms`): ``oracle`` reads the true w(t − τ); ``differentiator`` takes w_m
 from Remark 3's super-twisting differentiator of the noisy z_θ; the window forms compare
 heading changes and differentiate nothing: ``increments`` (:func:`increments_sigma`) and
 ``washout`` (:func:`washout_rates`). Every form drives the same law, τ̂' = −G·slope·sign(σ)
@@ -48,15 +48,7 @@ class EstimatorState(NamedTuple):
     tau_hat: jnp.ndarray  # τ̂
     dw_f: jnp.ndarray  # ∂σ/∂τ̂ (w'(t − τ̂) for the oracle), low-passed when dw_filter > 0
     released: jnp.ndarray  # bool: τ̂ may move (the release rule has fired; it stays so)
-    x: tuple  # the form's own integrated states (FORM_STATES), [B] each
-
-
-# The integrated states each w_source form carries (advanced by the loop's integrator), and
-# the window forms: from the estimator registry (:mod:`.registry`, :mod:`.estimator_forms`)
-FORM_STATES = {c: _registry.components("estimator").entry(c).meta.get("states", ())
-               for c in _registry.components("estimator")}
-WINDOW_FORMS = tuple(c for c in _registry.components("estimator")
-                     if _registry.components("estimator").entry(c).meta.get("window"))
+    x: tuple  # the form's own integrated states (its registry entry's `states`), [B] each
 
 
 def form_init(w_source: str, z_theta0, full) -> tuple:

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 from . import delay_estimator as de
-from . import delay_line
+from . import delay_line, registry
 
 
 class FormInputs(NamedTuple):
@@ -86,8 +86,10 @@ class Differentiator(Form):
     def evaluate(self, c: FormInputs) -> FormOutputs:
         d0, d1 = c.est.x
         dx = de.super_twisting_rates(d0, d1, c.z.theta, c.p.diff_lipschitz)
-        # forward Euler uses the estimate that already includes z_θ(t_k): d1 + dt·d1'
-        w_m = d1 + c.p.dt * dx[1] if c.static.integrator == "euler" else d1
+        # a one-stage scheme (forward Euler) uses the estimate that already includes z_θ(t_k):
+        # d1 + dt·d1'
+        scheme = registry.components("integrator").entry(c.static.integrator)
+        w_m = d1 + c.p.dt * dx[1] if scheme.meta.get("stages", 1) == 1 else d1
         return FormOutputs(w_m, None, c.dw, dx)
 
 

@@ -13,7 +13,8 @@ Kinds (:data:`KINDS`) and the parameter that picks each one's component (:data:`
   ``i`` of one channel of a trial's measurement noise;
 - ``integrator`` (parameter ``integrator``): the time-stepping scheme of the whole loop,
   ``f(stage) -> (q, qh, v, x, tau_hat)`` over :func:`jaxsim.model.loop.rhs`
-  (:mod:`jaxsim.model.integrators`);
+  (:mod:`jaxsim.model.integrators`), registered with ``stages``, its evaluations of the
+  right-hand side a step (default 1);
 - ``metric``: a per-cell map of a sweep, ``f(outcome) -> array`` over a cell's trials (every
   registered metric is computed and written to each new sweep file, no parameter picks one;
   a file's maps are those it records, :func:`jaxsim.engine.store.map_names`).
@@ -262,8 +263,11 @@ def _builtins() -> None:
     add("trajectory", "circle", m + "paths:circle", doc="a circle (circle_R, circle_omega)")
     add("noise", "clipped_normal", m + "noise:clipped_normal",
         doc="N(0, noise_std²) clipped to ±noise_bound (7)")
-    add("integrator", "euler", m + "integrators:euler", doc="forward Euler (first order)")
-    add("integrator", "heun", m + "integrators:heun",
+    # stages: evaluations of the right-hand side a step (a one-stage scheme's differentiator
+    # estimate already includes the sample at t_k)
+    add("integrator", "euler", m + "integrators:euler", stages=1,
+        doc="forward Euler (first order)")
+    add("integrator", "heun", m + "integrators:heun", stages=2,
         doc="Heun's explicit trapezoidal rule (second order, two evaluations a step)")
     # the maps of a sweep: f(outcome) over a cell's trials (trials on the last axis), in the
     # order of the file's datasets; units of the map, the axis label of its plot, the
