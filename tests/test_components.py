@@ -196,6 +196,34 @@ def test_a_module_that_is_not_installed_is_one_line_and_nothing_is_run(tmp_path,
         S.from_dict({"components": "jaxsim_examples", "params": {}}, source="s.toml")
 
 
+def test_simulate_imports_components_before_its_parameters(tmp_path, capsys,
+                                                           examples_on_path):
+    """`simulate --components MODULE`: the module's controller and its own parameter are
+    known to --set, and the run file records the component; without it the refusal names
+    the way to register more."""
+    from jaxsim import cli
+
+    out = tmp_path / "sat.h5"
+    assert cli.main(["simulate", "--components", "jaxsim_examples.saturated", "--set",
+                     "controller=saturated_flatness", "--set", "accel_max=2", "--set",
+                     "duration=0.05", "-o", str(out)]) == 0
+    with h5py.File(out) as f:
+        made = json.loads(f.attrs["components"])
+        assert float(f.attrs["accel_max"]) == 2.0
+    assert {"kind": "controller", "name": "saturated_flatness",
+            "module": "jaxsim_examples.saturated", "version": "0.1"} in made
+    capsys.readouterr()
+
+
+def test_a_component_name_not_registered_says_how_to_register_more(capsys):
+    from jaxsim import cli
+
+    assert cli.main(["simulate", "--set", "controller=nobody", "-o", "/nonexistent/x.h5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "controller='nobody' is not allowed" in err
+    assert "--components" in err and "`components`" in err
+
+
 @pytest.mark.slow
 def test_every_result_file_records_its_components_and_info_shows_them(tmp_path, capsys):
     from jaxsim.engine import store

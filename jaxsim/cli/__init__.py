@@ -70,6 +70,14 @@ DESCRIPTION = ("jaxsim: Monte-Carlo robustness analysis of a unicycle robot's ou
 USES_JAX = {"simulate", "reproduce", "sweep", "edge", "bench"}
 
 
+def components_option(then: str) -> dict:
+    """``--components MODULE`` (simulate, params): modules to import before the parameters."""
+    return dict(action="append", default=[], metavar="MODULE",
+                help="import this installed module (a dotted name, as a study's "
+                f"`components`) first, so that the parameters of what it registers are {then}; "
+                "repeatable. Importing a module runs its code")
+
+
 def build_parser() -> argparse.ArgumentParser:
     # here, not at the top: importing the command line stays cheap (no NumPy) until
     # run() has taken the signals (tests/test_package.py)
@@ -95,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replay case K (a restart; default the overall best) of a falsify file")
     s.add_argument("--json", action="store_true", help="the metrics as one JSON document on "
                    "stdout (docs/json.md)")
+    s.add_argument("--components", **components_option("known to --set"))
 
     r = sub.add_parser("reproduce", help="the paper's scenario: data, figures, outcomes")
     r.add_argument("-o", "--output", type=Path, default=Path("results/paper"),
@@ -225,10 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("params", help="every parameter: unit, default, allowed range, meaning")
     m.add_argument("--markdown", action="store_true",
                    help="the table of docs/parameters.md instead of plain text")
-    m.add_argument("--components", action="append", default=[], metavar="MODULE",
-                   help="import this installed module (a dotted name, as a study's "
-                   "`components`) first, so that the parameters of what it registers are "
-                   "listed too; repeatable. Importing a module runs its code")
+    m.add_argument("--components", **components_option("listed too"))
     ap.commands = dict(sub.choices)  # for an unknown option's message (parse_args)
     return ap
 

@@ -10,7 +10,7 @@ from .. import api
 from ..analysis import paper, summary
 from ..engine import falsify, outputs, record, store, study
 from ..errors import JaxsimError
-from ..model import params
+from ..model import params, registry
 from . import guard, jsonout
 from .args import parse_sets
 
@@ -18,6 +18,7 @@ from .args import parse_sets
 def cmd_simulate(args) -> int:
     if args.case is not None:
         return _simulate_case(args)
+    registry.import_modules(args.components, "--components")  # before any parameter
     given: dict[str, Any] = {}
     if args.study is not None:
         s = study.load(args.study)

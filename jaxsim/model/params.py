@@ -191,6 +191,8 @@ SPECS: dict[str, Spec] = {
                   choices=("float32", "float64")),
 }
 
+# the parameters that name a component of a registry table
+COMPONENT_PARAMS = frozenset(registry.PARAMETER.values())
 ALIASES = {"L": ("L1", "L2", "L3")}  # `L` sets all three observer gains
 
 
@@ -423,8 +425,10 @@ def check_value(key: str, value: Any, where: str) -> Any:
     spec = spec_of(key, where)
     if spec.is_choice:
         if not isinstance(value, str) or value not in spec.choices:
+            more = (" (a study's `components`, or --components, names modules that register "
+                    "more)" if key in COMPONENT_PARAMS else "")
             raise JaxsimError(f"{where}: {key}={value!r} is not allowed; {key} must be "
-                              f"{spec.allowed()}")
+                              f"{spec.allowed()}{more}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise JaxsimError(f"{where}: {key}={value!r} is not a number; {key} must be "
