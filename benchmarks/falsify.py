@@ -110,13 +110,13 @@ def question(name: str) -> tuple[dict, float | None]:
 def one(doc: dict, seed: int, optimizer: str) -> dict:
     import h5py
 
-    from jaxsim.engine import falsify, store
+    from jaxsim.engine import falsify, falsify_file
 
     doc = {**doc, "seed": seed, "search": {**doc["search"], "optimizer": optimizer}}
     pb = falsify.from_dict(doc)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "f.h5"
-        store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
+        falsify_file.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
                                         "fingerprint": pb.fingerprint()})
         t0 = time.perf_counter()
         with h5py.File(path, "r+") as f:

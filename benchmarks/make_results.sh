@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # the files' `created`: the last commit of the code and the studies, so that a regenerated
-# result that did not change is the same bytes (jaxsim.engine.store.created)
+# result that did not change is the same bytes (jaxsim.engine.layout.created)
 export SOURCE_DATE_EPOCH="${SOURCE_DATE_EPOCH:-$(git log -1 --format=%ct -- jaxsim studies)}"
 jaxsim reproduce -o results/paper --overwrite
 jaxsim reproduce -o results/paper_increments --set w_source=increments --overwrite

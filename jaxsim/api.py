@@ -33,7 +33,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from .engine import cluster, outputs, store, study as study_mod, workers as workers_mod
+from .engine import cluster, falsify_file, outputs, store, study as study_mod, workers as workers_mod
 from .engine.plan import DEFAULT_MAX_TRIALS, block_size, configurations, plan
 from .engine.progress import Interrupt, Progress
 from .errors import JaxsimError
@@ -450,7 +450,7 @@ def run_falsify(pb, out: Path, overrides: Mapping[str, Any], *, resume: bool = F
                          threshold=srch.threshold if srch.threshold is not None
                          else float("nan"),
                          bounds=json.dumps(srch.bounds))
-            store.create_falsify(out, pb, attrs)
+            falsify_file.create_falsify(out, pb, attrs)
         if on_start is not None:
             on_start()
         srch = pb.search

@@ -226,10 +226,10 @@ def test_a_component_name_not_registered_says_how_to_register_more(capsys):
 
 @pytest.mark.slow
 def test_every_result_file_records_its_components_and_info_shows_them(tmp_path, capsys):
-    from jaxsim.engine import store
+    from jaxsim.engine import layout, store
 
     out = tmp_path / "run.h5"  # a run file as `jaxsim simulate` writes it (without the run)
-    store.write_run(out, {k: np.arange(3.0) for k in store.SERIES_META}, P.resolve({}),
+    store.write_run(out, {k: np.arange(3.0) for k in layout.SERIES_META}, P.resolve({}),
                     {"stable": True}, 1)
     sweep = tmp_path / "s.h5"
     jaxsim.sweep({"name": "s", "params": {"duration": 0.2}}, out=sweep, workers=0)

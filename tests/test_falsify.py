@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from jaxsim import cli
-from jaxsim.engine import falsify, store
+from jaxsim.engine import falsify, falsify_file
 from jaxsim.model import bounded_noise
 
 KNOWN = dict(duration=2.0, dt=0.01, tau=0.1, tau_known=1, L=10.0, noise_bound=0.02)
@@ -68,7 +68,7 @@ def problem(params=None, **search) -> falsify.Problem:
 
 
 def search(pb: falsify.Problem, path) -> h5py.File:
-    store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
+    falsify_file.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
                                     "fingerprint": pb.fingerprint()})
     f = h5py.File(path, "r+")
     assert falsify.run(pb, f)
@@ -163,7 +163,7 @@ class StopAfter:
 def stopped_and_resumed_is(pb, path, ref, stop_after):
     """A search of pb stopped after ``stop_after`` generations and resumed ends in a file
     whose datasets equal ``ref`` (an uninterrupted search's) bit for bit."""
-    store.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
+    falsify_file.create_falsify(path, pb, {"study_text": "", "study_overrides": "{}",
                                     "fingerprint": pb.fingerprint()})
     with h5py.File(path, "r+") as f:
         assert not falsify.run(pb, f, StopAfter(stop_after))

@@ -270,13 +270,13 @@ def _sweep_under(kib, *argv):
 def test_a_sweep_past_the_file_size_limit_is_status_1_naming_the_file_and_the_limit(
         tmp_path):
     from jaxsim.engine import plan as P
-    from jaxsim.engine import store
+    from jaxsim.engine import sweep_file
 
     src = tmp_path / "big.toml"
     src.write_text(BIG)
     s = study.load(src)
     pl = P.plan(s)
-    need = store.sweep_bytes(s.shape, s.trials_per_cell, pl.base["dtype"], P.study_attrs(pl))
+    need = sweep_file.sweep_bytes(s.shape, s.trials_per_cell, pl.base["dtype"], P.study_attrs(pl))
     out = tmp_path / "o.h5"
     # just past the limit: refused up front, before any allocation
     kib = need // 1024 - 8
@@ -292,7 +292,7 @@ def test_a_sweep_past_the_file_size_limit_is_status_1_naming_the_file_and_the_li
         "outputs.check_room = lambda *a, **k: None; from jaxsim.cli import run; "
         f"sys.argv = ['jaxsim', 'sweep', {str(src)!r}, '-o', {str(out)!r}, '--quiet', "
         "'--workers', '0']; run()")], env=ENV, capture_output=True, text=True, timeout=180,
-        preexec_fn=_limited(kib := (need - store.METADATA_BYTES) // 1024 - 8))
+        preexec_fn=_limited(kib := (need - sweep_file.METADATA_BYTES) // 1024 - 8))
     assert r.returncode == 1, r.stderr
     line = one_line(r.stderr)
     assert "File too large" in line and f"ulimit -f {kib}" in line

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from jaxsim import cli
 from jaxsim.analysis import paper
-from jaxsim.engine import store
+from jaxsim.engine import layout
 from jaxsim.model import params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,5 +64,5 @@ def test_the_reproduce_table_keeps_its_columns_with_combining_characters():
 
 
 def test_the_long_name_of_L_says_it_sets_all_three_gains():
-    unit, name = store.meta("L")
+    unit, name = layout.meta("L")
     assert unit == "1/s" and all(m in name for m in ("L1", "L2", "L3"))

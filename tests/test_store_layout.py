@@ -17,7 +17,7 @@ import pytest
 import jaxsim
 from jaxsim import cli
 from jaxsim.analysis import plots, summary, tables
-from jaxsim.engine import store
+from jaxsim.engine import store, sweep_file
 from jaxsim.model import maps as M, registry
 from jaxsim.model.maps import LEGACY_MAPS, quantile
 
@@ -53,7 +53,7 @@ def test_the_legacy_maps_are_the_built_in_maps_of_today():
     assert M.MAP_FIELDS == LEGACY_MAPS == M.map_fields()  # until a metric is added
     with h5py.File(ROOT / "results" / "default.h5", "r") as f:
         assert "maps" not in f.attrs and "layout_version" not in f.attrs
-        assert store.map_names(f.attrs) == LEGACY_MAPS
+        assert sweep_file.map_names(f.attrs) == LEGACY_MAPS
 
 
 def test_a_metric_added_later_leaves_the_committed_file_reading(tmp_path, capsys):
@@ -98,7 +98,7 @@ def test_a_file_written_before_the_registration_resumes_with_its_own_maps(tmp_pa
         for name in whole.data_vars:
             np.testing.assert_array_equal(ds[name].values, whole[name].values, err_msg=name)
         with store.open_jaxsim(out, "sweep") as f:
-            assert bool(f.attrs["complete"]) and store.map_names(f.attrs) == LEGACY_MAPS
+            assert bool(f.attrs["complete"]) and sweep_file.map_names(f.attrs) == LEGACY_MAPS
             assert ("maps" in f.attrs) is not legacy
         registry._TABLES["metric"]._entries.pop("peak_w_median")
 

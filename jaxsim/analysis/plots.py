@@ -21,7 +21,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..engine import store
+from ..engine import layout, store, sweep_file
 from ..errors import JaxsimError
 from ..model import params as P, registry
 from ..model.maps import INTERVAL_FIELDS
@@ -97,7 +97,7 @@ def load(path: Path, metric: str = "stable_fraction",
     select = dict(select or {})
     with store.open_jaxsim(path, "sweep") as f:
         axes = store.axis_values(f)
-        own = store.map_names(f.attrs)  # the file's maps, not the metric table's
+        own = sweep_file.map_names(f.attrs)  # the file's maps, not the metric table's
         available = list(own) + [k for k in OUTCOME_FIELDS] + ["n_trials"] + [
             k for k in INTERVAL_FIELDS if k in f]
         if metric not in available:
@@ -502,9 +502,9 @@ def _edge_main(path: Path, metric: str, select: Mapping[str, str], over: Path | 
                               f"none (add --over MAP.h5 to draw the edge over one)")
         return edge_figure(load_edge(path, select))
     with store.open_jaxsim(path, "edge") as f:
-        edge_axes = set(store.axis_names(f))
+        edge_axes = set(layout.axis_names(f))
     with store.open_jaxsim(over, "sweep") as f:
-        map_axes = set(store.axis_names(f))
+        map_axes = set(layout.axis_names(f))
     unknown = [k for k in select if k not in edge_axes | map_axes]
     if unknown:
         raise JaxsimError(f"--select {unknown[0]}: no such axis in {path} "

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..engine import store
+from ..engine import layout, store, sweep_file
 from ..model import params as P
 from ..model.excitation import excited
 from ..model.outcomes import OUTCOME_META
@@ -95,7 +95,7 @@ def info_data(path: Path) -> dict[str, Any]:
         kind = a["jaxsim_kind"]
         d = {"file": str(path), "kind": kind, "jaxsim_version": a.get("jaxsim_version"),
              "jax_version": a.get("jax_version"), "created": a.get("created"),
-             "components": store.components_of(f)}
+             "components": layout.components_of(f)}
         if kind == "run":
             t = f["t"][()]
             d.update(samples=len(t), t_end=float(t[-1]), every=int(a["every"]),
@@ -165,7 +165,7 @@ def sweep_file_data(f) -> dict[str, Any]:
         "overrides": _text(a.get("study_overrides")) or None,
         "axes": {k: list(v) for k, v in axes.items()},
         "cells_done": n_done, "complete": bool(a.get("complete")),
-        "maps": list(store.map_names(a)), "layout_version": int(a.get("layout_version", 0)),
+        "maps": list(sweep_file.map_names(a)), "layout_version": int(a.get("layout_version", 0)),
         "stable_fraction_done": (float(np.mean(f["stable_fraction"][()][done])) if n_done
                                  else None),
         "certainty": certainty_data(f), "warning": unexcited_warning(f)}

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..engine import store
+from ..engine import layout, store, sweep_file
 from ..model.maps import quantile
 from . import theory as th
 from .summary import fmt_value
@@ -122,7 +122,7 @@ def _map(path: Path, metric: str) -> tuple[dict, np.ndarray]:
             raise ValueError(f"{path}: no dataset {metric!r}")
         data = f[metric][()]
         done = f["done"][()].astype(bool)
-        own = store.map_names(f.attrs)  # the file's maps
+        own = sweep_file.map_names(f.attrs)  # the file's maps
     if metric not in own:
         data = quantile(data.astype(float), 0.5)
     return axes, np.where(done, data, np.nan)
@@ -130,7 +130,7 @@ def _map(path: Path, metric: str) -> tuple[dict, np.ndarray]:
 
 def _edge(path: Path, metric: str) -> tuple[dict, np.ndarray]:
     with store.open_jaxsim(path, "edge") as f:
-        (axis,) = store.axis_names(f)
+        (axis,) = layout.axis_names(f)
         values = f[axis][()]
         edge = np.where(f["found"][()], f["edge"][()], np.nan)
         along, dt = str(f.attrs["edge_along"]), float(f.attrs["dt"])
@@ -227,7 +227,7 @@ def edge_table(path: Path, pick: str | None = None, theory: bool = False,
                product: bool = False) -> str:
     """The traced edge of an edge file, one column per value of its axis."""
     with store.open_jaxsim(path, "edge") as f:
-        (axis,) = store.axis_names(f)
+        (axis,) = layout.axis_names(f)
         values = f[axis][()]
         edge = np.where(f["found"][()], f["edge"][()], np.nan)
         along, dt = str(f.attrs["edge_along"]), float(f.attrs["dt"])

@@ -56,7 +56,7 @@ from ..model import bounded_noise, loop
 from ..model import params as P
 from ..model.keys import trial_key
 from ..model.outcomes import FLAGS, OUTCOME_FIELDS
-from . import checks, devices, store
+from . import checks, devices, falsify_file
 from . import study as study_mod
 
 SEARCH_KEYS = ("maximize", "threshold", "optimizer", "budget", "population", "restarts",
@@ -681,14 +681,14 @@ def run(pb: Problem, f, interrupt=None, on_generation=None) -> bool:
             X = opt.ask()
             obj = evaluate(pb, X)
             grad = gradient(pb, X) if opt.needs_gradient else None
-            store.write_generation(f, r, g, X, obj, grad, s.threshold,
+            falsify_file.write_generation(f, r, g, X, obj, grad, s.threshold,
                                    lambda x: _best_values(pb, x))
             opt.tell(X, obj, grad)
             if on_generation is not None:
                 on_generation(r, g)
             if interrupt is not None and interrupt.requested:
                 return False
-    store.finish_falsify(f)
+    falsify_file.finish_falsify(f)
     return True
 
 

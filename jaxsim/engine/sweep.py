@@ -29,7 +29,7 @@ from ..model import registry
 from ..model.maps import INTERVAL_FIELDS, cell_maps, map_inputs
 from ..model.outcomes import OUTCOME_FIELDS
 from . import blocks as B
-from . import outputs, store
+from . import outputs, store, sweep_file
 from .plan import Plan, blocks, chunks, round_trials, study_attrs, work
 from .progress import Interrupt, Progress
 from ..model import params as P
@@ -54,7 +54,7 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
         raise JaxsimError(f"{s.source}: an [adaptive] study runs on the local devices only; "
                           f"drop --dask / --workers")
     if not resume:
-        store.create_sweep(out, pl.axes, tpc, dtype, study_attrs(pl))
+        sweep_file.create_sweep(out, pl.axes, tpc, dtype, study_attrs(pl))
     else:  # every check read-only: a file that is refused keeps every byte
         check_resumable(out, pl)
     f = store.open_jaxsim(out, "sweep", mode="r+")
@@ -94,9 +94,9 @@ def execute(pl: Plan, out: Path, resume: bool, per_device: int, n_devices: int,
 
 def check_metrics(out: Path, f) -> None:
     """Every map the file was laid out with has its metric registered here (a file resumes
-    with its own maps, :func:`store.map_names`: one a module registered needs that module)."""
+    with its own maps, :func:`sweep_file.map_names`: one a module registered needs that module)."""
     metrics = registry.components("metric")
-    for name in store.map_names(f.attrs):
+    for name in sweep_file.map_names(f.attrs):
         if name not in metrics:
             raise JaxsimError(f"{out}: maps={name!r} (a map of the file) is not a registered "
                               f"metric; registered: {', '.join(metrics)}; name the module "
@@ -194,7 +194,7 @@ def write(f, pl: Plan, trials: np.ndarray, result) -> None:
     first = last - (tpc - 1)  # a cell whose first trial is in the block too lies in it whole
     whole = first >= 0
     whole[whole] = trials[first[whole]] == cells[whole] * tpc
-    own = store.map_names(f.attrs)  # the file's maps, whatever is registered now
+    own = sweep_file.map_names(f.attrs)  # the file's maps, whatever is registered now
     names = map_inputs(own)
     maps: dict[str, np.ndarray] = {}
     for sel, data in (
@@ -316,7 +316,7 @@ def settle(f, pl: Plan, cells: np.ndarray, n_run: np.ndarray) -> None:
     ad = s.adaptive
     tpc = s.trials_per_cell
     confidence = pl.cell_confidence
-    own = store.map_names(f.attrs)  # the file's maps, whatever is registered now
+    own = sweep_file.map_names(f.attrs)  # the file's maps, whatever is registered now
     names = own + INTERVAL_FIELDS
     maps = {k: f[k][()].reshape(-1) for k in names}
     done = f["done"][()].reshape(-1)

@@ -4,7 +4,7 @@ Data path: study with ``[edge]`` → a :class:`~jaxsim.engine.plan.Plan` of the 
 grid without ``along``) → per round, the probe values of every open cell (:mod:`edge`) → the
 round's trials (open cells × probes × trials) as blocks through :mod:`blocks`, locally or on
 Dask → per probe, the trials and those that count for the criterion → the brackets → HDF5
-(:func:`jaxsim.engine.store.create_edge`).
+(:func:`jaxsim.engine.edge_file.create_edge`).
 
 A trial's noise key is ``keys.trial_key(seed, g)`` with g the global index of (base cell,
 round, probe, trial) (:func:`edge.trial_index`), and every block is a multiple of the lane
@@ -29,7 +29,7 @@ from ..model.maps import INTERVAL_FIELDS, cell_maps
 from ..model.outcomes import MAP_INPUTS
 from . import blocks as B
 from . import edge as E
-from . import store
+from . import edge_file, store
 from .plan import DEFAULT_MAX_TRIALS, Plan, plan, study_attrs
 from .progress import Interrupt, Progress
 from .study import Study
@@ -123,7 +123,7 @@ def execute(ep: EdgePlan, out: Path, resume: bool, per_device: int, n_devices: i
     ``on_start()``, if given, is called once the file is laid out or checked."""
     spec, shape = ep.spec, ep.shape
     if not resume:
-        store.create_edge(out, ep.plan.axes, ep.rounds, spec.probes, ep.attrs())
+        edge_file.create_edge(out, ep.plan.axes, ep.rounds, spec.probes, ep.attrs())
     f = store.open_jaxsim(out, "edge", mode="r+")
     size = per_device * n_devices
     with f:

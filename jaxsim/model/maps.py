@@ -20,7 +20,7 @@ from .outcomes import FLAGS, MAP_INPUTS, OUTCOME_FIELDS
 # holds is the file's own: a sweep file records the names it was laid out with (attribute
 # ``maps``, JSON, with ``layout_version`` = LAYOUT_VERSION); a file without them (written
 # before the layout was versioned) holds LEGACY_MAPS, frozen here: adding a metric never
-# changes what an older file must hold (:func:`jaxsim.engine.store.map_names`).
+# changes what an older file must hold (:func:`jaxsim.engine.sweep_file.map_names`).
 _METRICS = registry.components("metric")
 MAP_FIELDS = tuple(k for k in _METRICS if not _METRICS.entry(k).module)
 LEGACY_MAPS = ("stable_fraction", "diverged_fraction", "t_conv_median", "t_conv_p90",
@@ -153,7 +153,7 @@ def cell_maps(outcome: Mapping[str, np.ndarray], confidence: float = DEFAULT_CON
               names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """The per-cell maps and their intervals from per-trial outcomes with trials on the last
     axis (every trial run: cells of an adaptive sweep are passed their first n_trials).
-    ``names``: the maps to compute (a file's own, :func:`jaxsim.engine.store.map_names`);
+    ``names``: the maps to compute (a file's own, :func:`jaxsim.engine.sweep_file.map_names`);
     default every registered metric (:func:`map_fields`); ``()`` the intervals only."""
     maps = {name: _METRICS[name](outcome)
             for name in (map_fields() if names is None else names)}

@@ -17,7 +17,7 @@ Kinds (:data:`KINDS`) and the parameter that picks each one's component (:data:`
   right-hand side a step (default 1);
 - ``metric``: a per-cell map of a sweep, ``f(outcome) -> array`` over a cell's trials (every
   registered metric is computed and written to each new sweep file, no parameter picks one;
-  a file's maps are those it records, :func:`jaxsim.engine.store.map_names`).
+  a file's maps are those it records, :func:`jaxsim.engine.sweep_file.map_names`).
 
 Every component is pure JAX (a metric: NumPy) of the shapes above. The parameter choices,
 ``docs/parameters.md``, the file fingerprint and the maps are derived from these tables. A
