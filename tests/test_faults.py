@@ -169,6 +169,18 @@ def test_two_signals_20_ms_apart_stop_at_once_with_one_line(tmp_path):
 # thread each try to end the process. Each script is run in its own interpreter (the guard
 # takes the process's signals); the sleeps only order the two threads, the assertion does not
 # depend on their length.
+# a sweep's first signal asks it to stop (the soft section), and its last line
+_SOFT_STOP = """
+asked = threading.Event()
+with guard.soft(lambda s: asked.set(), lambda: "o.h5 holds every finished cell; continue "
+                "with: jaxsim sweep s.toml -o o.h5 --resume"):
+    os.kill(os.getpid(), signal.SIGINT)
+    assert asked.wait(20)
+"""
+_LAST_WORD = """
+guard.last_word("jaxsim sweep: interrupted: o.h5 holds every finished cell; continue with: "
+                "jaxsim sweep s.toml -o o.h5 --resume")
+"""
 RACES = {
     # a signal's stop removes temporaries and closes the lock file under the main thread's
     # feet (in CI: "Bad file descriptor"); the main thread's failure that follows must not
@@ -183,27 +195,12 @@ guard.finish(1)
 """,
     # the second signal lands after the sweep stopped at its block, before its last line:
     # the stop still says how to resume
-    "second-signal-between": """
-asked = threading.Event()
-with guard.soft(lambda s: asked.set(), lambda: "o.h5 holds every finished cell; continue "
-                "with: jaxsim sweep s.toml -o o.h5 --resume"):
-    os.kill(os.getpid(), signal.SIGINT)
-    assert asked.wait(20)
+    "second-signal-between": _SOFT_STOP + """
 os.kill(os.getpid(), signal.SIGINT)
 time.sleep(0.5)
-guard.last_word("jaxsim sweep: interrupted: o.h5 holds every finished cell; continue with: "
-                "jaxsim sweep s.toml -o o.h5 --resume")
-guard.finish(130)
-""",
+""" + _LAST_WORD + "guard.finish(130)\n",
     # the second signal lands after that last line: nothing more is said
-    "second-signal-after": """
-asked = threading.Event()
-with guard.soft(lambda s: asked.set(), lambda: "o.h5 holds every finished cell; continue "
-                "with: jaxsim sweep s.toml -o o.h5 --resume"):
-    os.kill(os.getpid(), signal.SIGINT)
-    assert asked.wait(20)
-guard.last_word("jaxsim sweep: interrupted: o.h5 holds every finished cell; continue with: "
-                "jaxsim sweep s.toml -o o.h5 --resume")
+    "second-signal-after": _SOFT_STOP + _LAST_WORD + """
 os.kill(os.getpid(), signal.SIGINT)
 time.sleep(0.5)
 guard.finish(130)
