@@ -28,7 +28,7 @@ from jaxsim.model import loop, noise, params
 from jaxsim.model.keys import trial_key
 
 # The baselines are the benchmark's: their agreement with the engine runs with the benchmarks
-# (the slow tier), each Numba kernel compiling for tens of seconds.
+# (the bench tier), each Numba kernel compiling for tens of seconds.
 pytestmark = pytest.mark.bench
 
 N = 16  # trials (one LANES block); noise off makes them identical but exercises the batching

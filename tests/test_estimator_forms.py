@@ -21,7 +21,7 @@ from jaxsim.model.keys import trial_key
 # each form at its default G (params.FORM_GAIN)
 FORMS = {"increments": {"w_source": "increments", "duration": 6.0},
          "washout": {"w_source": "washout", "duration": 10.0}}  # slower: 10 s
-# washout's runs of the slowest checks go to the slow tier: increments, the form the findings
+# washout's runs of the slowest checks go to the bench tier: increments, the form the findings
 # lead with, keeps them in every run
 FORM_PARAMS = [pytest.param(f, marks=pytest.mark.bench) if f == "washout" else f
                for f in sorted(FORMS)]
