@@ -212,10 +212,8 @@ def say(line: str) -> None:
 
 
 def _wait_if_ending() -> None:
-    if _State.ending.acquire(blocking=False):  # free, or held by this thread
-        _State.ending.release()
-    else:
-        _State.ending.acquire()  # another thread is ending the process: wait for os._exit
+    with _State.ending:  # at once if free or this thread's; another's: until its os._exit
+        pass
 
 
 def quiet_stdout() -> None:

@@ -422,8 +422,9 @@ def _cma_options(dim: int) -> dict:
 
 
 class CMAES:
-    """pycma's CMA-ES on [0, 1]^dim (its BoundTransform), minimising −objective; separable
-    (diagonal covariance) above DIAGONAL_ABOVE searched numbers."""
+    """pycma's CMA-ES on [0, 1]^dim, minimising −objective: its BoundTransform, or above
+    DIAGONAL_ABOVE searched numbers separable (diagonal covariance) with projection onto the
+    box (:func:`_cma_options`)."""
 
     needs_gradient = False
 
@@ -435,7 +436,7 @@ class CMAES:
                               "pip install 'jaxsim[search]'") from None
         rng = np.random.Generator(np.random.PCG64(seed))
         x0 = rng.random(dim)
-        opts = {"bounds": [0, 1], "popsize": population, "seed": seed, "verbose": -9,
+        opts = {"popsize": population, "seed": seed, "verbose": -9,
                 "tolfun": 0, "tolx": 0, "tolfunhist": 0, "tolflatfitness": 10**9,
                 "tolstagnation": 10**9, "maxiter": 10**9, "maxfevals": 10**12}
         opts.update(_cma_options(dim))
@@ -579,7 +580,7 @@ class Auto:
             lam = self.population * k
         x0, sigma = self._start_point()
         self.visited.append(x0)
-        opts = {"bounds": [0, 1], "popsize": lam, "seed": _seed(self.seed, 1000 + i),
+        opts = {"popsize": lam, "seed": _seed(self.seed, 1000 + i),
                 "verbose": -9, "maxiter": 10**9, "maxfevals": 10**12,
                 **_cma_options(self.dim)}
         self.es = cma.CMAEvolutionStrategy(np.clip(x0, 1e-9, 1 - 1e-9), sigma, opts)

@@ -232,7 +232,7 @@ def from_dict(doc: Mapping[str, Any], text: str = "", source: str = "<study>",
     fixed_names = set(fixed) | set(P.expand_aliases(fixed, both))
     for axis in grid:
         members = P.members(axis)
-        for other in [axis, *members]:
+        for other in P.with_members(axis):
             if other in fixed_names:
                 raise JaxsimError(f"{source}: {other!r} is both in [params] and [grid]; "
                                   f"give it in one place")
@@ -301,7 +301,7 @@ def _edge(table: Any, source: str, fixed: Mapping[str, Any], grid: Mapping[str, 
                           f"{', '.join(P.NON_TRACED)}")
     members = P.members(along)
     for a in fixed:
-        for name in (along, *members):
+        for name in P.with_members(along):
             if name in P.with_members(a):
                 there = origin if a in overrides else "[params]"
                 raise JaxsimError(f"{where}: along={along!r} is also set under {there} "

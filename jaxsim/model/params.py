@@ -205,7 +205,7 @@ def members(name: str) -> tuple[str, ...]:
 def with_members(name: str) -> tuple[str, ...]:
     """``name`` and, for an alias, the parameters it sets: the names a study's key or axis
     ``name`` stands for (``L``: L, L1, L2, L3)."""
-    return (name, *ALIASES.get(name, ())) if name in ALIASES else (name,)
+    return (name, *ALIASES.get(name, ()))
 
 
 def spanning(resolved: Mapping[str, Any], values: Mapping[str, Any]) -> dict[str, Any]:
@@ -224,6 +224,8 @@ def named(names) -> set[str]:
     """Every name that ``names`` (keys or axes of a study) stand for, aliases with their
     members."""
     return {m for a in names for m in with_members(a)}
+
+
 # a parameter left unset takes another's value, or (DERIVED_BY) a value looked up by it
 DERIVED = {"hold_until": "tau_max", "G": "w_source"}
 DERIVED_BY = {"G": FORM_GAIN}
