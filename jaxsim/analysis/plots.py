@@ -32,9 +32,9 @@ from . import figstyle as S
 from . import overlays as O
 from . import paper
 
-# the maps' own from the metric table (jaxsim.model.registry): label, source outcome, log scale
+# the maps' own from the metric table (jaxsim.model.registry): label, log scale (and, read
+# where it is needed, the per-trial outcome a map is a statistic of: metric_meta)
 _MAPS = {k: registry.components("metric").entry(k).meta for k in MAPS}
-SOURCE = {k: m["source"] for k, m in _MAPS.items() if "source" in m}
 LOG_METRICS = {k for k, m in _MAPS.items() if m.get("log")} | {"t_conv", "t_tau", "t_div"}
 SIGNED_METRICS = {"growth_rate"}  # drawn on a diverging colour map centred on 0
 # what a cell whose value is ±inf means, per metric (default: a time that never came)
@@ -105,8 +105,7 @@ def load(path: Path, metric: str = "stable_fraction",
         attrs = figure_attrs(f.attrs)
         key, selected, left = _select(path, axes, select, attrs, "axis")
         done = f["done"][()][key].astype(bool)
-        source = (metric if metric in OUTCOME_FIELDS else
-                  SOURCE.get(metric, metric_meta(metric).get("source")))
+        source = metric if metric in OUTCOME_FIELDS else metric_meta(metric).get("source")
         lo = hi = None
         ci = uncertain = None
         uncertain_label = ""

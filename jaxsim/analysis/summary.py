@@ -190,9 +190,9 @@ def sweep_file_lines(d: Mapping[str, Any]) -> list[str]:
         "`jaxsim sweep STUDY --resume -o FILE`)"
     lines.append(f"  cells done: {d['cells_done']} of {d['cells']} — {state}")
     if d.get("maps") is not None:
-        layout = (f"layout {d['layout_version']}" if d.get("layout_version") else
-                  "layout 0: written before the maps were recorded")
-        lines.append(f"  maps: {', '.join(d['maps'])} ({layout})")
+        version = (f"layout {d['layout_version']}" if d.get("layout_version") else
+                   "layout 0: written before the maps were recorded")
+        lines.append(f"  maps: {', '.join(d['maps'])} ({version})")
     if d["cells_done"]:
         lines.append(f"  stable fraction over done cells: {d['stable_fraction_done']:.3f}")
     lines += ["  " + s for s in certainty_lines(d["certainty"])]
