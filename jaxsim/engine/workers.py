@@ -72,7 +72,8 @@ class _Worker:
                                      start_new_session=True)
         self.stderr: deque[str] = deque(maxlen=20)
         threading.Thread(target=self._read, args=(results,), daemon=True).start()
-        threading.Thread(target=self._drain, daemon=True).start()
+        self._drainer = threading.Thread(target=self._drain, daemon=True)
+        self._drainer.start()
 
     @staticmethod
     def command(core: int | None) -> list[str]:
@@ -110,6 +111,9 @@ class _Worker:
             self.proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             self.kill()
+        # its stderr ends with it: wait for the last lines to be read (the thread reading them
+        # may still be behind the exit, and the last line is what the message names)
+        self._drainer.join(timeout=5)
         rc = self.proc.returncode
         if rc is not None and rc < 0:
             try:
