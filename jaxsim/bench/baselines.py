@@ -951,14 +951,15 @@ def _build_kernel(dtype: np.dtype, structure: str = "trials", rng: str = "hash",
                   o_div, o_peak_e, o_sum_sq, o_peak_v, o_peak_w, o_tau_hat, o_log_g, o_g_w)
 
     if STRUCTURE == "tuned":
-        return _tuned(numba, f, OPTIONS, erf_inv, reference)
+        return _tuned(numba, f, OPTIONS, reference)
     return trials_outer if STRUCTURE == "trials" else steps_outer
 
 
-TUNED_OPTIONS = ("libm", "ref-per-step", "python-errors", "channel-rows", "no-fma")
+TUNED_OPTIONS = ("libm", "ref-per-step", "python-errors", "channel-rows", "no-fma", "branches",
+                 "noise-in-step", "fmod")
 
 
-def _tuned(numba, f, options, erf_inv, reference):
+def _tuned(numba, f, options, reference):
     """The "tuned" Numba kernel: what a careful user writes with the engine's own algorithmic
     choices. ``prange`` over trials with each trial's whole time loop inside, the state in
     local scalars (no tuple packed and unpacked per step), float32 throughout (every constant
@@ -968,13 +969,21 @@ def _tuned(numba, f, options, erf_inv, reference):
     per tap), the engine's polynomial sin/cos (:mod:`jaxsim.model.trig`, one shared range
     reduction), the counter hash's per-step counters and the reference path computed once per
     step for all trials (tables made before the ``prange``), as the engine computes them once
-    per step for a block.
+    per step for a block. Two choices keep the step free of what stalls scalar code: no
+    data-dependent branch (clip, sign and the sin/cos quadrant are selects: the paper's noise,
+    σ = 0.032 clipped at 0.02, makes every clip a coin flip that the branch predictor loses
+    half the time) and no call (every call clobbers all vector registers, so the step's state
+    is spilled around it): each trial's normals are drawn 64 steps at a time into a buffer of
+    its own, where their ``logf`` calls cost nothing of the step's state, and the angle wrap
+    of the heading metric is a floor instead of ``fmodf``.
 
     ``options`` (for the ablation of ``benchmarks/ablation.py --numba``) put back one choice
     of the plain kernels at a time: ``libm`` (math.sin/cos), ``ref-per-step`` (the reference,
     its heading and the noise counters computed per trial and step), ``python-errors``
     (Numba's default error model: a zero test before every division), ``channel-rows`` (a
-    row per channel: [8, slots]) and ``no-fma`` (no contraction of multiply-adds)."""
+    row per channel: [8, slots]), ``no-fma`` (no contraction of multiply-adds), ``branches``
+    (clip, sign and the quadrant as if/else), ``noise-in-step`` (the three normals computed in
+    the step) and ``fmod`` (the wrap by ``fmodf``)."""
     from ..model import trig
 
     IS32 = np.dtype(f) == np.float32
@@ -994,6 +1003,9 @@ def _tuned(numba, f, options, erf_inv, reference):
     LIBM = "libm" in options
     PER_STEP = "ref-per-step" in options
     ROWS = "channel-rows" in options
+    BRANCHES, NOISE_IN_STEP, FMOD = ("branches" in options, "noise-in-step" in options,
+                                     "fmod" in options)
+    NB = 64  # steps of noise drawn at a time (a power of two)
     njit = numba.njit
     CHUNK = 32  # trials per chunk of the prange
     error_model = "python" if "python-errors" in options else "numpy"
@@ -1001,25 +1013,32 @@ def _tuned(numba, f, options, erf_inv, reference):
     # the divergence test needs inf and nan)
     fastmath = False if "no-fma" in options else {"contract"}
 
-    PI, TWO_PI = f(np.pi), f(2 * np.pi)
+    PI, TWO_PI, INV_TWO_PI = f(np.pi), f(2 * np.pi), f(1 / (2 * np.pi))
 
     # every helper inlined into the kernel (Numba IR): a call to another @njit function, or to
     # the builtins min, max and int, is a real call with Numba's calling convention (and its
     # status checks) in the step, not something LLVM inlines
     @njit(error_model=error_model, fastmath=fastmath, inline="always")
     def clip(x, lo, hi):  # jnp.clip (nan stays nan)
-        return lo if x < lo else (hi if x > hi else x)
+        if BRANCHES:
+            return lo if x < lo else (hi if x > hi else x)
+        return np.minimum(np.maximum(x, lo), hi)  # maxss/minss, no branch
 
     @njit(error_model=error_model, fastmath=fastmath, inline="always")
     def sign_(x):  # jnp.sign (0 and nan stay)
-        return ONE if x > ZERO else (-ONE if x < ZERO else x)
+        if BRANCHES:
+            return ONE if x > ZERO else (-ONE if x < ZERO else x)
+        return np.sign(x)
 
     @njit(error_model=error_model, fastmath=fastmath, inline="always")
     def wrap_(a):  # metrics.wrap_angle: π − remainder(π − a, 2π)
-        r = np.fmod(PI - a, TWO_PI)
-        if r < ZERO:
-            r = r + TWO_PI
-        return PI - r
+        if FMOD:
+            r = np.fmod(PI - a, TWO_PI)
+            if r < ZERO:
+                r = r + TWO_PI
+            return PI - r
+        x = PI - a  # the same remainder to within an ulp or two of 2π, without a call
+        return PI - (x - TWO_PI * np.floor(x * INV_TWO_PI))
 
     @njit(error_model=error_model, fastmath=fastmath, inline="always")
     def sincos(x):  # trig.sincos: Cody–Waite reduction to [−π/4, π/4], Cephes' polynomials
@@ -1035,6 +1054,10 @@ def _tuned(numba, f, options, erf_inv, reference):
         s = r + (r * z) * hs
         c = (ONE - HALF * z) + (z * z) * hc
         q = np.int64(kq) & 3
+        if not BRANCHES:  # the quadrant by selects
+            odd = (q & 1) != 0
+            s1, c1 = (c if odd else s), (s if odd else c)
+            return (-s1 if (q & 2) != 0 else s1), (-c1 if ((q + 1) & 2) != 0 else c1)
         if q == 0:
             return s, c
         if q == 1:
@@ -1054,6 +1077,14 @@ def _tuned(numba, f, options, erf_inv, reference):
     W_CUT, W_MID = (f(5.0), f(2.5)) if IS32 else (f(6.25), f(3.125))
     EA = np.asarray(E, f)
     NE = len(E)
+    # the tails, inline (a call in the step is what the kernel avoids)
+    TAILS = ((_ERFINV32_GE5, f(3.0), f(np.inf)),) if IS32 else (
+        (_ERFINV64_LT16, f(3.25), f(16.0)), (_ERFINV64_GE16, f(5.0), f(np.inf)))
+    T1 = np.asarray(TAILS[0][0], f)
+    T2 = np.asarray(TAILS[-1][0], f)
+    T1_MID, T1_CUT, T2_MID = TAILS[0][1], TAILS[0][2], TAILS[-1][1]
+    N1, N2 = len(T1), len(T2)
+    FMAX = np.finfo(f).max
 
     @njit(error_model=error_model, fastmath=fastmath, inline="always")
     def hash32(x):  # lowbias32, inlined
@@ -1079,9 +1110,17 @@ def _tuned(numba, f, options, erf_inv, reference):
             p = EA[0]
             for i in range(1, NE):
                 p = EA[i] + p * w
-            z = p * x
+        elif IS32 or w < T1_CUT:  # XLA's erf_inv: sqrt(w) in its tails
+            w = math.sqrt(w) - T1_MID
+            p = T1[0]
+            for i in range(1, N1):
+                p = T1[i] + p * w
         else:
-            z = erf_inv(x)
+            w = math.sqrt(w) - T2_MID
+            p = T2[0]
+            for i in range(1, N2):
+                p = T2[i] + p * w
+        z = x * FMAX if abs(x) == ONE else p * x
         return clip(std * (SQRT2 * z), -bound, bound)
 
     @njit(error_model=error_model, fastmath=fastmath)
@@ -1159,6 +1198,7 @@ def _tuned(numba, f, options, erf_inv, reference):
                         buf[s, 3], buf[s, 4], buf[s, 5] = qhx, qhy, qht
                         buf[s, 6] = ZERO
                 tau_hat = tau if tau_known else fp[_F_TAU_HAT0]
+                nz = np.empty((NB, 3), f)  # this trial's normals, NB steps at a time
                 v = math.sqrt(r0[1] * r0[1] + r0[4] * r0[4])
                 dw_f = ZERO
                 last_out, last_tau, div = -1, -1, -1
@@ -1191,10 +1231,18 @@ def _tuned(numba, f, options, erf_inv, reference):
                         zx = buf[ia, 0] + tf * (buf[ib, 0] - buf[ia, 0])
                         zy = buf[ia, 1] + tf * (buf[ib, 1] - buf[ia, 1])
                         zt = buf[ia, 2] + tf * (buf[ib, 2] - buf[ia, 2])
-                    if noise_on:
+                    if noise_on and NOISE_IN_STEP:
                         zx = zx + normal(key, cx1, cx2, std, bound)
                         zy = zy + normal(key, cy1, cy2, std, bound)
                         zt = zt + normal(key, ct1, ct2, std, bound)
+                    elif noise_on:  # the normals of steps k … k + NB − 1 once every NB steps
+                        kb = k & (NB - 1)
+                        if kb == 0:
+                            for kk in range(k, min(k + NB, n_end)):
+                                nz[kk - k, 0] = normal(key, ctr[kk, 0], ctr[kk, 1], std, bound)
+                                nz[kk - k, 1] = normal(key, ctr[kk, 2], ctr[kk, 3], std, bound)
+                                nz[kk - k, 2] = normal(key, ctr[kk, 4], ctr[kk, 5], std, bound)
+                        zx, zy, zt = zx + nz[kb, 0], zy + nz[kb, 1], zt + nz[kb, 2]
                     # 2. controller on q̂_k
                     sh, ch = sincos(qht)
                     u1 = (rddx + k1 * (rx - qhx)) + k2 * (rdx - v * ch)
