@@ -40,3 +40,20 @@ def test_ring_wraps_after_slots_samples():
     line = history(8, 100, lambda t: t)
     assert np.asarray(delay_line.read_at(line, 99 - 7))[0] == 92.0
     assert np.asarray(delay_line.read_at(line, 99))[0] == 99.0
+
+
+@pytest.mark.parametrize("shape", ["[B]", "[1, B]", "[C, B]"])
+def test_a_multichannel_read_is_each_channels_own_read(shape):
+    """A [slots, C, B] line read at one row per trial (the slice gather) or at a row per
+    channel and trial (the element gather) returns, bit for bit, what reading each channel's
+    [slots, B] line alone returns, wrapped negative rows included."""
+    rng = np.random.default_rng(1)
+    slots, C, B = 16, 3, 40
+    line = jnp.asarray(rng.normal(size=(slots, C, B)).astype(np.float32))
+    rows = rng.integers(-40, 40, size=(C if shape == "[C, B]" else 1, B))
+    i = rows[0] if shape == "[B]" else rows
+    got = np.asarray(delay_line.read_at(line, jnp.asarray(i)))
+    assert got.shape == (C, B)
+    for c in range(C):
+        want = delay_line.read_at(line[:, c, :], jnp.asarray(rows[c if shape == "[C, B]" else 0]))
+        np.testing.assert_array_equal(got[c], np.asarray(want))

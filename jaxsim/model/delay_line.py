@@ -29,11 +29,22 @@ def write(line: jnp.ndarray, k, value) -> jnp.ndarray:
 
 
 def read_at(line: jnp.ndarray, i) -> jnp.ndarray:
-    """Sample number ``i`` (integer, may be negative: the history). Row read if ``i`` is scalar."""
+    """Sample number ``i`` (integer, may be negative: the history). Row read if ``i`` is scalar,
+    else a per-trial gather."""
     slots = line.shape[0]
     j = jnp.asarray(i, jnp.int32) & (slots - 1)  # two's complement: a true modulo for 2^n
     if j.ndim == 0:
         return lax.dynamic_index_in_dim(line, j, axis=0, keepdims=False)
+    if line.ndim == 3 and (j.ndim == 1 or j.shape[0] == 1):
+        # [slots, C, B] with one row a trial: one gather of a C-channel slice per trial (one
+        # index pair a trial, not one a channel: 14 % off a τ-swept step; the same values)
+        n_ch, n = line.shape[1:]
+        rows = jnp.broadcast_to(j.reshape(-1), (n,))
+        idx = jnp.stack([rows, lax.iota(jnp.int32, n)], axis=1)
+        dims = lax.GatherDimensionNumbers(offset_dims=(1,), collapsed_slice_dims=(0, 2),
+                                          start_index_map=(0, 2))
+        return lax.gather(line, idx, dims, (1, n_ch, 1),
+                          mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS).T
     j = jnp.broadcast_to(j, line.shape[1:])
     return jnp.take_along_axis(line, j[None], axis=0, mode="promise_in_bounds")[0]
 
