@@ -1,6 +1,7 @@
 import atexit
 import os
 import shutil
+import signal
 import tempfile
 
 import pytest
@@ -13,6 +14,13 @@ settings.register_profile("local", print_blob=True)
 settings.load_profile("ci" if os.environ.get("CI") else "local")
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# A suite started as a background job (`pytest … &`, `nohup`) inherits SIGINT ignored, and so
+# would every command it starts: jaxsim leaves an inherited SIG_IGN alone (cli/guard.py), so
+# the Ctrl-C tests would see no Ctrl-C. With a Python handler here, the tests' commands start
+# with the default disposition (an exec resets a handler, not an SIG_IGN).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 # Compiled programs go to a cache of this session's own (workers and subprocesses inherit it),
 # not the user's: a test run neither reads nor leaves entries in ~/.cache/jaxsim.
 _CACHE = tempfile.mkdtemp(prefix="jaxsim-test-cache-")
