@@ -125,3 +125,37 @@ def test_rows_picks_rows_by_name_in_table_order():
     with pytest.raises(JaxsimError, match="--rows jaxsim-gpu: this machine cannot run it"):
         T.select(rows, "jaxsim-gpu")
     assert cli.build_parser().parse_args(["bench", "--rows", "numpy"]).rows == "numpy"
+
+
+def test_same_bytes_finds_a_one_ulp_change_and_ignores_the_creation_time(tmp_path):
+    """benchmarks/same_bytes.py, the check behind 'an engine change keeps the numbers': two
+    files written alike are identical although their 'created' differs; one float32 element
+    moved by one ulp, or an object dataset's value changed, is named with its count."""
+    import importlib.util
+    from pathlib import Path
+
+    import h5py
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "same_bytes.py"
+    spec = importlib.util.spec_from_file_location("same_bytes", path)
+    sb = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sb)
+
+    def write(name, created, value, label):
+        with h5py.File(tmp_path / name, "w") as f:
+            f.attrs["created"] = created
+            f.attrs["seed"] = 3
+            f["tau"] = np.array([0.05, 0.1])
+            f["tau"].make_scale("tau")
+            f["rms_error"] = np.array([1.0, value], np.float32)
+            f["rms_error"].dims[0].attach_scale(f["tau"])
+            f.create_dataset("w_source", data=np.array([label], dtype=h5py.string_dtype()))
+        return str(tmp_path / name)
+
+    a = write("a.h5", "today", 0.25, "oracle")
+    assert sb.differences(a, write("b.h5", "tomorrow", 0.25, "oracle")) == []
+    moved = np.nextafter(np.float32(0.25), np.float32(1))
+    assert sb.differences(a, write("c.h5", "today", moved, "oracle")) == [
+        "rms_error: data differ in 1 of 2 elements (largest relative 1.2e-07)"]
+    assert sb.differences(a, write("d.h5", "today", 0.25, "increments")) == [
+        "w_source: data differ"]
