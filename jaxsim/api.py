@@ -33,7 +33,8 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from .engine import cluster, falsify_file, outputs, store, study as study_mod, workers as workers_mod
+from .engine import cluster, falsify_file, outputs, store, study as study_mod
+from .engine import workers as workers_mod
 from .engine.plan import DEFAULT_MAX_TRIALS, block_size, configurations, plan
 from .engine.progress import Interrupt, Progress
 from .errors import JaxsimError

@@ -67,7 +67,9 @@ def test_registering_a_taken_name_or_parameter_is_refused():
     assert "clash" not in jaxsim.components("controller")  # undone
 
 
-@pytest.mark.slow  # about 40 s on 2 shared cores: two worker processes import JAX and compile (the issue's done-when: CI runs it)
+# about 40 s on 2 shared cores: two worker processes import JAX and compile (the issue's
+# done-when: CI runs it)
+@pytest.mark.slow
 def test_a_copy_of_flatness_from_outside_sweeps_on_workers_to_the_same_maps(
         tmp_path, examples_on_path):
     """The issue's done-when: a module outside the package takes the registered flatness

@@ -157,8 +157,8 @@ def _select(path, axes: Mapping[str, np.ndarray], select: Mapping[str, str],
     selected = {}
     for name, text in select.items():
         if name not in axes:
-            raise JaxsimError(f"{path}: --select {name}: no such {what}; {what[:-4]}axes: "
-                              f"{', '.join(axes) or '(none)'}")
+            raise JaxsimError(f"{path}: --select {name}: no such {what}; "
+                              f"{what.replace('axis', 'axes')}: {', '.join(axes) or '(none)'}")
         i = list(axes).index(name)
         index[i] = _position(path, name, text, axes[name])
         selected[name] = attrs[name] = axes[name][index[i]]

@@ -236,8 +236,6 @@ def _search(t: Mapping[str, Any], where: str) -> Search:
                           f"gradient zero almost everywhere); optimizer \"gradient\" needs "
                           f"one of {', '.join(m for m in METRICS if m not in STEP_METRICS)}")
     segments = checks.integer(t.get("noise_segments", 20), "noise_segments", where, 1, 10**9)
-    if "noise_segments" in t and t["noise_segments"] < 1:
-        raise JaxsimError(f"{where}: noise_segments must be at least 1")
     channels = t.get("noise_channels", list(CHANNEL_NAMES))
     if (not isinstance(channels, list) or not channels
             or any(c not in CHANNEL_NAMES for c in channels) or len(set(channels)) != len(channels)):
@@ -683,7 +681,7 @@ def run(pb: Problem, f, interrupt=None, on_generation=None) -> bool:
             obj = evaluate(pb, X)
             grad = gradient(pb, X) if opt.needs_gradient else None
             falsify_file.write_generation(f, r, g, X, obj, grad, s.threshold,
-                                   lambda x: _best_values(pb, x))
+                                          lambda x: _best_values(pb, x))
             opt.tell(X, obj, grad)
             if on_generation is not None:
                 on_generation(r, g)

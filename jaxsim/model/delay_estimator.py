@@ -6,11 +6,12 @@
 Check of the sign: with σ = w(t − τ) − w(t − τ̂), σ' ≈ w'(t − τ̂)·τ̂' + (terms bounded by ρ2),
 so σσ' ≤ (2ρ2 − Gρ1²)|σ| < 0 for G > 2ρ2/ρ1² (Lemma 1).
 
-Forms (the ``estimator`` registry, :mod:`.estimator_forms`): ``oracle`` reads the true w(t − τ); ``differentiator`` takes w_m
-from Remark 3's super-twisting differentiator of the noisy z_θ; the window forms compare
-heading changes and differentiate nothing: ``increments`` (:func:`increments_sigma`) and
-``washout`` (:func:`washout_rates`). Every form drives the same law, τ̂' = −G·slope·sign(σ)
-with slope = ∂σ/∂τ̂ (w'(t − τ̂) for the oracle). docs/model.md has the equations.
+Forms (the ``estimator`` registry, :mod:`.estimator_forms`): ``oracle`` reads the true
+w(t − τ); ``differentiator`` takes w_m from Remark 3's super-twisting differentiator of the
+noisy z_θ; the window forms compare heading changes and differentiate nothing:
+``increments`` (:func:`increments_sigma`) and ``washout`` (:func:`washout_rates`). Every form
+drives the same law, τ̂' = −G·slope·sign(σ) with slope = ∂σ/∂τ̂ (w'(t − τ̂) for the oracle).
+docs/model.md has the equations.
 
 τ̂ is held until :func:`released` (after hold_until, once the start transient is over) and
 while |slope| < dw_hold (Remark 4), and is kept in [0, τ_max].
