@@ -450,10 +450,15 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     est_pos_sq = (s.qh.x - s.q.x) ** 2 + (s.qh.y - s.q.y) ** 2
     est_theta_sq = (s.qh.theta - s.q.theta) ** 2
     est_error_sq = est_pos_sq + est_theta_sq  # ‖q̂_k − q_k‖², for growth_rate
-    acc = metrics.update(s.acc, metrics.Sample(
-        k, live, pos_error, heading_error, jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, n_k,
+    sample = metrics.Sample(
+        k, live, pos_error, pos_error * pos_error, heading_error, jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, n_k,
         est_error_sq, jnp.hypot(s.qh.x - s.q.x, s.qh.y - s.q.y),
-        metrics.wrap_angle(s.qh.theta - s.q.theta), (est_pos_sq, est_theta_sq)), p)
+        metrics.wrap_angle(s.qh.theta - s.q.theta), (est_pos_sq, est_theta_sq))
+    # The fold is a branch, skipped past every trial's horizon (where ``live``, which masks
+    # every update but sample 0's, is false), so that it gets the sample as materialised
+    # operands: inline, XLA recomputed the masks (live, the window weights) inside each of
+    # the ~20 accumulator updates (the fold then cost twice as much, measured).
+    acc = lax.cond(jnp.any(k < n_k), metrics.update, lambda acc, x, p: acc, s.acc, sample, p)
     acc = acc._replace(div_step=jnp.where(dies, k, acc.div_step),
                        final_tau_hat=jnp.where(in_run & ~dies, tau_hat, acc.final_tau_hat))
     new = State(

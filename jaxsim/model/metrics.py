@@ -41,6 +41,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+from jax import lax
 
 from .outcomes import OUTCOME_FIELDS, OUTCOME_META, Outcome  # noqa: F401 (defined there)
 
@@ -94,6 +95,7 @@ class Sample(NamedTuple):
     k: jnp.ndarray  # the step
     live: jnp.ndarray  # alive and inside its horizon
     pos_error: jnp.ndarray  # ‖(x − x_r, y − y_r)‖
+    pos_error_sq: jnp.ndarray  # its square (squared where no sum follows: see `loop.step`)
     heading_error: jnp.ndarray  # θ − θ_r, wrapped
     tau_error: jnp.ndarray  # |τ̂ − τ|
     v: jnp.ndarray
@@ -109,38 +111,23 @@ class Sample(NamedTuple):
 def update(acc: Accumulator, x: Sample, p) -> Accumulator:
     """Fold sample ``x.k`` into the accumulator where ``x.live`` (alive and inside its
     horizon)."""
-    (k, live, pos_error, heading_error, tau_error, v, w, rms_from, n, est_error_sq, est_error,
+    (k, live, pos_error, _, heading_error, tau_error, v, w, rms_from, n, est_error_sq, est_error,
      est_heading_error, est_channels_sq) = x
     out = (pos_error > p.band_pos) | (jnp.abs(heading_error) > p.band_theta)
     tau_out = tau_error > p.band_tau
-    sq = jnp.where(k >= rms_from, pos_error * pos_error, 0)
-    log_growth, growth_weight = acc.log_growth, acc.growth_weight
-    error0_sq, last_max_sq = acc.error0_sq, acc.last_max_sq
-    per_channel = (acc.log_pos, acc.log_theta, acc.pos0_sq, acc.theta0_sq,
-                   acc.last_max_pos_sq, acc.last_max_theta_sq)
-    dtype = acc.log_growth.dtype
+    sq = jnp.where(k >= rms_from, x.pos_error_sq, 0)
     m, second, last = growth_windows(n)
     in_last = k >= last
     in_second = (k >= second) & (k < second + m)
-    u = ((jnp.where(in_last, k - last, k - second)).astype(dtype) + 0.5) / m.astype(dtype)
-    wt = jnp.square(u * (1 - u))
-    signed = jnp.where(in_last, wt, jnp.where(in_second, -wt, 0))
-    tiny = jnp.finfo(dtype).tiny  # ln e² − ln tiny ≥ 0: an all-zero error sums to 0
-    ln = jnp.log(jnp.maximum(est_error_sq, tiny)) - jnp.log(tiny)
-    log_growth = jnp.where(live, log_growth + signed * ln, log_growth)
-    growth_weight = jnp.where(live & in_last, growth_weight + wt, growth_weight)
-    error0_sq = jnp.where(k == 0, est_error_sq, error0_sq)
-    last_max_sq = jnp.where(live & in_last, jnp.maximum(last_max_sq, est_error_sq),
-                            last_max_sq)
-    sums, firsts, maxes = [], [], []
-    for c, e_sq in enumerate(est_channels_sq):
-        ln_c = jnp.log(jnp.maximum(e_sq, tiny)) - jnp.log(tiny)
-        sums.append(jnp.where(live, per_channel[c] + signed * ln_c, per_channel[c]))
-        firsts.append(jnp.where(k == 0, e_sq, per_channel[2 + c]))
-        maxes.append(jnp.where(live & in_last, jnp.maximum(per_channel[4 + c], e_sq),
-                               per_channel[4 + c]))
-    per_channel = (*sums, *firsts, *maxes)
-    return Accumulator(
+    # the two windows' sums, under a branch: a block skips them on the steps that are in
+    # neither window of any of its trials (about half of a run's); a scalar test where the
+    # horizon is shared (a reduction over the block would cost a tenth of what is saved)
+    windows = lax.cond(jnp.any(in_second | in_last), _windows, _no_windows,
+                       _window_sums(acc), x, m, second, last, in_last, in_second)
+    error0_sq = jnp.where(k == 0, est_error_sq, acc.error0_sq)
+    pos0_sq, theta0_sq = (jnp.where(k == 0, e_sq, first) for e_sq, first in
+                          zip(est_channels_sq, (acc.pos0_sq, acc.theta0_sq)))
+    return windows._replace(
         last_out=jnp.where(live & out, k, acc.last_out),
         last_tau_out=jnp.where(live & tau_out, k, acc.last_tau_out),
         div_step=acc.div_step,
@@ -149,18 +136,54 @@ def update(acc: Accumulator, x: Sample, p) -> Accumulator:
         peak_v=jnp.where(live, jnp.maximum(acc.peak_v, jnp.abs(v)), acc.peak_v),
         peak_w=jnp.where(live, jnp.maximum(acc.peak_w, jnp.abs(w)), acc.peak_w),
         final_tau_hat=acc.final_tau_hat,
-        log_growth=log_growth,
-        growth_weight=growth_weight,
-        error0_sq=error0_sq,
-        last_max_sq=last_max_sq,
+        error0_sq=error0_sq, pos0_sq=pos0_sq, theta0_sq=theta0_sq,
         peak_est=jnp.where(live, jnp.maximum(acc.peak_est, est_error), acc.peak_est),
         peak_est_theta=jnp.where(live, jnp.maximum(acc.peak_est_theta,
                                                    jnp.abs(est_heading_error)),
                                  acc.peak_est_theta),
-        log_pos=per_channel[0], log_theta=per_channel[1], pos0_sq=per_channel[2],
-        theta0_sq=per_channel[3], last_max_pos_sq=per_channel[4],
-        last_max_theta_sq=per_channel[5],
     )
+
+
+_WINDOW_FIELDS = ("log_growth", "growth_weight", "last_max_sq", "log_pos", "log_theta",
+                  "last_max_pos_sq", "last_max_theta_sq")
+
+
+def _window_sums(acc: Accumulator) -> Accumulator:
+    """``acc`` with only the window fields (the rest zeroed: the branch does not carry them)."""
+    return Accumulator(*(getattr(acc, f) if f in _WINDOW_FIELDS else None
+                         for f in Accumulator._fields))
+
+
+def _no_windows(acc, x, m, second, last, in_last, in_second):
+    return acc
+
+
+def _windows(acc, x, m, second, last, in_last, in_second):
+    """The window fields after sample ``x.k``: Σ w ln e² (signed: + in the last quarter, −
+    in the second), Σ w and max e² over the last quarter, for the whole error and each
+    channel."""
+    k, live = x.k, x.live
+    dtype = acc.log_growth.dtype
+    u = ((jnp.where(in_last, k - last, k - second)).astype(dtype) + 0.5) / m.astype(dtype)
+    wt = jnp.square(u * (1 - u))
+    signed = jnp.where(in_last, wt, jnp.where(in_second, -wt, 0))
+    tiny = jnp.finfo(dtype).tiny  # ln e² − ln tiny ≥ 0: an all-zero error sums to 0
+
+    def folded(log_sum, max_sq, e_sq):
+        ln = jnp.log(jnp.maximum(e_sq, tiny)) - jnp.log(tiny)
+        return (jnp.where(live, log_sum + signed * ln, log_sum),
+                jnp.where(live & in_last, jnp.maximum(max_sq, e_sq), max_sq))
+
+    log_growth, last_max_sq = folded(acc.log_growth, acc.last_max_sq, x.est_error_sq)
+    (log_pos, last_max_pos_sq), (log_theta, last_max_theta_sq) = (
+        folded(s, mx, e) for s, mx, e in zip((acc.log_pos, acc.log_theta),
+                                              (acc.last_max_pos_sq, acc.last_max_theta_sq),
+                                              x.est_channels_sq))
+    return acc._replace(
+        log_growth=log_growth,
+        growth_weight=jnp.where(live & in_last, acc.growth_weight + wt, acc.growth_weight),
+        last_max_sq=last_max_sq, log_pos=log_pos, log_theta=log_theta,
+        last_max_pos_sq=last_max_pos_sq, last_max_theta_sq=last_max_theta_sq)
 
 
 def horizon(p):
