@@ -115,7 +115,7 @@ def compiled(static: P.Static, n_devices: int, shared: tuple) -> Program:
 
     def shard(f, in_specs, out_specs):
         return jax.jit(jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
-                                     check_vma=False))
+                                     check_vma=False), compiler_options=devices.compiler_options())
 
     return Program(
         start=shard(partial(loop.start, static), (spec, PS("trials")), state),
