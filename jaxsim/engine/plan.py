@@ -23,7 +23,7 @@ from ..model.lanes import padded
 from ..model.maps import DEFAULT_CONFIDENCE
 from .study import Study
 
-DEFAULT_BLOCK = 1024  # trials per device per block: the fastest on this machine (docs)
+DEFAULT_BLOCK = 2048  # trials per device per block: the fastest on this machine (docs)
 # A GPU needs tens of thousands of trials in flight to fill its cores and to amortise the
 # kernel launches of each step, not cache-sized blocks: the default block per platform.
 DEFAULT_BLOCKS = {"cpu": DEFAULT_BLOCK, "gpu": 65536}
