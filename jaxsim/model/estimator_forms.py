@@ -46,6 +46,7 @@ class Form:
     """A form with no states and no lines of its own (override what a form adds)."""
 
     holds_w_m = False  # w_m(t − τ) is carried over held frames (State.w_m_held)
+    reads_w_at_tau = False  # reads w(t − τ) (History.w_at_tau, State.w_tau)
 
     def init_states(self, z_theta0, full) -> tuple:
         """The integrated states at t = 0 (``full`` broadcasts to the block)."""
@@ -67,10 +68,11 @@ class Oracle(Form):
     """σ = w(t − τ) − w(t − τ̂) with the true delayed w (the paper's proof)."""
 
     holds_w_m = True
+    reads_w_at_tau = True
 
     def evaluate(self, c: FormInputs) -> FormOutputs:
         tau_whole, tau_frac = c.tau_split
-        a, b, _ = c.h.w_taps(tau_whole, c.w)
+        a, b = c.h.w_at_tau(tau_whole, c.w)
         w_m = a + tau_frac * (b - a)  # the true w(t − τ)
         if c.w_m_hold is not None:  # seen at frames only
             w_m = jnp.where(c.w_m_hold[0], w_m, c.w_m_hold[1])

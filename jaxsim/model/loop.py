@@ -71,6 +71,11 @@ class State(NamedTuple):
     lines: Lines
     alive: jnp.ndarray  # not diverged (the metrics of a diverged trial stay frozen)
     acc: metrics.Accumulator
+    # The reads at the true delay τ, which is the same at every step: their older tap at
+    # t_k, sample k − n − 1 (n = τ's whole steps), is the newer one of step k − 1, carried
+    # here, so that each line is gathered once a step at τ, not twice (None: not read so)
+    z_tau: Any = None  # sample k − n − 1 of the pose line, [3, B] (None with jitter)
+    w_tau: Any = None  # sample k − n − 1 of the w line (forms that read w at τ only)
 
 
 class Observation(NamedTuple):
@@ -114,7 +119,10 @@ def init(static: Static, p: Params, keys, table=None) -> State:
         v0 = jnp.clip(v0, -p.v_max, p.v_max)
     return State(jnp.zeros((), jnp.int32), q, qh, v0, full(0), full(-1), Pose(*qh),
                  jnp.zeros(shape, jnp.int32), full(0),
-                 est, lines, jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype))
+                 est, lines, jnp.ones(shape, bool), metrics.init(shape, tau_hat, dtype),
+                 # samples before t = 0: the constant history
+                 None if static.jittered else jnp.stack(q),
+                 full(0) if form.reads_w_at_tau and not static.jittered else None)
 
 
 def _per_channel(whole):
@@ -163,6 +171,7 @@ class History(NamedTuple):
     qh_next: Any = None  # [3, B]: predicted sample k + 1 of the estimate line
     w_k: Any = None  # sample k of the w line (the first stage's w)
     first: Any = None  # HatTaps of the first stage
+    w_tau: Any = None  # at t_k: sample k − n − 1 of the w line, n = τ's whole steps (State)
 
     def pose(self, whole, frac):
         """q(t − d), d = (whole + frac)·dt: what the camera sees."""
@@ -182,6 +191,13 @@ class History(NamedTuple):
             return a, b, c
         return (delay_line.tap(lw, k, whole, w_now), delay_line.read_at(lw, k - whole - 1),
                 delay_line.read_at(lw, k - whole - 2))
+
+    def w_at_tau(self, whole, w_now):
+        """Samples n − whole and n − whole − 1 of the w line, ``whole`` τ's whole steps (the
+        oracle's w(t − τ)): at t_k the older one is the carried ``w_tau``."""
+        if self.ahead or self.w_tau is None:
+            return self.w_taps(whole, w_now)[:2]
+        return delay_line.tap(self.lines.w, self.k, whole, w_now), self.w_tau
 
     def w_up(self, whole, w_now):
         """Sample n − max(whole − 1, 0) of the w line: the later end of the central w'."""
@@ -341,7 +357,8 @@ def rhs(static: Static, p: Params, at: At) -> tuple[Rates, Seen]:
 
 def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype, table=None):
     """z_k = q(t_k − τ) + n(t_k), held between frames (7); returns (z, n(t_k), frame,
-    new_frame, the frame's age in steps, the delay of this sample as (whole steps, fraction))."""
+    new_frame, the frame's age in steps, the delay of this sample as (whole steps, fraction),
+    the newer tap of the read, the next step's ``z_tau``)."""
     n = _noise(keys, k, p, dtype, static.noise_held, table, static.n_steps, static.noise)
     dt = p.dt
     if static.framed or static.jittered:  # beyond the paper: frames, held, with jitter
@@ -355,15 +372,25 @@ def _measure(static: Static, p: Params, keys, k, t, s: State, lq, dtype, table=N
             longest = (static.slots - 3) * dt  # causal and inside the line
             delay = jnp.clip(p.tau + p.tau_jitter * (2 * u - 1), 0, longest)
         tau_whole, tau_frac = delay_line.split_delay(delay / dt)
-        zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
+        zq, z_tau = _read_at_tau(lq, k, tau_whole, tau_frac, s.z_tau)
         z = Pose(*(jnp.where(new_frame, zq[c] + n[c], s.z_held[c]) for c in range(3)))
         age = jnp.where(new_frame, 0, s.age + 1)
     else:
         frame, new_frame, age = s.frame, True, s.age
         tau_whole, tau_frac = delay_line.split_delay(p.tau / dt)
-        zq = delay_line.read(lq, k, _per_channel(tau_whole), tau_frac)
+        zq, z_tau = _read_at_tau(lq, k, tau_whole, tau_frac, s.z_tau)
         z = Pose(*(zq[c] + n[c] for c in range(3)))
-    return z, n, frame, new_frame, age, (tau_whole, tau_frac)
+    return z, n, frame, new_frame, age, (tau_whole, tau_frac), z_tau
+
+
+def _read_at_tau(lq, k, whole, frac, before):
+    """q(t_k − τ) from the pose line (sample k written), and its newer tap, sample k − whole:
+    the older one is ``before`` (sample k − whole − 1, carried from the step before) where τ
+    is the same at every step, else (jitter: ``before`` None) read as well."""
+    if before is None:
+        return delay_line.read(lq, k, _per_channel(whole), frac), None
+    a = delay_line.read_at(lq, k - _per_channel(whole))
+    return a + frac * (before - a), a  # delay_line.read's interpolation
 
 
 def ahead(static: Static, p: Params, k, lines: Lines, z: Pose, n: Pose, tau_split,
@@ -403,8 +430,8 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
 
     # 1. delayed, noisy measurement (7)
     lq = delay_line.write(s.lines.q, k, jnp.stack(s.q))
-    z, n, frame, new_frame, age, tau_split = _measure(static, p, keys, k, t, s, lq, dtype,
-                                                      table)
+    z, n, frame, new_frame, age, tau_split, z_tau = _measure(static, p, keys, k, t, s, lq,
+                                                             dtype, table)
     held_z = static.framed or static.jittered
     compensated = held_z and static.frame_age == "compensated"
 
@@ -421,7 +448,8 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
                              age if compensated else jnp.zeros_like(age), dtype)
     hold = (new_frame, s.w_m_held) if held_z else None
     r1, seen = rhs(static, p, At(t, ref, s.q, s.qh, s.v, est, z, tau_split, hold,
-                                 age if compensated else None, History(lines, k)))
+                                 age if compensated else None,
+                                 History(lines, k, w_tau=s.w_tau)))
     w = seen.w
     released = de.released(est.released, t, de.transient_error(
         ref, s.qh, s.v, seen.cos_h, seen.sin_h, p.k1), p)
@@ -465,7 +493,9 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
         k=k + 1, q=q, qh=qh, v=v, w_prev=w, frame=frame, z_held=z, age=age,
         w_m_held=seen.w_m if form.holds_w_m else s.w_m_held,
         est=EstimatorState(tau_hat, seen.dw_f, released, x),
-        lines=lines, alive=s.alive & ~dies, acc=acc,
+        lines=lines, alive=s.alive & ~dies, acc=acc, z_tau=z_tau,
+        # sample k − n of the w line, the newer tap of w at τ (the same read as the form's)
+        w_tau=None if s.w_tau is None else delay_line.tap(lines.w, k, tau_split[0], w),
     )
     return new, Observation(ref, z, w)
 
