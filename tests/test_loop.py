@@ -160,3 +160,35 @@ def test_heading_errors_wrap_to_minus_pi_pi_closed_above():
     a = np.array([np.pi, -np.pi, 3 * np.pi, 0.5, -0.5, 2 * np.pi])
     np.testing.assert_allclose(np.asarray(wrap_angle(a)), [np.pi, np.pi, np.pi, 0.5, -0.5, 0],
                                atol=1e-12)
+
+
+def test_the_float32_wrap_gives_xlas_remainder_bit_for_bit():
+    """wrap_angle in float32 under x64 (how the engine runs) computes the remainder without
+    XLA's fmodf; it must give the same bits as π − remainder(π − a, 2π) (numpy's, which is
+    XLA's) exactly, with no tolerance: the shipped results were made with the remainder.
+    Angles: uniform over ±50 and ±10⁴ rad, the multiples of 2π (where a rounded quotient
+    crosses an integer) and their neighbours, ±0, ±π, 2·10⁹ rad; ±inf and nan give nan; a
+    block holding one angle ≥ 2³¹ rad takes the remainder itself (the same bits too)."""
+    import jax
+
+    from jaxsim.model.metrics import wrap_angle
+
+    rng = np.random.default_rng(0)
+    m = np.arange(-3000, 3000) * np.float64(np.float32(2 * np.pi))
+    a = np.concatenate([rng.uniform(-50, 50, 200_000), rng.uniform(-1e4, 1e4, 50_000), m,
+                        [0.0, -0.0, np.pi, -np.pi, 2e9, -2e9]]).astype(np.float32)
+    a = np.concatenate([a, np.nextafter(a, np.float32(np.inf)),
+                        np.nextafter(a, np.float32(-np.inf))])
+
+    def want(a):
+        return np.float32(np.pi) - np.remainder(np.float32(np.pi) - a, np.float32(2 * np.pi))
+
+    with jax.enable_x64(True):
+        wrap = jax.jit(wrap_angle)
+        got = np.asarray(wrap(jnp.asarray(a)))
+        odd = np.asarray(wrap(jnp.asarray([np.inf, -np.inf, np.nan, 1.0], np.float32)))
+        huge = np.append(a[:1000], np.float32(3e9))
+        got_huge = np.asarray(wrap(jnp.asarray(huge)))
+    np.testing.assert_array_equal(got.view(np.uint32), want(a).view(np.uint32))
+    assert np.isnan(odd[:3]).all() and odd[3] == np.float32(1.0)
+    np.testing.assert_array_equal(got_huge.view(np.uint32), want(huge).view(np.uint32))

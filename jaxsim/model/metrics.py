@@ -41,6 +41,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from .outcomes import OUTCOME_FIELDS, OUTCOME_META, Outcome  # noqa: F401 (defined there)
@@ -71,8 +72,33 @@ class Accumulator(NamedTuple):
 
 
 def wrap_angle(a):
-    """Wrap to (−π, π] without trigonometric functions."""
-    return jnp.pi - jnp.remainder(jnp.pi - a, 2 * jnp.pi)
+    """Wrap to (−π, π] without trigonometric functions: π − remainder(π − a, 2π).
+
+    In float32 under x64 (as the engine runs) the remainder is computed without XLA's, which
+    calls fmodf per element (the costliest op of the metrics, about 5 % of a step), and gives
+    the same bits: see :func:`_remainder_2pi`. A block holding an angle of 2³¹ rad or more
+    (a trial spinning at 10⁸ rad/s) takes XLA's remainder at that step; ±inf and nan give nan
+    either way."""
+    x = jnp.pi - jnp.asarray(a)
+    if x.dtype != jnp.float32 or jnp.dtype(jnp.asarray(0.0).dtype) != jnp.float64:
+        return jnp.pi - jnp.remainder(x, 2 * jnp.pi)
+    huge = jnp.any((jnp.abs(x) >= 2.0 ** 31) & jnp.isfinite(x))
+    return jnp.pi - lax.cond(huge, lambda x: jnp.remainder(x, 2 * jnp.pi), _remainder_2pi, x)
+
+
+_TWO_PI32 = np.float32(2 * np.pi)
+
+
+def _remainder_2pi(x):
+    """jnp.remainder(x, 2π) of float32 ``x``, |x| < 2³¹, bit for bit. fmod(x, 2π) is exact
+    and a float32; in float64, n = trunc(x / 2π) and x − n·2π are exact for such x (n·2π
+    needs at most 53 bits), a quotient rounded across an integer is corrected once, and the
+    remainder's own float32 step (r + 2π where r < 0) follows as XLA takes it."""
+    x64, c = x.astype(jnp.float64), np.float64(_TWO_PI32)
+    r = x64 - jnp.trunc(x64 * (1 / c)) * c
+    r = jnp.where((r != 0) & ((r < 0) != (x64 < 0)), r + jnp.where(x64 < 0, -c, c), r)
+    r = jnp.where(jnp.abs(r) >= c, r - jnp.where(x64 < 0, -c, c), r).astype(jnp.float32)
+    return jnp.where(r < 0, r + _TWO_PI32, r)
 
 
 def init(shape, tau_hat0, dtype) -> Accumulator:
