@@ -187,3 +187,20 @@ def test_the_installed_package_holds_every_wing():
     for init in PACKAGE.rglob("__init__.py"):
         name = ".".join(init.parent.relative_to(PACKAGE.parent).parts)
         assert any(fnmatch.fnmatch(name, pat) for pat in include), name
+
+
+def test_blocks_compile_with_the_cpu_option_and_without_it_where_xla_refuses_it(monkeypatch):
+    """devices.compiler_options probes XLA once: on CPU it passes the copy-insertion option
+    (which only removes copies, so the numbers are the same bits either way); an option this
+    jaxlib does not know is refused with an error, not an abort, and the engine then
+    compiles without options."""
+    from jaxsim.engine import devices
+
+    devices.compiler_options.cache_clear()
+    try:
+        assert devices.compiler_options() == devices._CPU_OPTIONS
+        monkeypatch.setattr(devices, "_CPU_OPTIONS", {"xla_cpu_no_such_option_here": True})
+        devices.compiler_options.cache_clear()
+        assert devices.compiler_options() == {}
+    finally:
+        devices.compiler_options.cache_clear()
