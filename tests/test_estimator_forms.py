@@ -12,7 +12,7 @@ fractions, each at α = 1e-3.
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 from test_estimator import ALPHA, DT, N, _run, ensemble, p_values
 
 from jaxsim.model import delay_estimator as de, params
@@ -51,17 +51,23 @@ def test_increments_meets_the_papers_scenario_off_the_grid_and_at_half_the_step(
 @pytest.mark.parametrize("form", FORM_PARAMS)
 @settings(max_examples=4, deadline=None)
 @given(tau_steps=st.integers(40, 130), shift=st.floats(0.05, 0.95))
+@example(tau_steps=89, shift=0.5)  # medians 1.086 and 1.087 s: once split by a 10 ms rounding
 def test_a_sub_step_shift_of_tau_does_not_change_a_window_forms_outcome(form, tau_steps, shift):
     """τ on the grid against τ + s·dt, s ∈ (0.05, 0.95): the same outcome distribution."""
     out = ensemble(np.r_[np.full(N, tau_steps * DT), np.full(N, (tau_steps + shift) * DT)],
                    FORMS[form])
-    # t_tau at 10 ms resolution: these forms settle about W = 1 s after the release, when the
-    # window's old end leaves the start transient, to within a few ms; moving τ by s·dt moves
-    # that moment by s·dt (measured medians 1.067 and 1.068 s at τ = 70 and 70.5 ms), a
-    # difference below what t_tau means and which 64 tight samples would call significant
-    out["t_tau"] = np.round(out["t_tau"], 2)
     a, b = ({k: v[sl] for k, v in out.items()} for sl in (slice(None, N), slice(N, None)))
     for name, pv in p_values(a, b).items():
+        if name == "t_tau" and pv <= ALPHA:
+            # These forms settle about W = 1 s after the release, when the window's old end
+            # leaves the start transient, to within a few ms; moving τ by s·dt moves that
+            # moment by about s·dt (medians 1.067 and 1.068 s at τ = 70 and 70.5 ms), which 64
+            # tight samples call significant. A gap of the medians below 10 ms is below what
+            # t_tau means (rounding t_tau to 10 ms instead split two medians 1 ms apart across
+            # a rounding edge: the example above); a wide spread (washout) passes the test.
+            gap = abs(np.median(a["t_tau"]) - np.median(b["t_tau"]))
+            assert gap <= 0.01, (form, name, pv, gap)
+            continue
         assert pv > ALPHA, (form, name, pv)
     assert np.isfinite(a["t_tau"]).mean() > 0.9  # and the form does settle
 
