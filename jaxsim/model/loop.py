@@ -479,8 +479,8 @@ def step(static: Static, p: Params, keys, s: State, table=None) -> tuple[State, 
     est_theta_sq = (s.qh.theta - s.q.theta) ** 2
     est_error_sq = est_pos_sq + est_theta_sq  # ‖q̂_k − q_k‖², for growth_rate
     sample = metrics.Sample(
-        k, live, pos_error, pos_error * pos_error, heading_error, jnp.abs(est.tau_hat - p.tau), s.v, w, rms_from, n_k,
-        est_error_sq, jnp.hypot(s.qh.x - s.q.x, s.qh.y - s.q.y),
+        k, live, pos_error, pos_error * pos_error, heading_error, jnp.abs(est.tau_hat - p.tau),
+        s.v, w, rms_from, n_k, est_error_sq, jnp.hypot(s.qh.x - s.q.x, s.qh.y - s.q.y),
         metrics.wrap_angle(s.qh.theta - s.q.theta), (est_pos_sq, est_theta_sq))
     # The fold is a branch, skipped past every trial's horizon (where ``live``, which masks
     # every update but sample 0's, is false), so that it gets the sample as materialised

@@ -121,7 +121,9 @@ class Sample(NamedTuple):
     k: jnp.ndarray  # the step
     live: jnp.ndarray  # alive and inside its horizon
     pos_error: jnp.ndarray  # ‖(x − x_r, y − y_r)‖
-    pos_error_sq: jnp.ndarray  # its square (squared where no sum follows: see `loop.step`)
+    # its square, made outside the fold: a multiply beside the rms sum's add was contracted
+    # differently in the vector body and in a block's remainder loop (block-size dependence)
+    pos_error_sq: jnp.ndarray
     heading_error: jnp.ndarray  # θ − θ_r, wrapped
     tau_error: jnp.ndarray  # |τ̂ − τ|
     v: jnp.ndarray
@@ -137,17 +139,17 @@ class Sample(NamedTuple):
 def update(acc: Accumulator, x: Sample, p) -> Accumulator:
     """Fold sample ``x.k`` into the accumulator where ``x.live`` (alive and inside its
     horizon)."""
-    (k, live, pos_error, _, heading_error, tau_error, v, w, rms_from, n, est_error_sq, est_error,
-     est_heading_error, est_channels_sq) = x
+    (k, live, pos_error, pos_error_sq, heading_error, tau_error, v, w, rms_from, n, est_error_sq,
+     est_error, est_heading_error, est_channels_sq) = x
     out = (pos_error > p.band_pos) | (jnp.abs(heading_error) > p.band_theta)
     tau_out = tau_error > p.band_tau
-    sq = jnp.where(k >= rms_from, x.pos_error_sq, 0)
+    sq = jnp.where(k >= rms_from, pos_error_sq, 0)
     m, second, last = growth_windows(n)
     in_last = k >= last
     in_second = (k >= second) & (k < second + m)
     # the two windows' sums, under a branch: a block skips them on the steps that are in
     # neither window of any of its trials (about half of a run's); a scalar test where the
-    # horizon is shared (a reduction over the block would cost a tenth of what is saved)
+    # horizon is shared (a reduction over the block costs about 1 µs a step, measured)
     windows = lax.cond(jnp.any(in_second | in_last), _windows, _no_windows,
                        _window_sums(acc), x, m, second, last, in_last, in_second)
     error0_sq = jnp.where(k == 0, est_error_sq, acc.error0_sq)
@@ -175,7 +177,7 @@ _WINDOW_FIELDS = ("log_growth", "growth_weight", "last_max_sq", "log_pos", "log_
 
 
 def _window_sums(acc: Accumulator) -> Accumulator:
-    """``acc`` with only the window fields (the rest zeroed: the branch does not carry them)."""
+    """``acc`` with only the window fields (the others None: the branch does not carry them)."""
     return Accumulator(*(getattr(acc, f) if f in _WINDOW_FIELDS else None
                          for f in Accumulator._fields))
 
